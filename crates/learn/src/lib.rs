@@ -1,0 +1,1 @@
+//! PPO and networks (not built yet: see the issue tracker).

@@ -1,0 +1,71 @@
+//! Actuators and passive joint forces, evaluated at every physics step.
+//!
+//! Velocity-dependent terms are integrated implicitly: a PD actuator's force at the *next*
+//! velocity is `kp (q* - q - dt v') - kd v'`, so its gain `K = kd + dt kp` goes onto the
+//! diagonal of the iteration matrix (`qdamp = dt K`) and `kp (q* - q) - K v` into the smooth
+//! force. This keeps stiff wheel velocity loops (KYON: kd 60 on a 0.1 kg m^2 wheel) stable at
+//! 5 ms, where explicit Euler would diverge. A saturated actuator applies its clamped torque
+//! explicitly and contributes no implicit term.
+
+use crate::data::Data;
+use crate::model::{Actuator, Model};
+
+/// Actuation stage: `qpos`, `qvel`, `ctrl` => `qfrc_actuator` (explicit estimate), `qdamp`,
+/// and the actuator and damping part of `qfrc_smooth` (bias and applied forces are added by
+/// the step).
+pub fn fwd_actuation(model: &Model, data: &mut Data) {
+    let dt = model.opt.dt;
+    for d in 0..model.nv {
+        let props = &model.dof[d];
+        let v = data.qvel[d];
+        let u = data.ctrl[d];
+        let effort = props.effort;
+        // (explicit force, implicit gain K) such that force(v') = explicit - K v'.
+        let (explicit, gain) = match data.dof_actuator[d] {
+            Actuator::None => (0.0, 0.0),
+            Actuator::Position { kp, kd } => {
+                let q = data.qpos[model.dof_qposadr(d)];
+                let tau = kp * (u - q) - kd * v;
+                if tau.abs() <= effort {
+                    (kp * (u - q), kd + dt * kp)
+                } else {
+                    (tau.clamp(-effort, effort), 0.0)
+                }
+            }
+            Actuator::Velocity { kd } => {
+                let tau = kd * (u - v);
+                if tau.abs() <= effort {
+                    (kd * u, kd)
+                } else {
+                    (tau.clamp(-effort, effort), 0.0)
+                }
+            }
+            Actuator::Torque => (u.clamp(-effort, effort), 0.0),
+        };
+        let k = gain + props.damping;
+        data.qdamp[d] = dt * k;
+        data.qfrc_actuator[d] = explicit - gain * v;
+        data.qfrc_smooth[d] = explicit - k * v;
+    }
+}
+
+/// After the step's new velocity `qvel` is known: the torque each actuator really applied,
+/// `explicit - K v'`, clamped to the effort limit (the readout used by rewards).
+pub fn actuator_readout(model: &Model, data: &mut Data) {
+    let dt = model.opt.dt;
+    for d in 0..model.nv {
+        let effort = model.dof[d].effort;
+        let v = data.qvel[d];
+        let u = data.ctrl[d];
+        data.qfrc_actuator[d] = match data.dof_actuator[d] {
+            Actuator::None => 0.0,
+            Actuator::Position { kp, kd } => {
+                let q = data.qpos[model.dof_qposadr(d)];
+                let tau = kp * (u - q) - (kd + dt * kp) * v;
+                tau.clamp(-effort, effort)
+            }
+            Actuator::Velocity { kd } => (kd * (u - v)).clamp(-effort, effort),
+            Actuator::Torque => u.clamp(-effort, effort),
+        };
+    }
+}

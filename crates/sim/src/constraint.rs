@@ -1,0 +1,241 @@
+//! Constraint stage: contacts with Coulomb friction, joint limits and joint friction loss,
+//! solved for impulses at the velocity level by projected Gauss-Seidel (PGS).
+//!
+//! Each constraint row `r` has a Jacobian `J_r` and asks for a next velocity `J_r v'` that
+//! meets a target (contacts: no approach beyond the gap, push-out of deep penetration;
+//! friction: no slip; limits: no crossing), with the impulse in a set (normal `>= 0`,
+//! friction inside the cone disk `|l_t| <= mu l_n`, friction loss in a box). With
+//! `W_r = M^-1 J_r^T` from the sparse factorisation, a sweep updates each row in turn and
+//! keeps `v' = v_free + sum_r W_r l_r` current (see docs/physics.md for the equations).
+
+use glam::DVec3;
+
+use crate::crba;
+use crate::data::Data;
+use crate::model::Model;
+
+const NONE: usize = usize::MAX;
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[inline]
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+/// Fills row `r` of `efc_j` with the Jacobian of the velocity of world point `p` on `body`
+/// along `dir`, over the dofs on the body's path to the root.
+fn point_row(model: &Model, data: &mut Data, r: usize, body: usize, p: DVec3, dir: DVec3) {
+    let nv = model.nv;
+    let row = &mut data.efc_j[r * nv..(r + 1) * nv];
+    row.iter_mut().for_each(|x| *x = 0.0);
+    let mut d = model.body_lastdof[body];
+    while d != NONE {
+        let arm = p - data.xpos[model.dof_body[d]];
+        row[d] = data.dof_axis[d].dot(arm.cross(dir)) + data.dof_lin[d].dot(dir);
+        d = model.dof_parent[d];
+    }
+}
+
+/// Fills row `r` with `sign * e_d`.
+fn dof_row(model: &Model, data: &mut Data, r: usize, d: usize, sign: f64) {
+    let nv = model.nv;
+    let row = &mut data.efc_j[r * nv..(r + 1) * nv];
+    row.iter_mut().for_each(|x| *x = 0.0);
+    row[d] = sign;
+}
+
+/// Velocity target that closes a gap `gap` (>= 0) within the step, or pushes out a
+/// penetration beyond `slop` by the fraction `erp` per step.
+#[inline]
+fn gap_target(gap: f64, dt: f64, erp: f64, slop: f64) -> f64 {
+    if gap >= 0.0 {
+        -gap / dt
+    } else {
+        erp * (-gap - slop).max(0.0) / dt
+    }
+}
+
+/// Constraint stage: `contacts`, limits, `qvel_free`, factor `qld` => `qvel` (the
+/// constrained next velocity), contact impulses, `body_contact_force`, `qfrc_constraint`.
+pub fn fwd_constraint(model: &Model, data: &mut Data) {
+    let nv = model.nv;
+    let opt = &model.opt;
+    let dt = opt.dt;
+    let ncon = data.contacts.len();
+
+    // --- rows: three per contact, then limits and friction loss -------------------------
+    for ci in 0..ncon {
+        let c = data.contacts[ci];
+        for (k, dir) in [c.normal, c.t1, c.t2].into_iter().enumerate() {
+            point_row(model, data, 3 * ci + k, c.body, c.point, dir);
+        }
+        data.efc_target[3 * ci] = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
+        data.efc_target[3 * ci + 1] = 0.0;
+        data.efc_target[3 * ci + 2] = 0.0;
+    }
+    let mut nrow = 3 * ncon;
+    for d in 0..nv {
+        let props = model.dof[d];
+        if let Some((lo, hi)) = props.range {
+            let q = data.qpos[model.dof_qposadr(d)];
+            // Activate when the unconstrained step could reach the limit.
+            let reach = 0.01 + dt * data.qvel_free[d].abs();
+            for (gap, sign) in [(q - lo, 1.0), (hi - q, -1.0)] {
+                if gap < reach {
+                    dof_row(model, data, nrow, d, sign);
+                    data.efc_target[nrow] = gap_target(gap, dt, opt.contact_erp, 0.0);
+                    data.efc_lo[nrow] = 0.0;
+                    data.efc_hi[nrow] = f64::INFINITY;
+                    nrow += 1;
+                }
+            }
+        }
+        if props.frictionloss > 0.0 {
+            dof_row(model, data, nrow, d, 1.0);
+            data.efc_target[nrow] = 0.0;
+            data.efc_lo[nrow] = -props.frictionloss * dt;
+            data.efc_hi[nrow] = props.frictionloss * dt;
+            nrow += 1;
+        }
+    }
+
+    data.qvel.copy_from_slice(&data.qvel_free);
+    if nrow == 0 {
+        data.solver_iterations = 0;
+        data.solver_residual = 0.0;
+        data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
+        data.body_contact_force.iter_mut().for_each(|f| *f = DVec3::ZERO);
+        return;
+    }
+
+    // --- W = M^-1 J^T and the diagonal of J M^-1 J^T --------------------------------------
+    let reg = 1.0 + opt.regularization;
+    for r in 0..nrow {
+        let (j, w) = (&data.efc_j[r * nv..(r + 1) * nv], &mut data.efc_w[r * nv..(r + 1) * nv]);
+        w.copy_from_slice(j);
+        crba::solve(model, &data.qld, w);
+        data.efc_diag[r] = dot(j, w) * reg + 1e-14;
+    }
+    for ci in 0..ncon {
+        let r = 3 * ci;
+        data.efc_t12[ci] = dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], &data.efc_w[(r + 2) * nv..(r + 3) * nv]);
+    }
+
+    // --- warm start from the previous step's impulses of the same (geom, feature) ---------
+    let mut k = 0;
+    for ci in 0..ncon {
+        let c = data.contacts[ci];
+        let key = (c.geom, c.feature);
+        while k < data.contacts_prev.len() && (data.contacts_prev[k].geom, data.contacts_prev[k].feature) < key {
+            k += 1;
+        }
+        let lam = match data.contacts_prev.get(k) {
+            Some(p) if (p.geom, p.feature) == key => p.impulse,
+            _ => [0.0; 3],
+        };
+        for (m, l) in lam.into_iter().enumerate() {
+            data.efc_lambda[3 * ci + m] = l;
+        }
+    }
+    data.efc_lambda[3 * ncon..nrow].iter_mut().for_each(|x| *x = 0.0);
+    for r in 0..3 * ncon {
+        let l = data.efc_lambda[r];
+        if l != 0.0 {
+            axpy(&mut data.qvel, l, &data.efc_w[r * nv..(r + 1) * nv]);
+        }
+    }
+
+    // --- projected Gauss-Seidel sweeps ------------------------------------------------------
+    let Data { efc_j, efc_w, efc_diag, efc_lambda, efc_target, efc_lo, efc_hi, efc_t12, qvel, contacts, .. } =
+        data;
+    let mut iters = 0;
+    let mut residual = 0.0;
+    for _ in 0..opt.solver_iterations.max(1) {
+        iters += 1;
+        residual = 0.0f64;
+        for ci in 0..ncon {
+            let r = 3 * ci;
+            // Normal: l_n <- max(0, l_n - (J_n v - target) / A_nn).
+            let jn = &efc_j[r * nv..(r + 1) * nv];
+            let vn = dot(jn, qvel);
+            let ln_old = efc_lambda[r];
+            let ln = (ln_old - (vn - efc_target[r]) / efc_diag[r]).max(0.0);
+            let dl = ln - ln_old;
+            if dl != 0.0 {
+                axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
+                efc_lambda[r] = ln;
+                residual = residual.max(dl.abs());
+            }
+            // Friction: a 2x2 block step towards zero slip, then projection onto the disk.
+            let bound = contacts[ci].friction * ln;
+            let v1 = dot(&efc_j[(r + 1) * nv..(r + 2) * nv], qvel);
+            let v2 = dot(&efc_j[(r + 2) * nv..(r + 3) * nv], qvel);
+            let (a11, a22, a12) = (efc_diag[r + 1], efc_diag[r + 2], efc_t12[ci]);
+            let det = a11 * a22 - a12 * a12;
+            let (d1, d2) = if det > 1e-12 * a11 * a22 {
+                ((-v1 * a22 + v2 * a12) / det, (-v2 * a11 + v1 * a12) / det)
+            } else {
+                (-v1 / a11, -v2 / a22)
+            };
+            let (o1, o2) = (efc_lambda[r + 1], efc_lambda[r + 2]);
+            let (mut l1, mut l2) = (o1 + d1, o2 + d2);
+            let norm = (l1 * l1 + l2 * l2).sqrt();
+            if norm > bound {
+                let s = if norm > 0.0 { bound / norm } else { 0.0 };
+                l1 *= s;
+                l2 *= s;
+            }
+            let (d1, d2) = (l1 - o1, l2 - o2);
+            if d1 != 0.0 {
+                axpy(qvel, d1, &efc_w[(r + 1) * nv..(r + 2) * nv]);
+            }
+            if d2 != 0.0 {
+                axpy(qvel, d2, &efc_w[(r + 2) * nv..(r + 3) * nv]);
+            }
+            efc_lambda[r + 1] = l1;
+            efc_lambda[r + 2] = l2;
+            residual = residual.max(d1.abs()).max(d2.abs());
+        }
+        for r in 3 * ncon..nrow {
+            let j = &efc_j[r * nv..(r + 1) * nv];
+            let v = dot(j, qvel);
+            let old = efc_lambda[r];
+            let l = (old - (v - efc_target[r]) / efc_diag[r]).clamp(efc_lo[r], efc_hi[r]);
+            let dl = l - old;
+            if dl != 0.0 {
+                axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
+                efc_lambda[r] = l;
+                residual = residual.max(dl.abs());
+            }
+        }
+        if residual < opt.solver_tolerance {
+            break;
+        }
+    }
+    data.solver_iterations = iters;
+    data.solver_residual = residual;
+
+    // --- readouts ---------------------------------------------------------------------------
+    data.body_contact_force.iter_mut().for_each(|f| *f = DVec3::ZERO);
+    for ci in 0..ncon {
+        let r = 3 * ci;
+        let lam = [data.efc_lambda[r], data.efc_lambda[r + 1], data.efc_lambda[r + 2]];
+        let c = &mut data.contacts[ci];
+        c.impulse = lam;
+        let f = (c.normal * lam[0] + c.t1 * lam[1] + c.t2 * lam[2]) / dt;
+        data.body_contact_force[c.body] += f;
+    }
+    data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
+    for r in 0..nrow {
+        let l = data.efc_lambda[r] / dt;
+        if l != 0.0 {
+            axpy(&mut data.qfrc_constraint, l, &data.efc_j[r * nv..(r + 1) * nv]);
+        }
+    }
+}

@@ -1,0 +1,201 @@
+//! Per-environment state and every intermediate the pipeline computes, sized once from a
+//! [`Model`] so that stepping never allocates.
+
+use glam::{DMat3, DVec3};
+
+use crate::model::Model;
+use crate::spatial::{ArticulatedInertia, Force, Motion, RigidInertia, Transform};
+
+/// Most contacts kept per step; deeper ones win when there are more candidates.
+pub const MAX_CONTACTS: usize = 32;
+
+/// One point contact between a geom and the ground.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Contact {
+    /// Body in contact.
+    pub body: usize,
+    /// Geom in contact.
+    pub geom: usize,
+    /// Which point of the geom (corner, rim point, ...), for warm starting.
+    pub feature: usize,
+    /// Contact point on the ground surface, world frame.
+    pub point: DVec3,
+    /// Ground normal (pointing out of the ground), world frame.
+    pub normal: DVec3,
+    /// First tangent direction.
+    pub t1: DVec3,
+    /// Second tangent direction.
+    pub t2: DVec3,
+    /// Signed distance between the geom and the ground (negative: penetration), m.
+    pub gap: f64,
+    /// Coulomb friction coefficient.
+    pub friction: f64,
+    /// Impulse on the body over the step `(normal, t1, t2)`, N s.
+    pub impulse: [f64; 3],
+}
+
+/// Everything that changes as an environment runs. Create with [`Data::new`].
+#[derive(Clone, Debug)]
+pub struct Data {
+    /// Simulated time (s).
+    pub time: f64,
+    /// Position coordinates, `[nq]`.
+    pub qpos: Vec<f64>,
+    /// Velocities, `[nv]`.
+    pub qvel: Vec<f64>,
+    /// Accelerations of the last step or of the last `aba`, `[nv]`.
+    pub qacc: Vec<f64>,
+    /// Actuator inputs per dof (position or velocity target, or torque), `[nv]`.
+    pub ctrl: Vec<f64>,
+    /// External generalised forces, `[nv]`.
+    pub qfrc_applied: Vec<f64>,
+    /// Actuator torques applied during the last step (the readout), `[nv]`.
+    pub qfrc_actuator: Vec<f64>,
+    /// Bias forces `C(q, v) + g(q)` from `rnea` with zero acceleration, `[nv]`.
+    pub qfrc_bias: Vec<f64>,
+    /// Output of `rnea`, `[nv]`.
+    pub qfrc_inverse: Vec<f64>,
+    /// Smooth generalised force of the step (actuators, damping, applied, minus bias), `[nv]`.
+    pub qfrc_smooth: Vec<f64>,
+    /// Generalised constraint forces of the last step (contacts, limits, friction loss), `[nv]`.
+    pub qfrc_constraint: Vec<f64>,
+
+    /// Body inertias this environment simulates (the model's, unless randomised), `[nbody]`.
+    pub body_inertia: Vec<RigidInertia>,
+    /// Actuators this environment simulates (the model's, unless randomised), `[nv]`.
+    pub dof_actuator: Vec<crate::model::Actuator>,
+    /// Coulomb friction coefficient between this robot and the ground.
+    pub friction: f64,
+
+    /// Transform from the parent frame to each body frame, `[nbody]`.
+    pub x_parent: Vec<Transform>,
+    /// Body orientation in the world (columns: body axes), `[nbody]`.
+    pub xrot: Vec<DMat3>,
+    /// Body origin in the world, `[nbody]`.
+    pub xpos: Vec<DVec3>,
+    /// Spatial velocity of each body, body frame, `[nbody]`.
+    pub cvel: Vec<Motion>,
+    /// Spatial acceleration scratch, body frame, `[nbody]`.
+    pub cacc: Vec<Motion>,
+    /// Spatial force scratch, body frame, `[nbody]`.
+    pub cfrc: Vec<Force>,
+    /// Composite rigid-body inertias (CRBA), body frame, `[nbody]`.
+    pub crb: Vec<RigidInertia>,
+    /// Articulated-body inertias (ABA), body frame, `[nbody]`.
+    pub ia: Vec<ArticulatedInertia>,
+    /// `U = I^A S` per dof (ABA), `[nv]`.
+    pub aba_u: Vec<Force>,
+    /// `D^-1` per dof (ABA), `[nv]`.
+    pub aba_dinv: Vec<f64>,
+    /// `u = tau - S^T p^A` per dof (ABA), `[nv]`.
+    pub aba_uu: Vec<f64>,
+    /// Joint-space inertia (CRBA, with armature), dense row-major `[nv * nv]`; only entries
+    /// `(i, j)` with `j` an ancestor of `i` or `i` itself are meaningful.
+    pub qm: Vec<f64>,
+    /// `L^T D L` factor of the step's iteration matrix, same layout as `qm`.
+    pub qld: Vec<f64>,
+    /// Diagonal added to `qm` for implicit damping and PD stiffness, `[nv]`.
+    pub qdamp: Vec<f64>,
+    /// Unconstrained next velocity, `[nv]`.
+    pub qvel_free: Vec<f64>,
+
+    /// World-frame angular axis of each dof's motion (zero for base translation), `[nv]`.
+    pub dof_axis: Vec<DVec3>,
+    /// World-frame linear direction of each dof's motion at its body origin, `[nv]`.
+    pub dof_lin: Vec<DVec3>,
+
+    /// Active contacts of the last step.
+    pub contacts: Vec<Contact>,
+    /// Contacts of the step before, for warm starting.
+    pub contacts_prev: Vec<Contact>,
+    /// Contact force on each body from the ground, world frame (N), `[nbody]`.
+    pub body_contact_force: Vec<DVec3>,
+    /// Constraint rows scratch: Jacobians `[rows * nv]`.
+    pub efc_j: Vec<f64>,
+    /// Constraint rows scratch: `M^-1 J^T` columns `[rows * nv]`.
+    pub efc_w: Vec<f64>,
+    /// Constraint rows scratch: diagonal of `J M^-1 J^T` `[rows]`.
+    pub efc_diag: Vec<f64>,
+    /// Constraint rows scratch: impulses `[rows]`.
+    pub efc_lambda: Vec<f64>,
+    /// Constraint rows scratch: velocity targets `[rows]`.
+    pub efc_target: Vec<f64>,
+    /// Constraint rows scratch: impulse bounds `[rows]` (scalar rows).
+    pub efc_lo: Vec<f64>,
+    /// Constraint rows scratch: impulse bounds `[rows]` (scalar rows).
+    pub efc_hi: Vec<f64>,
+    /// Coupling `J_t1 M^-1 J_t2^T` of each contact's two friction rows `[MAX_CONTACTS]`.
+    pub efc_t12: Vec<f64>,
+    /// Sweeps the solver used in the last step.
+    pub solver_iterations: usize,
+    /// Largest impulse change in the last sweep (N s).
+    pub solver_residual: f64,
+    /// Scratch vector `[nv]`.
+    pub scratch: Vec<f64>,
+}
+
+/// Most constraint rows: three per contact, two per dof (limit and friction loss).
+pub fn max_rows(model: &Model) -> usize {
+    3 * MAX_CONTACTS + 2 * model.nv
+}
+
+impl Data {
+    /// State at the model's reference configuration, at rest.
+    pub fn new(model: &Model) -> Data {
+        let nb = model.nbody();
+        let nv = model.nv;
+        let rows = max_rows(model);
+        Data {
+            time: 0.0,
+            qpos: model.qpos0(),
+            qvel: vec![0.0; nv],
+            qacc: vec![0.0; nv],
+            ctrl: vec![0.0; nv],
+            qfrc_applied: vec![0.0; nv],
+            qfrc_actuator: vec![0.0; nv],
+            qfrc_bias: vec![0.0; nv],
+            qfrc_inverse: vec![0.0; nv],
+            qfrc_smooth: vec![0.0; nv],
+            qfrc_constraint: vec![0.0; nv],
+            body_inertia: model.body_inertia.clone(),
+            dof_actuator: model.dof_actuator.clone(),
+            friction: model.opt.friction,
+            x_parent: vec![Transform::IDENTITY; nb],
+            xrot: vec![DMat3::IDENTITY; nb],
+            xpos: vec![DVec3::ZERO; nb],
+            cvel: vec![Motion::ZERO; nb],
+            cacc: vec![Motion::ZERO; nb],
+            cfrc: vec![Force::ZERO; nb],
+            crb: vec![RigidInertia::default(); nb],
+            ia: vec![ArticulatedInertia::default(); nb],
+            aba_u: vec![Force::ZERO; nv],
+            aba_dinv: vec![0.0; nv],
+            aba_uu: vec![0.0; nv],
+            qm: vec![0.0; nv * nv],
+            qld: vec![0.0; nv * nv],
+            qdamp: vec![0.0; nv],
+            qvel_free: vec![0.0; nv],
+            dof_axis: vec![DVec3::ZERO; nv],
+            dof_lin: vec![DVec3::ZERO; nv],
+            contacts: Vec::with_capacity(MAX_CONTACTS),
+            contacts_prev: Vec::with_capacity(MAX_CONTACTS),
+            body_contact_force: vec![DVec3::ZERO; nb],
+            efc_j: vec![0.0; rows * nv],
+            efc_w: vec![0.0; rows * nv],
+            efc_diag: vec![0.0; rows],
+            efc_lambda: vec![0.0; rows],
+            efc_target: vec![0.0; rows],
+            efc_lo: vec![0.0; rows],
+            efc_hi: vec![0.0; rows],
+            efc_t12: vec![0.0; MAX_CONTACTS],
+            solver_iterations: 0,
+            solver_residual: 0.0,
+            scratch: vec![0.0; nv],
+        }
+    }
+
+    /// Whether every position and velocity is finite.
+    pub fn is_finite(&self) -> bool {
+        self.qpos.iter().chain(self.qvel.iter()).all(|x| x.is_finite())
+    }
+}

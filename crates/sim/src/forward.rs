@@ -1,0 +1,52 @@
+//! One physics step, sequencing the stages (MuJoCo's `mj_step` shape):
+//! position => velocity => actuation => smooth acceleration => collision => constraint =>
+//! integration.
+
+use crate::actuation::{actuator_readout, fwd_actuation};
+use crate::collision::{collide, Ground};
+use crate::constraint::fwd_constraint;
+use crate::data::Data;
+use crate::integrate::integrate;
+use crate::kinematics::{fwd_position, fwd_velocity};
+use crate::model::Model;
+use crate::{crba, rnea};
+
+/// Advances `data` by `model.opt.dt` on `ground`.
+pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
+    fwd_position(model, data);
+    fwd_velocity(model, data);
+    fwd_actuation(model, data);
+    fwd_smooth(model, data);
+    collide(model, data, ground);
+    fwd_constraint(model, data);
+    let dt = model.opt.dt;
+    for d in 0..model.nv {
+        data.qacc[d] = (data.qvel[d] - data.qvel_free[d]) / dt + data.qacc[d];
+    }
+    actuator_readout(model, data);
+    integrate(model, data);
+    data.time += dt;
+}
+
+/// Smooth stage: `qm`, its factor with the implicit diagonal, `qfrc_bias`, `qfrc_smooth`,
+/// the unconstrained acceleration `qacc` and next velocity `qvel_free`.
+pub fn fwd_smooth(model: &Model, data: &mut Data) {
+    crba::crba(model, data);
+    crba::factor(model, data);
+    rnea::bias(model, data);
+    let dt = model.opt.dt;
+    for d in 0..model.nv {
+        data.qacc[d] = data.qfrc_smooth[d] + data.qfrc_applied[d] - data.qfrc_bias[d];
+    }
+    crba::solve(model, &data.qld, &mut data.qacc);
+    for d in 0..model.nv {
+        data.qvel_free[d] = data.qvel[d] + dt * data.qacc[d];
+    }
+}
+
+/// Steps `data` `n` times.
+pub fn step_n<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G, n: usize) {
+    for _ in 0..n {
+        step(model, data, ground);
+    }
+}

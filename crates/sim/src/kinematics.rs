@@ -1,0 +1,109 @@
+//! Forward kinematics: body poses from `qpos`, body velocities from `qvel`.
+
+use glam::{DMat3, DQuat, DVec3};
+
+use crate::data::Data;
+use crate::model::{JointKind, Model, WORLD};
+use crate::spatial::{Motion, Transform};
+
+/// Position stage: `qpos` => `x_parent`, `xrot`, `xpos`, `dof_axis`, `dof_lin`.
+pub fn fwd_position(model: &Model, data: &mut Data) {
+    for b in 0..model.nbody() {
+        let qa = model.body_qposadr[b];
+        let (rot_rel, pos_rel) = match model.body_joint[b] {
+            JointKind::Free => {
+                let q = &data.qpos[qa..qa + 7];
+                let quat = DQuat::from_xyzw(q[4], q[5], q[6], q[3]);
+                // Renormalise here too: a user may write an unnormalised quaternion.
+                let quat = quat.normalize();
+                (DMat3::from_quat(quat), DVec3::new(q[0], q[1], q[2]))
+            }
+            JointKind::Revolute { axis } => {
+                let angle = data.qpos[qa];
+                (model.body_rot[b] * DMat3::from_axis_angle(axis, angle), model.body_pos[b])
+            }
+            JointKind::Fixed => (model.body_rot[b], model.body_pos[b]),
+        };
+        data.x_parent[b] = Transform::from_pose(rot_rel, pos_rel);
+        let p = model.body_parent[b];
+        if p == WORLD {
+            data.xrot[b] = rot_rel;
+            data.xpos[b] = pos_rel;
+        } else {
+            data.xrot[b] = data.xrot[p] * rot_rel;
+            data.xpos[b] = data.xpos[p] + data.xrot[p] * pos_rel;
+        }
+        let dofs = model.body_dofadr[b]..model.body_dofadr[b] + model.body_joint[b].nv();
+        for d in dofs {
+            let s = model.dof_motion[d];
+            data.dof_axis[d] = data.xrot[b] * s.ang;
+            data.dof_lin[d] = data.xrot[b] * s.lin;
+        }
+    }
+}
+
+/// Velocity stage: `qvel` (after [`fwd_position`]) => `cvel`, body frame.
+pub fn fwd_velocity(model: &Model, data: &mut Data) {
+    for b in 0..model.nbody() {
+        let p = model.body_parent[b];
+        let mut v = if p == WORLD { Motion::ZERO } else { data.x_parent[b].apply_motion(&data.cvel[p]) };
+        let da = model.body_dofadr[b];
+        for d in da..da + model.body_joint[b].nv() {
+            v += model.dof_motion[d].scale(data.qvel[d]);
+        }
+        data.cvel[b] = v;
+    }
+}
+
+/// World-frame velocity of a point `p` (world coordinates) fixed to body `b`.
+pub fn point_velocity(data: &Data, b: usize, p: DVec3) -> DVec3 {
+    let v = data.cvel[b];
+    let w = data.xrot[b] * v.ang;
+    data.xrot[b] * v.lin + w.cross(p - data.xpos[b])
+}
+
+/// Centre of mass of the whole model in the world, after [`fwd_position`].
+pub fn center_of_mass(model: &Model, data: &Data) -> DVec3 {
+    let mut sum = DVec3::ZERO;
+    let mut mass = 0.0;
+    for b in 0..model.nbody() {
+        let i = &data.body_inertia[b];
+        sum += (data.xpos[b] + data.xrot[b] * i.com()) * i.mass;
+        mass += i.mass;
+    }
+    sum / mass
+}
+
+/// Linear and angular momentum (about the world origin) in the world frame, after
+/// [`fwd_position`] and [`fwd_velocity`].
+pub fn momentum(model: &Model, data: &Data) -> (DVec3, DVec3) {
+    let mut lin = DVec3::ZERO;
+    let mut ang = DVec3::ZERO;
+    for b in 0..model.nbody() {
+        let h = data.body_inertia[b].mul_motion(&data.cvel[b]);
+        // Body-frame momentum at the body origin to the world frame at the world origin.
+        let l = data.xrot[b] * h.lin;
+        let a = data.xrot[b] * h.ang + data.xpos[b].cross(l);
+        lin += l;
+        ang += a;
+    }
+    (lin, ang)
+}
+
+/// Kinetic energy, after [`fwd_position`] and [`fwd_velocity`] (armature excluded).
+pub fn kinetic_energy(model: &Model, data: &Data) -> f64 {
+    (0..model.nbody())
+        .map(|b| 0.5 * data.cvel[b].dot(&data.body_inertia[b].mul_motion(&data.cvel[b])))
+        .sum()
+}
+
+/// Gravitational potential energy, after [`fwd_position`].
+pub fn potential_energy(model: &Model, data: &Data) -> f64 {
+    let g = model.gravity();
+    (0..model.nbody())
+        .map(|b| {
+            let i = &data.body_inertia[b];
+            -i.mass * g.dot(data.xpos[b] + data.xrot[b] * i.com())
+        })
+        .sum()
+}

@@ -1,0 +1,411 @@
+//! The read-only description of a robot: a tree of rigid bodies, their joints, actuators and
+//! collision geometry. Built once (by hand or by `uprise-robot` from a URDF), shared by every
+//! environment; all per-environment state lives in [`crate::Data`].
+//!
+//! Bodies are stored parent-before-child (`body_parent[b] < b`), so forward passes run in index
+//! order and backward passes in reverse, as in MuJoCo and Pinocchio.
+
+use glam::{DMat3, DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::spatial::{Motion, RigidInertia};
+
+/// Parent index of a body attached to the world.
+pub const WORLD: usize = usize::MAX;
+
+/// How a body is connected to its parent.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum JointKind {
+    /// Six degrees of freedom to the world: `q = (x, y, z, qw, qx, qy, qz)`,
+    /// `v = (linear velocity of the body origin, angular velocity)`, both in the body frame.
+    Free,
+    /// One rotation about `axis` (unit, body frame, through the body origin).
+    Revolute {
+        /// Rotation axis in the body (= joint) frame.
+        axis: DVec3,
+    },
+    /// Welded to the parent (only for a root attached to the world; other fixed joints are
+    /// merged into their parent when the model is built).
+    Fixed,
+}
+
+impl JointKind {
+    /// Number of position coordinates.
+    pub fn nq(&self) -> usize {
+        match self {
+            JointKind::Free => 7,
+            JointKind::Revolute { .. } => 1,
+            JointKind::Fixed => 0,
+        }
+    }
+
+    /// Number of velocity coordinates (degrees of freedom).
+    pub fn nv(&self) -> usize {
+        match self {
+            JointKind::Free => 6,
+            JointKind::Revolute { .. } => 1,
+            JointKind::Fixed => 0,
+        }
+    }
+}
+
+/// The actuator on one degree of freedom, evaluated at every physics step.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub enum Actuator {
+    /// No actuator: the control input is ignored.
+    #[default]
+    None,
+    /// `tau = kp (q* - q) - kd qd`, clamped to the effort limit; `ctrl` is `q*`.
+    Position {
+        /// Stiffness (N m / rad).
+        kp: f64,
+        /// Damping (N m s / rad).
+        kd: f64,
+    },
+    /// `tau = kd (qd* - qd)`, clamped to the effort limit; `ctrl` is `qd*`.
+    Velocity {
+        /// Gain (N m s / rad).
+        kd: f64,
+    },
+    /// `tau = ctrl`, clamped to the effort limit.
+    Torque,
+}
+
+/// A collision primitive, sizes in metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Shape {
+    /// Sphere of `radius`.
+    Sphere {
+        /// Radius.
+        radius: f64,
+    },
+    /// Box with half extents along the geom's x, y, z.
+    Box {
+        /// Half extents.
+        half: DVec3,
+    },
+    /// Cylinder along the geom's z axis.
+    Cylinder {
+        /// Radius.
+        radius: f64,
+        /// Half of the length.
+        half_length: f64,
+    },
+    /// Capsule (segment swept by a sphere) along the geom's z axis.
+    Capsule {
+        /// Radius.
+        radius: f64,
+        /// Half of the segment length (caps excluded).
+        half_length: f64,
+    },
+}
+
+impl Shape {
+    /// Radius of a sphere about the geom origin that contains the shape.
+    pub fn bounding_radius(&self) -> f64 {
+        match *self {
+            Shape::Sphere { radius } => radius,
+            Shape::Box { half } => half.length(),
+            Shape::Cylinder { radius, half_length } => (radius * radius + half_length * half_length).sqrt(),
+            Shape::Capsule { radius, half_length } => radius + half_length,
+        }
+    }
+}
+
+/// A collision geom fixed to a body.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Geom {
+    /// Body the geom is attached to.
+    pub body: usize,
+    /// Shape and size.
+    pub shape: Shape,
+    /// Position in the body frame.
+    pub pos: DVec3,
+    /// Orientation in the body frame (columns: the geom's axes).
+    pub rot: DMat3,
+}
+
+/// Per-degree-of-freedom joint properties.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DofProps {
+    /// Rotor inertia added to the mass-matrix diagonal (kg m^2).
+    pub armature: f64,
+    /// Viscous damping (N m s / rad), treated implicitly.
+    pub damping: f64,
+    /// Coulomb friction loss (N m), a velocity constraint.
+    pub frictionloss: f64,
+    /// Position limits `(lower, upper)` when limited.
+    pub range: Option<(f64, f64)>,
+    /// Effort limit (N m); actuator torques are clamped to it.
+    pub effort: f64,
+    /// Velocity limit (rad/s), reported, not enforced.
+    pub velocity: f64,
+}
+
+impl Default for DofProps {
+    fn default() -> Self {
+        DofProps {
+            armature: 0.0,
+            damping: 0.0,
+            frictionloss: 0.0,
+            range: None,
+            effort: f64::INFINITY,
+            velocity: f64::INFINITY,
+        }
+    }
+}
+
+/// Numerical settings of the simulator; defaults are the paper's (5 ms physics step).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Options {
+    /// Physics time step (s).
+    pub dt: f64,
+    /// Gravity in the world frame (m/s^2).
+    pub gravity: [f64; 3],
+    /// Maximum projected Gauss-Seidel sweeps per step.
+    pub solver_iterations: usize,
+    /// Sweeps stop early once no impulse changes by more than this (N s).
+    pub solver_tolerance: f64,
+    /// Fraction of a penetration (beyond `contact_slop`) corrected per step.
+    pub contact_erp: f64,
+    /// Penetration tolerated without correction (m), so resting contacts do not jitter.
+    pub contact_slop: f64,
+    /// Contacts are created when the gap is below this (m): speculative contacts stop fast
+    /// bodies at the surface instead of inside it.
+    pub contact_margin: f64,
+    /// Relative regularisation added to each constraint's diagonal (keeps redundant contacts
+    /// well posed; small enough that static friction does not creep).
+    pub regularization: f64,
+    /// Default Coulomb friction coefficient between bodies and the ground.
+    pub friction: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            dt: 0.005,
+            gravity: [0.0, 0.0, -9.81],
+            solver_iterations: 30,
+            solver_tolerance: 1e-7,
+            contact_erp: 0.2,
+            contact_slop: 0.0005,
+            contact_margin: 0.01,
+            regularization: 1e-8,
+            friction: 1.0,
+        }
+    }
+}
+
+/// Description of one body before the model is assembled.
+#[derive(Clone, Debug)]
+pub struct BodySpec {
+    /// Name (URDF link name).
+    pub name: String,
+    /// Parent body index, or [`WORLD`].
+    pub parent: usize,
+    /// Joint to the parent.
+    pub joint: JointKind,
+    /// Joint name (URDF joint name; the body name for the root).
+    pub joint_name: String,
+    /// Position of the joint frame in the parent body frame.
+    pub pos: DVec3,
+    /// Orientation of the joint frame in the parent body frame.
+    pub rot: DMat3,
+    /// Inertia in the body frame.
+    pub inertia: RigidInertia,
+    /// Joint properties (for a one-dof joint).
+    pub dof: DofProps,
+}
+
+/// The assembled, read-only model. Field names follow MuJoCo's `object_property` style.
+#[derive(Clone, Debug)]
+pub struct Model {
+    /// Number of position coordinates.
+    pub nq: usize,
+    /// Number of degrees of freedom.
+    pub nv: usize,
+    /// Body names, `[nbody]`.
+    pub body_name: Vec<String>,
+    /// Parent of each body (`WORLD` for a root), `[nbody]`, `body_parent[b] < b`.
+    pub body_parent: Vec<usize>,
+    /// Joint connecting each body to its parent, `[nbody]`.
+    pub body_joint: Vec<JointKind>,
+    /// Joint names, `[nbody]`.
+    pub joint_name: Vec<String>,
+    /// Joint frame position in the parent frame, `[nbody]`.
+    pub body_pos: Vec<DVec3>,
+    /// Joint frame orientation in the parent frame, `[nbody]`.
+    pub body_rot: Vec<DMat3>,
+    /// Spatial inertia in the body frame, `[nbody]`.
+    pub body_inertia: Vec<RigidInertia>,
+    /// First position coordinate of each body's joint, `[nbody]`.
+    pub body_qposadr: Vec<usize>,
+    /// First degree of freedom of each body's joint, `[nbody]`.
+    pub body_dofadr: Vec<usize>,
+    /// Body moved by each dof, `[nv]`.
+    pub dof_body: Vec<usize>,
+    /// Previous dof on the path to the root (`usize::MAX` at the root): the sparsity of the
+    /// mass matrix (Featherstone's lambda), `[nv]`.
+    pub dof_parent: Vec<usize>,
+    /// Last dof on the path from each body to the root (`usize::MAX` if none), `[nbody]`.
+    pub body_lastdof: Vec<usize>,
+    /// Motion subspace column of each dof in its body frame, `[nv]`.
+    pub dof_motion: Vec<Motion>,
+    /// Joint properties, `[nv]` (defaults for the free joint's dofs).
+    pub dof: Vec<DofProps>,
+    /// Actuator on each dof, `[nv]`.
+    pub dof_actuator: Vec<Actuator>,
+    /// Collision geoms.
+    pub geoms: Vec<Geom>,
+    /// Numerical settings.
+    pub opt: Options,
+}
+
+impl Model {
+    /// Assembles a model from bodies given parent-before-child.
+    ///
+    /// # Panics
+    /// If a parent index does not precede its child or a non-root joint is `Fixed`/`Free`
+    /// (the URDF loader checks these and returns errors first).
+    pub fn new(bodies: Vec<BodySpec>, geoms: Vec<Geom>, opt: Options) -> Model {
+        let n = bodies.len();
+        let mut m = Model {
+            nq: 0,
+            nv: 0,
+            body_name: Vec::with_capacity(n),
+            body_parent: Vec::with_capacity(n),
+            body_joint: Vec::with_capacity(n),
+            joint_name: Vec::with_capacity(n),
+            body_pos: Vec::with_capacity(n),
+            body_rot: Vec::with_capacity(n),
+            body_inertia: Vec::with_capacity(n),
+            body_qposadr: Vec::with_capacity(n),
+            body_dofadr: Vec::with_capacity(n),
+            dof_body: Vec::new(),
+            dof_parent: Vec::new(),
+            dof_motion: Vec::new(),
+            body_lastdof: Vec::with_capacity(n),
+            dof: Vec::new(),
+            dof_actuator: Vec::new(),
+            geoms,
+            opt,
+        };
+        for (b, spec) in bodies.into_iter().enumerate() {
+            assert!(spec.parent == WORLD || spec.parent < b, "body {b}: parent must come first");
+            if spec.parent != WORLD {
+                assert!(
+                    matches!(spec.joint, JointKind::Revolute { .. }),
+                    "body {b}: only roots may have free or fixed joints"
+                );
+            }
+            m.body_qposadr.push(m.nq);
+            m.body_dofadr.push(m.nv);
+            // The last dof on the path from this body to the root.
+            let mut last = WORLD;
+            let mut p = spec.parent;
+            while p != WORLD {
+                let nvp = m.body_joint[p].nv();
+                if nvp > 0 {
+                    last = m.body_dofadr[p] + nvp - 1;
+                    break;
+                }
+                p = m.body_parent[p];
+            }
+            for k in 0..spec.joint.nv() {
+                m.dof_body.push(b);
+                m.dof_parent.push(if k == 0 { last } else { m.nv + k - 1 });
+                m.dof_motion.push(match spec.joint {
+                    // Free joint: three translations (linear first), then three rotations.
+                    JointKind::Free if k < 3 => Motion::new(DVec3::ZERO, DVec3::AXES[k]),
+                    JointKind::Free => Motion::new(DVec3::AXES[k - 3], DVec3::ZERO),
+                    JointKind::Revolute { axis } => Motion::new(axis, DVec3::ZERO),
+                    JointKind::Fixed => unreachable!(),
+                });
+                m.dof.push(if spec.joint == JointKind::Free { DofProps::default() } else { spec.dof });
+                m.dof_actuator.push(Actuator::None);
+            }
+            m.body_lastdof.push(if spec.joint.nv() > 0 { m.nv + spec.joint.nv() - 1 } else { last });
+            m.nq += spec.joint.nq();
+            m.nv += spec.joint.nv();
+            m.body_name.push(spec.name);
+            m.body_parent.push(spec.parent);
+            m.body_joint.push(spec.joint);
+            m.joint_name.push(spec.joint_name);
+            m.body_pos.push(spec.pos);
+            m.body_rot.push(spec.rot);
+            m.body_inertia.push(spec.inertia);
+        }
+        m
+    }
+
+    /// Number of bodies.
+    pub fn nbody(&self) -> usize {
+        self.body_parent.len()
+    }
+
+    /// Total mass (kg).
+    pub fn total_mass(&self) -> f64 {
+        self.body_inertia.iter().map(|i| i.mass).sum()
+    }
+
+    /// Whether body 0 is a floating base.
+    pub fn floating(&self) -> bool {
+        self.body_joint.first() == Some(&JointKind::Free)
+    }
+
+    /// Gravity vector.
+    pub fn gravity(&self) -> DVec3 {
+        DVec3::from_array(self.opt.gravity)
+    }
+
+    /// Index of the body named `name`.
+    pub fn body_id(&self, name: &str) -> Option<usize> {
+        self.body_name.iter().position(|n| n == name)
+    }
+
+    /// Dof index of the one-dof joint named `name`.
+    pub fn joint_dof(&self, name: &str) -> Option<usize> {
+        let b = self.joint_name.iter().position(|n| n == name)?;
+        (self.body_joint[b].nv() == 1).then(|| self.body_dofadr[b])
+    }
+
+    /// Qpos index of the one-dof joint named `name`.
+    pub fn joint_qpos(&self, name: &str) -> Option<usize> {
+        let b = self.joint_name.iter().position(|n| n == name)?;
+        (self.body_joint[b].nv() == 1).then(|| self.body_qposadr[b])
+    }
+
+    /// Qpos index of the position coordinate of dof `d` (one-dof joints only).
+    pub fn dof_qposadr(&self, d: usize) -> usize {
+        let b = self.dof_body[d];
+        self.body_qposadr[b] + (d - self.body_dofadr[b])
+    }
+
+    /// The reference configuration: base at the origin, identity orientation, joints at 0.
+    pub fn qpos0(&self) -> Vec<f64> {
+        let mut q = vec![0.0; self.nq];
+        for b in 0..self.nbody() {
+            if self.body_joint[b] == JointKind::Free {
+                q[self.body_qposadr[b] + 3] = 1.0;
+            }
+        }
+        q
+    }
+}
+
+/// Writes a base pose into a free joint's qpos (`pos` then quaternion w, x, y, z).
+pub fn set_free_pose(q: &mut [f64], pos: DVec3, quat: DQuat) {
+    q[0] = pos.x;
+    q[1] = pos.y;
+    q[2] = pos.z;
+    q[3] = quat.w;
+    q[4] = quat.x;
+    q[5] = quat.y;
+    q[6] = quat.z;
+}
+
+/// Reads a base pose from a free joint's qpos.
+pub fn free_pose(q: &[f64]) -> (DVec3, DQuat) {
+    (DVec3::new(q[0], q[1], q[2]), DQuat::from_xyzw(q[4], q[5], q[6], q[3]))
+}

@@ -1,0 +1,1 @@
+//! The recovery task (not built yet: see the issue tracker).
