@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use glam::{DQuat, DVec3};
+use glam::DVec3;
 use serde_json::Value;
 use uprise_robot::{load_urdf, LoadOptions};
 use uprise_sim::kinematics::{fwd_position, fwd_velocity};
@@ -32,45 +32,25 @@ fn dof_map(model: &Model, fixture: &Value) -> Vec<usize> {
     map
 }
 
-/// Sets our state from a MuJoCo state; returns the base orientation (floating models).
-fn set_state(model: &Model, data: &mut Data, map: &[usize], s: &Value) -> DQuat {
+/// Sets our state from a MuJoCo state (the free joint's conventions are the same).
+fn set_state(model: &Model, data: &mut Data, map: &[usize], s: &Value) {
     let qpos = floats(&s["qpos"]);
     let qvel = floats(&s["qvel"]);
-    let mut quat = DQuat::IDENTITY;
     let off = if model.floating() { 6 } else { 0 };
     let qoff = if model.floating() { 7 } else { 0 };
     if model.floating() {
         data.qpos[..7].copy_from_slice(&qpos[..7]);
-        quat = DQuat::from_xyzw(qpos[4], qpos[5], qpos[6], qpos[3]).normalize();
-        // MuJoCo: world-frame linear velocity; ours: body frame.
-        let v_body = quat.inverse() * DVec3::new(qvel[0], qvel[1], qvel[2]);
-        data.qvel[..3].copy_from_slice(&v_body.to_array());
-        data.qvel[3..6].copy_from_slice(&qvel[3..6]);
+        data.qvel[..6].copy_from_slice(&qvel[..6]);
     }
     for (k, &d) in map.iter().enumerate().skip(off) {
         data.qvel[d] = qvel[k];
         data.qpos[model.dof_qposadr(d)] = qpos[qoff + (k - off)];
     }
-    quat
 }
 
-/// Our accelerations in MuJoCo's coordinates.
-fn to_mujoco_qacc(model: &Model, data: &Data, map: &[usize], quat: DQuat, qacc: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; model.nv];
-    let off = if model.floating() { 6 } else { 0 };
-    if model.floating() {
-        let vb = DVec3::from_slice(&data.qvel[0..3]);
-        let w = DVec3::from_slice(&data.qvel[3..6]);
-        let ab = DVec3::from_slice(&qacc[0..3]);
-        // d/dt (R v_b) = R (dv_b/dt + w x v_b).
-        let a_world = quat * (ab + w.cross(vb));
-        out[..3].copy_from_slice(&a_world.to_array());
-        out[3..6].copy_from_slice(&qacc[3..6]);
-    }
-    for (k, &d) in map.iter().enumerate().skip(off) {
-        out[k] = qacc[d];
-    }
-    out
+/// Our accelerations in MuJoCo's dof order.
+fn to_mujoco_order(map: &[usize], qacc: &[f64]) -> Vec<f64> {
+    map.iter().map(|&d| qacc[d]).collect()
 }
 
 fn check_fixture(name: &str) {
@@ -86,7 +66,7 @@ fn check_fixture(name: &str) {
     assert_eq!(states.len(), 100);
     let mut worst: f64 = 0.0;
     for s in states {
-        let quat = set_state(&model, &mut data, &map, s);
+        set_state(&model, &mut data, &map, s);
         let tau_j = floats(&s["tau"]);
         let mut tau = vec![0.0; model.nv];
         let off = if floating { 6 } else { 0 };
@@ -97,7 +77,7 @@ fn check_fixture(name: &str) {
         fwd_velocity(&model, &mut data);
         aba::aba(&model, &mut data, &tau);
         let qacc_aba = data.qacc.clone();
-        let ours = to_mujoco_qacc(&model, &data, &map, quat, &qacc_aba);
+        let ours = to_mujoco_order(&map, &qacc_aba);
         let theirs = floats(&s["qacc"]);
         let scale = theirs.iter().map(|x| x * x).sum::<f64>().sqrt().max(1.0);
         for (k, (a, b)) in ours.iter().zip(&theirs).enumerate() {

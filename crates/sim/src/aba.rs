@@ -2,6 +2,7 @@
 //! RBDA section 9.3), gravity as a fictitious base acceleration.
 
 use crate::data::Data;
+use crate::rnea::velocity_product;
 use crate::model::{JointKind, Model, WORLD};
 use crate::spatial::{Force, Motion};
 
@@ -21,7 +22,7 @@ pub fn aba(model: &Model, data: &mut Data, tau: &[f64]) {
         let p = model.body_parent[b];
         let JointKind::Revolute { .. } = model.body_joint[b] else { continue };
         let d = model.body_dofadr[b];
-        let s = model.dof_motion[d];
+        let s = data.cdof[d];
         let u = data.ia[b].mul_motion(&s);
         let dd = s.dot(&u) + model.dof[d].armature;
         let dinv = 1.0 / dd;
@@ -30,8 +31,7 @@ pub fn aba(model: &Model, data: &mut Data, tau: &[f64]) {
         data.aba_dinv[d] = dinv;
         data.aba_uu[d] = uu;
         if p != WORLD {
-            // c = v x (S qd).
-            let c = data.cvel[b].cross_motion(&s.scale(data.qvel[d]));
+            let c = velocity_product(model, data, b);
             let mut ia = data.ia[b];
             ia.sub_outer(&u, dinv);
             let pa = data.cfrc[b] + ia.mul_motion(&c) + u.scale(uu * dinv);
@@ -50,18 +50,19 @@ pub fn aba(model: &Model, data: &mut Data, tau: &[f64]) {
         let da = model.body_dofadr[b];
         data.cacc[b] = match model.body_joint[b] {
             JointKind::Revolute { .. } => {
-                let s = model.dof_motion[da];
-                let c = data.cvel[b].cross_motion(&s.scale(data.qvel[da]));
-                let a = a_in + c;
+                let s = data.cdof[da];
+                let a = a_in + velocity_product(model, data, b);
                 let qdd = data.aba_dinv[da] * (data.aba_uu[da] - a.dot(&data.aba_u[da]));
                 data.qacc[da] = qdd;
                 a + s.scale(qdd)
             }
             JointKind::Free => {
-                // a = (I^A)^-1 (f_tau - p^A); qdd = S^T (a - X a_parent).
+                // a = (I^A)^-1 (f_tau - p^A) with S^T f_tau = tau; then S qdd = a - X a_p - c.
+                // S maps (world translation, body rotation) rates to (w, R^T v).
+                let rot = data.xrot[b];
                 let f_tau = Force {
                     ang: glam::DVec3::new(tau[da + 3], tau[da + 4], tau[da + 5]),
-                    lin: glam::DVec3::new(tau[da], tau[da + 1], tau[da + 2]),
+                    lin: rot.transpose() * glam::DVec3::new(tau[da], tau[da + 1], tau[da + 2]),
                 };
                 let rhs = f_tau - data.cfrc[b];
                 let mut m = data.ia[b].to_matrix();
@@ -70,8 +71,8 @@ pub fn aba(model: &Model, data: &mut Data, tau: &[f64]) {
                 }
                 let x = solve6(m, [rhs.ang.x, rhs.ang.y, rhs.ang.z, rhs.lin.x, rhs.lin.y, rhs.lin.z]);
                 let a = Motion::new(glam::DVec3::new(x[0], x[1], x[2]), glam::DVec3::new(x[3], x[4], x[5]));
-                let rel = a - a_in;
-                data.qacc[da..da + 3].copy_from_slice(&rel.lin.to_array());
+                let rel = a - a_in - velocity_product(model, data, b);
+                data.qacc[da..da + 3].copy_from_slice(&(rot * rel.lin).to_array());
                 data.qacc[da + 3..da + 6].copy_from_slice(&rel.ang.to_array());
                 a
             }

@@ -69,3 +69,22 @@ pub fn actuator_readout(model: &Model, data: &mut Data) {
         };
     }
 }
+
+/// Explicit generalised force of actuators, damping and applied forces at the current state
+/// (no implicit split) => `qfrc_smooth` (used by the RK4 integrator).
+pub fn explicit_force(model: &Model, data: &mut Data) {
+    for d in 0..model.nv {
+        let props = &model.dof[d];
+        let v = data.qvel[d];
+        let u = data.ctrl[d];
+        let effort = props.effort;
+        let tau = match data.dof_actuator[d] {
+            Actuator::None => 0.0,
+            Actuator::Position { kp, kd } => kp * (u - data.qpos[model.dof_qposadr(d)]) - kd * v,
+            Actuator::Velocity { kd } => kd * (u - v),
+            Actuator::Torque => u,
+        };
+        data.qfrc_actuator[d] = tau.clamp(-effort, effort);
+        data.qfrc_smooth[d] = data.qfrc_actuator[d] - props.damping * v + data.qfrc_applied[d];
+    }
+}

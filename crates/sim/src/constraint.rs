@@ -123,8 +123,12 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         data.efc_diag[r] = dot(j, w) * reg + 1e-14;
     }
     for ci in 0..ncon {
+        // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
         let r = 3 * ci;
-        data.efc_t12[ci] = dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], &data.efc_w[(r + 2) * nv..(r + 3) * nv]);
+        let a12 = dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], &data.efc_w[(r + 2) * nv..(r + 3) * nv]);
+        let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
+        let mean = 0.5 * (a11 + a22);
+        data.efc_t12[ci] = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
     }
 
     // --- warm start from the previous step's impulses of the same (geom, feature) ---------
@@ -172,19 +176,16 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
                 efc_lambda[r] = ln;
                 residual = residual.max(dl.abs());
             }
-            // Friction: a 2x2 block step towards zero slip, then projection onto the disk.
+            // Friction: a step against the slip velocity, then projection onto the disk. The
+            // step is isotropic (1 / largest eigenvalue of the 2x2 block) so that a sliding
+            // contact's fixed point has its friction exactly opposite to its slip, as Coulomb's
+            // law says; the block's own metric would skew it.
             let bound = contacts[ci].friction * ln;
             let v1 = dot(&efc_j[(r + 1) * nv..(r + 2) * nv], qvel);
             let v2 = dot(&efc_j[(r + 2) * nv..(r + 3) * nv], qvel);
-            let (a11, a22, a12) = (efc_diag[r + 1], efc_diag[r + 2], efc_t12[ci]);
-            let det = a11 * a22 - a12 * a12;
-            let (d1, d2) = if det > 1e-12 * a11 * a22 {
-                ((-v1 * a22 + v2 * a12) / det, (-v2 * a11 + v1 * a12) / det)
-            } else {
-                (-v1 / a11, -v2 / a22)
-            };
+            let step = 1.0 / efc_t12[ci];
             let (o1, o2) = (efc_lambda[r + 1], efc_lambda[r + 2]);
-            let (mut l1, mut l2) = (o1 + d1, o2 + d2);
+            let (mut l1, mut l2) = (o1 - v1 * step, o2 - v2 * step);
             let norm = (l1 * l1 + l2 * l2).sqrt();
             if norm > bound {
                 let s = if norm > 0.0 { bound / norm } else { 0.0 };

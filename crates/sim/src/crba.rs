@@ -24,7 +24,7 @@ pub fn crba(model: &Model, data: &mut Data) {
     }
     for i in 0..nv {
         let bi = model.dof_body[i];
-        let mut f = data.crb[bi].mul_motion(&model.dof_motion[i]);
+        let mut f = data.crb[bi].mul_motion(&data.cdof[i]);
         let mut body = bi;
         let mut j = i;
         while j != NONE {
@@ -34,7 +34,7 @@ pub fn crba(model: &Model, data: &mut Data) {
                 f = data.x_parent[body].inv_apply_force(&f);
                 body = model.body_parent[body];
             }
-            let mij = model.dof_motion[j].dot(&f);
+            let mij = data.cdof[j].dot(&f);
             data.qm[i * nv + j] = mij;
             data.qm[j * nv + i] = mij;
             j = model.dof_parent[j];

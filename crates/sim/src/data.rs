@@ -99,6 +99,8 @@ pub struct Data {
     /// Unconstrained next velocity, `[nv]`.
     pub qvel_free: Vec<f64>,
 
+    /// Motion subspace column of each dof in its body frame (`S`), `[nv]`.
+    pub cdof: Vec<Motion>,
     /// World-frame angular axis of each dof's motion (zero for base translation), `[nv]`.
     pub dof_axis: Vec<DVec3>,
     /// World-frame linear direction of each dof's motion at its body origin, `[nv]`.
@@ -124,7 +126,8 @@ pub struct Data {
     pub efc_lo: Vec<f64>,
     /// Constraint rows scratch: impulse bounds `[rows]` (scalar rows).
     pub efc_hi: Vec<f64>,
-    /// Coupling `J_t1 M^-1 J_t2^T` of each contact's two friction rows `[MAX_CONTACTS]`.
+    /// Largest eigenvalue of each contact's 2x2 friction block of `J M^-1 J^T`
+    /// `[MAX_CONTACTS]`.
     pub efc_t12: Vec<f64>,
     /// Sweeps the solver used in the last step.
     pub solver_iterations: usize,
@@ -132,6 +135,9 @@ pub struct Data {
     pub solver_residual: f64,
     /// Scratch vector `[nv]`.
     pub scratch: Vec<f64>,
+    /// RK4 scratch: start of step positions `[nq]`, velocities `[nv]`, position-rate and
+    /// acceleration accumulators `[nq]`, `[nv]`, and one stage's position rate `[nq]`.
+    pub rk4: [Vec<f64>; 5],
 }
 
 /// Most constraint rows: three per contact, two per dof (limit and friction loss).
@@ -175,6 +181,7 @@ impl Data {
             qld: vec![0.0; nv * nv],
             qdamp: vec![0.0; nv],
             qvel_free: vec![0.0; nv],
+            cdof: model.dof_motion.clone(),
             dof_axis: vec![DVec3::ZERO; nv],
             dof_lin: vec![DVec3::ZERO; nv],
             contacts: Vec::with_capacity(MAX_CONTACTS),
@@ -191,6 +198,7 @@ impl Data {
             solver_iterations: 0,
             solver_residual: 0.0,
             scratch: vec![0.0; nv],
+            rk4: [vec![0.0; model.nq], vec![0.0; nv], vec![0.0; model.nq], vec![0.0; nv], vec![0.0; model.nq]],
         }
     }
 

@@ -6,13 +6,17 @@ use crate::actuation::{actuator_readout, fwd_actuation};
 use crate::collision::{collide, Ground};
 use crate::constraint::fwd_constraint;
 use crate::data::Data;
-use crate::integrate::integrate;
+use crate::integrate::{integrate, rk4_step};
 use crate::kinematics::{fwd_position, fwd_velocity};
-use crate::model::Model;
+use crate::model::{Integrator, Model};
 use crate::{crba, rnea};
 
 /// Advances `data` by `model.opt.dt` on `ground`.
 pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
+    if model.opt.integrator == Integrator::Rk4 {
+        rk4_step(model, data);
+        return;
+    }
     fwd_position(model, data);
     fwd_velocity(model, data);
     fwd_actuation(model, data);
@@ -21,7 +25,8 @@ pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     fwd_constraint(model, data);
     let dt = model.opt.dt;
     for d in 0..model.nv {
-        data.qacc[d] = (data.qvel[d] - data.qvel_free[d]) / dt + data.qacc[d];
+        // Smooth acceleration plus the constraint's velocity change.
+        data.qacc[d] += (data.qvel[d] - data.qvel_free[d]) / dt;
     }
     actuator_readout(model, data);
     integrate(model, data);

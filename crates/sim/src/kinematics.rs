@@ -35,7 +35,13 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
         }
         let dofs = model.body_dofadr[b]..model.body_dofadr[b] + model.body_joint[b].nv();
         for d in dofs {
-            let s = model.dof_motion[d];
+            let s = if model.body_joint[b] == JointKind::Free && d - model.body_dofadr[b] < 3 {
+                // World axis e_k seen from the body: R^T e_k (free-joint translations).
+                Motion::new(DVec3::ZERO, rot_rel.row(d - model.body_dofadr[b]))
+            } else {
+                model.dof_motion[d]
+            };
+            data.cdof[d] = s;
             data.dof_axis[d] = data.xrot[b] * s.ang;
             data.dof_lin[d] = data.xrot[b] * s.lin;
         }
@@ -49,7 +55,7 @@ pub fn fwd_velocity(model: &Model, data: &mut Data) {
         let mut v = if p == WORLD { Motion::ZERO } else { data.x_parent[b].apply_motion(&data.cvel[p]) };
         let da = model.body_dofadr[b];
         for d in da..da + model.body_joint[b].nv() {
-            v += model.dof_motion[d].scale(data.qvel[d]);
+            v += data.cdof[d].scale(data.qvel[d]);
         }
         data.cvel[b] = v;
     }

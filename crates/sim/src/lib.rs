@@ -38,4 +38,4 @@ pub use batch::Batch;
 pub use collision::{Ground, Plane};
 pub use data::{Contact, Data};
 pub use forward::{step, step_n};
-pub use model::{Actuator, BodySpec, DofProps, Geom, JointKind, Model, Options, Shape, WORLD};
+pub use model::{Actuator, BodySpec, DofProps, Geom, Integrator, JointKind, Model, Options, Shape, WORLD};

@@ -17,7 +17,10 @@ pub const WORLD: usize = usize::MAX;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum JointKind {
     /// Six degrees of freedom to the world: `q = (x, y, z, qw, qx, qy, qz)`,
-    /// `v = (linear velocity of the body origin, angular velocity)`, both in the body frame.
+    /// `v = (linear velocity of the body origin in the world frame, angular velocity in the
+    /// body frame)`: MuJoCo's convention. A world-frame linear velocity does not rotate with
+    /// the body, so a fast-spinning body's translation integrates without the growth explicit
+    /// Euler gives a body-frame one.
     Free,
     /// One rotation about `axis` (unit, body frame, through the body origin).
     Revolute {
@@ -155,12 +158,27 @@ impl Default for DofProps {
     }
 }
 
+/// Time integrator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Semi-implicit Euler with implicit joint damping and PD gains, contacts and limits
+    /// (the simulator's integrator).
+    #[default]
+    Euler,
+    /// Classic fourth-order Runge-Kutta on the smooth dynamics only (no contacts, limits or
+    /// friction loss): for validating the dynamics against analytic results.
+    Rk4,
+}
+
 /// Numerical settings of the simulator; defaults are the paper's (5 ms physics step).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Options {
     /// Physics time step (s).
     pub dt: f64,
+    /// Time integrator.
+    pub integrator: Integrator,
     /// Gravity in the world frame (m/s^2).
     pub gravity: [f64; 3],
     /// Maximum projected Gauss-Seidel sweeps per step.
@@ -185,6 +203,7 @@ impl Default for Options {
     fn default() -> Self {
         Options {
             dt: 0.005,
+            integrator: Integrator::Euler,
             gravity: [0.0, 0.0, -9.81],
             solver_iterations: 30,
             solver_tolerance: 1e-7,
@@ -250,7 +269,8 @@ pub struct Model {
     pub dof_parent: Vec<usize>,
     /// Last dof on the path from each body to the root (`usize::MAX` if none), `[nbody]`.
     pub body_lastdof: Vec<usize>,
-    /// Motion subspace column of each dof in its body frame, `[nv]`.
+    /// Motion subspace column of each dof in its body frame, `[nv]` (for a free joint's
+    /// translations it depends on the orientation: see `Data::cdof`).
     pub dof_motion: Vec<Motion>,
     /// Joint properties, `[nv]` (defaults for the free joint's dofs).
     pub dof: Vec<DofProps>,

@@ -19,6 +19,21 @@ pub fn bias(model: &Model, data: &mut Data) {
     data.qfrc_bias.copy_from_slice(&data.scratch);
 }
 
+/// The joint's velocity-product acceleration `c = S' qd + v x (S qd)` of body `b`, body
+/// frame. Revolute: `v x (S qd)`. Free (world-frame translation): `(0, -w x v_lin)`, since
+/// `S` turns with the body while `v x (S qd) = v x v = 0`.
+pub fn velocity_product(model: &Model, data: &Data, b: usize) -> Motion {
+    let v = data.cvel[b];
+    match model.body_joint[b] {
+        crate::model::JointKind::Revolute { .. } => {
+            let d = model.body_dofadr[b];
+            v.cross_motion(&data.cdof[d].scale(data.qvel[d]))
+        }
+        crate::model::JointKind::Free => Motion::new(glam::DVec3::ZERO, -v.ang.cross(v.lin)),
+        crate::model::JointKind::Fixed => Motion::ZERO,
+    }
+}
+
 /// Shared passes; the result lands in `data.scratch`.
 fn rnea_core(model: &Model, data: &mut Data, qacc: Option<&[f64]>) {
     let gravity = Motion::new(glam::DVec3::ZERO, -model.gravity());
@@ -30,12 +45,10 @@ fn rnea_core(model: &Model, data: &mut Data, qacc: Option<&[f64]>) {
         let da = model.body_dofadr[b];
         let nv = model.body_joint[b].nv();
         let v = data.cvel[b];
+        a += velocity_product(model, data, b);
         for d in da..da + nv {
-            let s = model.dof_motion[d];
-            // c = v x (S qd): zero for the free joint, whose S qd is v itself.
-            a += v.cross_motion(&s.scale(data.qvel[d]));
             if let Some(qdd) = qacc {
-                a += s.scale(qdd[d]);
+                a += data.cdof[d].scale(qdd[d]);
             }
         }
         data.cacc[b] = a;
@@ -46,7 +59,7 @@ fn rnea_core(model: &Model, data: &mut Data, qacc: Option<&[f64]>) {
     for b in (0..model.nbody()).rev() {
         let da = model.body_dofadr[b];
         for d in da..da + model.body_joint[b].nv() {
-            let mut tau = model.dof_motion[d].dot(&data.cfrc[b]);
+            let mut tau = data.cdof[d].dot(&data.cfrc[b]);
             if let Some(qdd) = qacc {
                 tau += model.dof[d].armature * qdd[d];
             }
