@@ -61,113 +61,41 @@ fn gap_target(gap: f64, dt: f64, erp: f64, slop: f64) -> f64 {
     }
 }
 
-/// Constraint stage: `contacts`, limits, `qvel_free`, factor `qld` => `qvel` (the
-/// constrained next velocity), contact impulses, `body_contact_force`, `qfrc_constraint`.
-pub fn fwd_constraint(model: &Model, data: &mut Data) {
+/// Adds a limit row for `side` (0 lower, 1 upper) of dof `d` at row `r`.
+fn add_limit_row(model: &Model, data: &mut Data, r: usize, d: usize, side: usize, gap: f64, sign: f64) {
+    dof_row(model, data, r, d, sign);
+    data.efc_target[r] = gap_target(gap, model.opt.dt, model.opt.contact_erp, 0.0);
+    data.efc_lo[r] = 0.0;
+    data.efc_hi[r] = f64::INFINITY;
+    data.limit_rows[d] |= 1 << side;
+}
+
+/// `W_r = M^-1 J_r^T` and the regularised diagonal `J_r W_r` for rows `from..to`.
+fn prepare_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
     let nv = model.nv;
-    let opt = &model.opt;
-    let dt = opt.dt;
-    let ncon = data.contacts.len();
-
-    // --- rows: three per contact, then limits and friction loss -------------------------
-    for ci in 0..ncon {
-        let c = data.contacts[ci];
-        for (k, dir) in [c.normal, c.t1, c.t2].into_iter().enumerate() {
-            point_row(model, data, 3 * ci + k, c.body, c.point, dir);
-        }
-        data.efc_target[3 * ci] = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
-        data.efc_target[3 * ci + 1] = 0.0;
-        data.efc_target[3 * ci + 2] = 0.0;
-    }
-    let mut nrow = 3 * ncon;
-    for d in 0..nv {
-        let props = model.dof[d];
-        if let Some((lo, hi)) = props.range {
-            let q = data.qpos[model.dof_qposadr(d)];
-            // Activate when the unconstrained step could reach the limit.
-            let reach = 0.01 + dt * data.qvel_free[d].abs();
-            for (gap, sign) in [(q - lo, 1.0), (hi - q, -1.0)] {
-                if gap < reach {
-                    dof_row(model, data, nrow, d, sign);
-                    data.efc_target[nrow] = gap_target(gap, dt, opt.contact_erp, 0.0);
-                    data.efc_lo[nrow] = 0.0;
-                    data.efc_hi[nrow] = f64::INFINITY;
-                    nrow += 1;
-                }
-            }
-        }
-        if props.frictionloss > 0.0 {
-            dof_row(model, data, nrow, d, 1.0);
-            data.efc_target[nrow] = 0.0;
-            data.efc_lo[nrow] = -props.frictionloss * dt;
-            data.efc_hi[nrow] = props.frictionloss * dt;
-            nrow += 1;
-        }
-    }
-
-    data.qvel.copy_from_slice(&data.qvel_free);
-    if nrow == 0 {
-        data.solver_iterations = 0;
-        data.solver_residual = 0.0;
-        data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
-        data.body_contact_force.iter_mut().for_each(|f| *f = DVec3::ZERO);
-        return;
-    }
-
-    // --- W = M^-1 J^T and the diagonal of J M^-1 J^T --------------------------------------
-    let reg = 1.0 + opt.regularization;
-    for r in 0..nrow {
+    let reg = 1.0 + model.opt.regularization;
+    for r in from..to {
         let (j, w) = (&data.efc_j[r * nv..(r + 1) * nv], &mut data.efc_w[r * nv..(r + 1) * nv]);
         w.copy_from_slice(j);
         crba::solve(model, &data.qld, w);
         data.efc_diag[r] = dot(j, w) * reg + 1e-14;
     }
-    for ci in 0..ncon {
-        // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
-        let r = 3 * ci;
-        let a12 = dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], &data.efc_w[(r + 2) * nv..(r + 3) * nv]);
-        let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
-        let mean = 0.5 * (a11 + a22);
-        data.efc_t12[ci] = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
-    }
+}
 
-    // --- warm start from the previous step's impulses of the same (geom, feature) ---------
-    let mut k = 0;
-    for ci in 0..ncon {
-        let c = data.contacts[ci];
-        let key = (c.geom, c.feature);
-        while k < data.contacts_prev.len() && (data.contacts_prev[k].geom, data.contacts_prev[k].feature) < key {
-            k += 1;
-        }
-        let lam = match data.contacts_prev.get(k) {
-            Some(p) if (p.geom, p.feature) == key => p.impulse,
-            _ => [0.0; 3],
-        };
-        for (m, l) in lam.into_iter().enumerate() {
-            data.efc_lambda[3 * ci + m] = l;
-        }
-    }
-    data.efc_lambda[3 * ncon..nrow].iter_mut().for_each(|x| *x = 0.0);
-    for r in 0..3 * ncon {
-        let l = data.efc_lambda[r];
-        if l != 0.0 {
-            axpy(&mut data.qvel, l, &data.efc_w[r * nv..(r + 1) * nv]);
-        }
-    }
-
-    // --- projected Gauss-Seidel sweeps ------------------------------------------------------
-    let Data { efc_j, efc_w, efc_diag, efc_lambda, efc_target, efc_lo, efc_hi, efc_t12, qvel, contacts, .. } =
-        data;
+/// Projected Gauss-Seidel sweeps over `nrow` rows (the first `3 ncon` are contacts), keeping
+/// `qvel = qvel_free + W lambda` current. Returns the sweeps used and the last residual.
+fn sweeps(model: &Model, data: &mut Data, ncon: usize, nrow: usize, max_sweeps: usize) -> (usize, f64) {
+    let nv = model.nv;
+    let Data { efc_j, efc_w, efc_diag, efc_lambda, efc_target, efc_lo, efc_hi, efc_t12, qvel, contacts, .. } = data;
     let mut iters = 0;
     let mut residual = 0.0;
-    for _ in 0..opt.solver_iterations.max(1) {
+    for _ in 0..max_sweeps.max(1) {
         iters += 1;
         residual = 0.0f64;
         for ci in 0..ncon {
             let r = 3 * ci;
             // Normal: l_n <- max(0, l_n - (J_n v - target) / A_nn).
-            let jn = &efc_j[r * nv..(r + 1) * nv];
-            let vn = dot(jn, qvel);
+            let vn = dot(&efc_j[r * nv..(r + 1) * nv], qvel);
             let ln_old = efc_lambda[r];
             let ln = (ln_old - (vn - efc_target[r]) / efc_diag[r]).max(0.0);
             let dl = ln - ln_old;
@@ -204,8 +132,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
             residual = residual.max(d1.abs()).max(d2.abs());
         }
         for r in 3 * ncon..nrow {
-            let j = &efc_j[r * nv..(r + 1) * nv];
-            let v = dot(j, qvel);
+            let v = dot(&efc_j[r * nv..(r + 1) * nv], qvel);
             let old = efc_lambda[r];
             let l = (old - (v - efc_target[r]) / efc_diag[r]).clamp(efc_lo[r], efc_hi[r]);
             let dl = l - old;
@@ -215,9 +142,124 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
                 residual = residual.max(dl.abs());
             }
         }
-        if residual < opt.solver_tolerance {
+        if residual < model.opt.solver_tolerance {
             break;
         }
+    }
+    (iters, residual)
+}
+
+/// Constraint stage: `contacts`, limits, `qvel_free`, factor `qld` => `qvel` (the
+/// constrained next velocity), contact impulses, `body_contact_force`, `qfrc_constraint`.
+pub fn fwd_constraint(model: &Model, data: &mut Data) {
+    let nv = model.nv;
+    let opt = &model.opt;
+    let dt = opt.dt;
+    let ncon = data.contacts.len();
+
+    // --- rows: three per contact, then limits and friction loss -------------------------
+    for ci in 0..ncon {
+        let c = data.contacts[ci];
+        for (k, dir) in [c.normal, c.t1, c.t2].into_iter().enumerate() {
+            point_row(model, data, 3 * ci + k, c.body, c.point, dir);
+        }
+        data.efc_target[3 * ci] = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
+        data.efc_target[3 * ci + 1] = 0.0;
+        data.efc_target[3 * ci + 2] = 0.0;
+    }
+    let mut nrow = 3 * ncon;
+    for d in 0..nv {
+        data.limit_rows[d] = 0;
+        let props = model.dof[d];
+        if let Some((lo, hi)) = props.range {
+            let q = data.qpos[model.dof_qposadr(d)];
+            // Activate when the unconstrained step could reach the limit.
+            let reach = 0.01 + dt * data.qvel_free[d].abs();
+            for (side, (gap, sign)) in [(q - lo, 1.0), (hi - q, -1.0)].into_iter().enumerate() {
+                if gap < reach {
+                    add_limit_row(model, data, nrow, d, side, gap, sign);
+                    nrow += 1;
+                }
+            }
+        }
+        if props.frictionloss > 0.0 {
+            dof_row(model, data, nrow, d, 1.0);
+            data.efc_target[nrow] = 0.0;
+            data.efc_lo[nrow] = -props.frictionloss * dt;
+            data.efc_hi[nrow] = props.frictionloss * dt;
+            nrow += 1;
+        }
+    }
+
+    data.qvel.copy_from_slice(&data.qvel_free);
+    if nrow == 0 {
+        data.solver_iterations = 0;
+        data.solver_residual = 0.0;
+        data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
+        data.body_contact_force.iter_mut().for_each(|f| *f = DVec3::ZERO);
+        return;
+    }
+
+    // --- W = M^-1 J^T, the diagonal of J M^-1 J^T, friction block eigenvalues -----------
+    prepare_rows(model, data, 0, nrow);
+    for ci in 0..ncon {
+        // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
+        let r = 3 * ci;
+        let a12 = dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], &data.efc_w[(r + 2) * nv..(r + 3) * nv]);
+        let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
+        let mean = 0.5 * (a11 + a22);
+        data.efc_t12[ci] = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
+    }
+
+    // --- warm start from the previous step's impulses of the same (geom, feature) ---------
+    let mut k = 0;
+    for ci in 0..ncon {
+        let c = data.contacts[ci];
+        let key = (c.geom, c.feature);
+        while k < data.contacts_prev.len() && (data.contacts_prev[k].geom, data.contacts_prev[k].feature) < key {
+            k += 1;
+        }
+        let lam = match data.contacts_prev.get(k) {
+            Some(p) if (p.geom, p.feature) == key => p.impulse,
+            _ => [0.0; 3],
+        };
+        for (m, l) in lam.into_iter().enumerate() {
+            data.efc_lambda[3 * ci + m] = l;
+        }
+    }
+    data.efc_lambda[3 * ncon..nrow].iter_mut().for_each(|x| *x = 0.0);
+    for r in 0..3 * ncon {
+        let l = data.efc_lambda[r];
+        if l != 0.0 {
+            axpy(&mut data.qvel, l, &data.efc_w[r * nv..(r + 1) * nv]);
+        }
+    }
+
+    // --- sweeps; limits the solution would cross then join the active set ----------------
+    let (mut iters, mut residual) = sweeps(model, data, ncon, nrow, opt.solver_iterations);
+    for _ in 0..2 {
+        let before = nrow;
+        for d in 0..nv {
+            let Some((lo, hi)) = model.dof[d].range else { continue };
+            let q = data.qpos[model.dof_qposadr(d)];
+            let q_next = q + dt * data.qvel[d];
+            let sides = [(q - lo, q_next - lo, 1.0), (hi - q, hi - q_next, -1.0)];
+            for (side, (gap, next_gap, sign)) in sides.into_iter().enumerate() {
+                let missing = data.limit_rows[d] & (1 << side) == 0;
+                if next_gap < 0.0 && missing && nrow < data.efc_diag.len() {
+                    add_limit_row(model, data, nrow, d, side, gap, sign);
+                    data.efc_lambda[nrow] = 0.0;
+                    nrow += 1;
+                }
+            }
+        }
+        if nrow == before {
+            break;
+        }
+        prepare_rows(model, data, before, nrow);
+        let (i, r) = sweeps(model, data, ncon, nrow, opt.solver_iterations);
+        iters += i;
+        residual = r;
     }
     data.solver_iterations = iters;
     data.solver_residual = residual;

@@ -129,6 +129,8 @@ pub struct Data {
     /// Largest eigenvalue of each contact's 2x2 friction block of `J M^-1 J^T`
     /// `[MAX_CONTACTS]`.
     pub efc_t12: Vec<f64>,
+    /// Which limit rows of each dof are active (bit 0 lower, bit 1 upper), `[nv]`.
+    pub limit_rows: Vec<u8>,
     /// Sweeps the solver used in the last step.
     pub solver_iterations: usize,
     /// Largest impulse change in the last sweep (N s).
@@ -140,9 +142,9 @@ pub struct Data {
     pub rk4: [Vec<f64>; 5],
 }
 
-/// Most constraint rows: three per contact, two per dof (limit and friction loss).
+/// Most constraint rows: three per contact, three per dof (two limits, friction loss).
 pub fn max_rows(model: &Model) -> usize {
-    3 * MAX_CONTACTS + 2 * model.nv
+    3 * MAX_CONTACTS + 3 * model.nv
 }
 
 impl Data {
@@ -195,6 +197,7 @@ impl Data {
             efc_lo: vec![0.0; rows],
             efc_hi: vec![0.0; rows],
             efc_t12: vec![0.0; MAX_CONTACTS],
+            limit_rows: vec![0; nv],
             solver_iterations: 0,
             solver_residual: 0.0,
             scratch: vec![0.0; nv],

@@ -1,0 +1,118 @@
+//! Whole-robot stepping: limits under flailing, determinism across thread counts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use glam::{DQuat, DVec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uprise_robot::{load_urdf, LoadOptions};
+use uprise_sim::model::{set_free_pose, Actuator};
+use uprise_sim::{step, Batch, Data, Model, Plane};
+
+fn robot(name: &str) -> Model {
+    let path: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots").join(name);
+    load_urdf(&path, &LoadOptions { floating: true, ..Default::default() }).unwrap()
+}
+
+/// Each leg joint driven at full torque in a random direction, redrawn every 0.2 s; the
+/// wheels (no limits) under velocity control to random speeds within their velocity limit,
+/// as their motors would be (at full torque a bare Go2-W wheel would pass 10^4 rad/s).
+#[test]
+fn joint_limits_hold_under_full_torque_flailing() {
+    for name in ["go2w.urdf", "kyon.urdf"] {
+        let mut model = robot(name);
+        for d in 6..model.nv {
+            model.dof_actuator[d] =
+                if model.dof[d].range.is_some() { Actuator::Torque } else { Actuator::Velocity { kd: 0.5 } };
+        }
+        let mut data = Data::new(&model);
+        set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.8), DQuat::from_rotation_x(2.0));
+        // Start inside the limits (the zero pose is outside some knee ranges).
+        for d in 6..model.nv {
+            if let Some((lo, hi)) = model.dof[d].range {
+                data.qpos[model.dof_qposadr(d)] = 0.0f64.clamp(lo, hi);
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let ground = Plane::flat();
+        let mut worst: f64 = 0.0;
+        let steps = (10.0 / model.opt.dt) as usize;
+        for k in 0..steps {
+            if k % 40 == 0 {
+                for d in 6..model.nv {
+                    let p = model.dof[d];
+                    data.ctrl[d] = match model.dof_actuator[d] {
+                        Actuator::Torque if rng.random::<bool>() => p.effort,
+                        Actuator::Torque => -p.effort,
+                        _ => rng.random_range(-p.velocity..p.velocity),
+                    };
+                }
+            }
+            step(&model, &mut data, &ground);
+            assert!(data.is_finite(), "{name}: non-finite state at step {k}");
+            for d in 6..model.nv {
+                if let Some((lo, hi)) = model.dof[d].range {
+                    let q = data.qpos[model.dof_qposadr(d)];
+                    let viol = (lo - q).max(q - hi);
+                    worst = worst.max(viol);
+                }
+            }
+        }
+        eprintln!("{name}: worst limit violation {worst:.4} rad over 10 s of flailing");
+        assert!(worst <= 0.05, "{name}: limit violated by {worst} rad");
+    }
+}
+
+fn flail_batch(threads: usize) -> Vec<Data> {
+    let model = Arc::new({
+        let mut m = robot("go2w.urdf");
+        for d in 6..m.nv {
+            m.dof_actuator[d] = if m.dof[d].range.is_some() {
+                Actuator::Position { kp: 25.0, kd: 0.5 }
+            } else {
+                Actuator::Velocity { kd: 0.5 }
+            };
+        }
+        m
+    });
+    let mut batch = Batch::new(model.clone(), 64);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for d in batch.envs.iter_mut() {
+        let axis = DVec3::new(rng.random(), rng.random(), rng.random()) - 0.5;
+        set_free_pose(&mut d.qpos, DVec3::new(0.0, 0.0, 0.6), DQuat::from_axis_angle(axis.normalize(), rng.random::<f64>() * 3.0));
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let ground = Plane::flat();
+    pool.install(|| {
+        for k in 0..1000 {
+            if k % 40 == 0 {
+                for env in batch.envs.iter_mut() {
+                    for d in 6..model.nv {
+                        env.ctrl[d] = match model.dof[d].range {
+                            Some((lo, hi)) => rng.random_range(lo..hi),
+                            None => rng.random_range(-10.0..10.0),
+                        };
+                    }
+                }
+            }
+            batch.step(&ground, 1);
+        }
+    });
+    batch.envs
+}
+
+#[test]
+fn batch_is_bitwise_deterministic_across_thread_counts() {
+    let one = flail_batch(1);
+    let two = flail_batch(2);
+    let mut moved = 0.0f64;
+    for (a, b) in one.iter().zip(&two) {
+        assert!(a.is_finite());
+        for (x, y) in a.qpos.iter().zip(&b.qpos).chain(a.qvel.iter().zip(&b.qvel)) {
+            assert_eq!(x.to_bits(), y.to_bits(), "states differ between 1 and 2 threads");
+        }
+        moved = moved.max(a.qvel.iter().map(|v| v.abs()).fold(0.0, f64::max));
+    }
+    assert!(moved > 0.1, "nothing moved");
+}
