@@ -63,19 +63,30 @@ def build(urdf, args):
     spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1],
                             friction=[1.0, 0.005, 0.0001], contype=0, conaffinity=1)
     info = urdf_joints(urdf)
+    per_joint = json.loads(Path(args.joint_settings).read_text()) if args.joint_settings else {}
     legs, wheels = [], []
     for j in spec.joints:
         if j.type != mujoco.mjtJoint.mjJNT_HINGE:
             continue
         u = info[j.name]
+        js = per_joint.get(j.name, {})
+        # Joint properties the URDF does not carry (armature, damping, friction loss).
+        for key in ("armature", "frictionloss"):
+            if key in js:
+                setattr(j, key, js[key])
+        if "damping" in js:
+            # MuJoCo 4 keeps damping as polynomial coefficients; the first is viscous.
+            damping = list(j.damping)
+            damping[0] = js["damping"]
+            j.damping = damping
         effort = u["effort"] if math.isfinite(u["effort"]) else 1e6
         act = spec.add_actuator(name=j.name, target=j.name,
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
         if u["type"] == "continuous":
-            act.set_to_velocity(kv=args.wheel_kd)
+            act.set_to_velocity(kv=js.get("kd", args.wheel_kd))
             wheels.append(j.name)
         else:
-            act.set_to_position(kp=args.kp, kv=args.kd)
+            act.set_to_position(kp=js.get("kp", args.kp), kv=js.get("kd", args.kd))
             legs.append(j.name)
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-effort, effort]
@@ -118,6 +129,8 @@ def main():
     ap.add_argument("--default-pose", default="",
                     help="'name=val,...' (fnmatch patterns ok) or a JSON file {name: angle}")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--joint-settings", help="JSON {joint: {kp, kd, armature, damping, "
+                    "frictionloss, default}} overriding the gains and default pose per joint")
     ap.add_argument("--json", action="store_true", help="print one JSON line only")
     args = ap.parse_args()
 
@@ -135,6 +148,8 @@ def main():
         for pat, v in pose.items():
             if fnmatch.fnmatchcase(name, pat):
                 val = v
+        if args.joint_settings:
+            val = json.loads(Path(args.joint_settings).read_text()).get(name, {}).get("default", val)
         lo, hi = m.jnt_range[m.joint(name).id]
         default[name] = float(np.clip(val, lo, hi)) if m.jnt_limited[m.joint(name).id] else val
     qadr = {n: m.jnt_qposadr[m.joint(n).id] for n in legs + wheels}

@@ -1,1 +1,39 @@
-fn main() {}
+//! `uprise`: teach wheeled-legged robots to get up after a fall.
+
+mod bench;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "uprise", version, about = "Fall recovery for wheeled-legged robots, trained on a CPU")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a recovery policy (not built yet: see the issue tracker).
+    Train,
+    /// Measure throughput.
+    Bench {
+        #[command(subcommand)]
+        what: bench::BenchCommand,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Train => {
+            println!("uprise train: the recovery task and PPO trainer are not built yet.");
+            println!("What works today: `uprise bench sim` (the simulator against MuJoCo).");
+            Ok(())
+        }
+        Command::Bench { what } => bench::run(what),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,212 @@
+//! A robot ready to simulate: the URDF model with the settings file's actuators and joint
+//! properties applied, and the indices the task needs.
+
+use std::path::{Path, PathBuf};
+
+use glam::{DQuat, DVec3};
+use uprise_sim::model::{set_free_pose, Actuator, Model, Options};
+
+use crate::settings::{glob_match, RobotSettings, SettingsError};
+use crate::urdf::{parse_urdf, LoadOptions, UrdfError};
+
+/// Robots shipped inside the binary: (name, settings text, URDF text).
+const BUILTIN: &[(&str, &str, &str)] = &[
+    ("go2w", include_str!("../../../assets/robots/go2w.toml"), include_str!("../../../assets/robots/go2w.urdf")),
+    ("kyon", include_str!("../../../assets/robots/kyon.toml"), include_str!("../../../assets/robots/kyon.urdf")),
+];
+
+/// Names of the built-in robots.
+pub fn builtin_names() -> Vec<&'static str> {
+    BUILTIN.iter().map(|b| b.0).collect()
+}
+
+/// Whether the wheels are driven or locked (the paper's wheel ablation).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WheelMode {
+    /// Wheels are velocity-controlled joints.
+    #[default]
+    Active,
+    /// Wheel joints are welded to the shanks at load time.
+    Fixed,
+}
+
+/// Why a robot could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    /// The URDF is malformed.
+    #[error(transparent)]
+    Urdf(#[from] UrdfError),
+    /// The settings file is malformed or disagrees with the URDF.
+    #[error(transparent)]
+    Settings(#[from] SettingsError),
+    /// No built-in robot of that name and no such file.
+    #[error("unknown robot '{0}': use one of {1:?} or the path of a settings .toml")]
+    Unknown(String, Vec<&'static str>),
+}
+
+/// A loaded robot.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    /// Robot name (file stem of the settings).
+    pub name: String,
+    /// The settings it was built from.
+    pub settings: RobotSettings,
+    /// Wheels driven or fixed.
+    pub wheels: WheelMode,
+    /// The simulation model with actuators applied.
+    pub model: Model,
+    /// Leg dofs (position controlled), model order.
+    pub leg_dofs: Vec<usize>,
+    /// Wheel dofs (velocity controlled), model order; empty when fixed.
+    pub wheel_dofs: Vec<usize>,
+    /// Joint name of each leg dof.
+    pub leg_names: Vec<String>,
+    /// Default angle of each leg dof (rad).
+    pub default_leg_pos: Vec<f64>,
+    /// Action scale of each leg dof.
+    pub leg_action_scale: Vec<f64>,
+    /// Base body index.
+    pub base_body: usize,
+    /// Bodies counted by the body-collision penalty.
+    pub collision_bodies: Vec<usize>,
+}
+
+impl Robot {
+    /// A built-in robot by name, or a settings file by path.
+    pub fn load(name_or_path: &str, wheels: WheelMode, opt: Options) -> Result<Robot, RobotError> {
+        if let Some((name, settings, urdf)) = BUILTIN.iter().find(|b| b.0 == name_or_path) {
+            let label = PathBuf::from(format!("assets/robots/{name}.toml"));
+            let settings = RobotSettings::parse(settings, &label)?;
+            let urdf_label = PathBuf::from(format!("assets/robots/{}", settings.urdf));
+            return Robot::build(name, settings, &label, urdf, &urdf_label, wheels, opt);
+        }
+        let path = Path::new(name_or_path);
+        if !path.exists() {
+            return Err(RobotError::Unknown(name_or_path.into(), builtin_names()));
+        }
+        let settings = RobotSettings::load(path)?;
+        let urdf_path = path.parent().unwrap_or(Path::new(".")).join(&settings.urdf);
+        let urdf = std::fs::read_to_string(&urdf_path).map_err(|e| SettingsError {
+            file: path.to_path_buf(),
+            key: "urdf".into(),
+            message: format!("cannot read {}: {e}", urdf_path.display()),
+        })?;
+        let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("robot").to_string();
+        Robot::build(&name, settings, path, &urdf, &urdf_path, wheels, opt)
+    }
+
+    fn build(
+        name: &str,
+        settings: RobotSettings,
+        settings_file: &Path,
+        urdf: &str,
+        urdf_file: &Path,
+        wheels: WheelMode,
+        opt: Options,
+    ) -> Result<Robot, RobotError> {
+        let err = |key: &str, message: String| SettingsError { file: settings_file.to_path_buf(), key: key.into(), message };
+        let locked = if wheels == WheelMode::Fixed { settings.wheel_joints.clone() } else { vec![] };
+        // Check the wheel names first, so a typo is reported against the settings file.
+        let free = parse_urdf(urdf, urdf_file, &LoadOptions { floating: true, locked: vec![], opt })?;
+        for w in &settings.wheel_joints {
+            let Some(d) = free.joint_dof(w) else {
+                return Err(err("wheel_joints", format!("joint '{w}' is not in {}", urdf_file.display())).into());
+            };
+            if free.dof[d].range.is_some() {
+                return Err(err("wheel_joints", format!("joint '{w}' is limited: wheels must be continuous")).into());
+            }
+        }
+        let mut model = if locked.is_empty() { free } else { parse_urdf(urdf, urdf_file, &LoadOptions { floating: true, locked, opt })? };
+        if model.body_name[0] != settings.base {
+            return Err(err("base", format!("the URDF's root link is '{}', not '{}'", model.body_name[0], settings.base)).into());
+        }
+        for k in settings.default_pose.keys() {
+            if model.joint_dof(k).is_none() || settings.wheel_joints.contains(k) {
+                return Err(err(&format!("default_pose.{k}"), format!("'{k}' is not a leg joint of {}", urdf_file.display())).into());
+            }
+        }
+        for o in &settings.overrides {
+            let hits = (0..model.nbody()).filter(|&b| glob_match(&o.joints, &model.joint_name[b])).count();
+            if hits == 0 {
+                return Err(err("overrides.joints", format!("pattern '{}' matches no joint", o.joints)).into());
+            }
+        }
+        let mut leg_dofs = Vec::new();
+        let mut wheel_dofs = Vec::new();
+        let mut leg_names = Vec::new();
+        let mut default_leg_pos = Vec::new();
+        let mut leg_action_scale = Vec::new();
+        for d in 6..model.nv {
+            let b = model.dof_body[d];
+            let jname = model.joint_name[b].clone();
+            if settings.wheel_joints.contains(&jname) {
+                let w = &settings.wheels;
+                model.dof_actuator[d] = Actuator::Velocity { kd: w.kd };
+                model.dof[d].armature = w.armature;
+                model.dof[d].damping = w.damping;
+                model.dof[d].frictionloss = w.frictionloss;
+                wheel_dofs.push(d);
+                continue;
+            }
+            let Some(&q0) = settings.default_pose.get(&jname) else {
+                return Err(err("default_pose", format!("leg joint '{jname}' has no default angle")).into());
+            };
+            let l = &settings.legs;
+            let (mut kp, mut kd, mut scale) = (l.kp, l.kd, l.action_scale);
+            for o in settings.overrides.iter().filter(|o| glob_match(&o.joints, &jname)) {
+                kp = o.kp.unwrap_or(kp);
+                kd = o.kd.unwrap_or(kd);
+                scale = o.action_scale.unwrap_or(scale);
+            }
+            model.dof_actuator[d] = Actuator::Position { kp, kd };
+            model.dof[d].armature = l.armature;
+            model.dof[d].damping = l.damping;
+            model.dof[d].frictionloss = l.frictionloss;
+            leg_dofs.push(d);
+            leg_names.push(jname);
+            default_leg_pos.push(q0);
+            leg_action_scale.push(scale);
+        }
+        let mut collision_bodies = Vec::new();
+        for b in &settings.collision_bodies {
+            let id = model
+                .body_id(b)
+                .ok_or_else(|| err("collision_bodies", format!("'{b}' is not a moving link of {}", urdf_file.display())))?;
+            collision_bodies.push(id);
+        }
+        Ok(Robot {
+            name: name.to_string(),
+            base_body: 0,
+            settings,
+            wheels,
+            model,
+            leg_dofs,
+            wheel_dofs,
+            leg_names,
+            default_leg_pos,
+            leg_action_scale,
+            collision_bodies,
+        })
+    }
+
+    /// Configuration standing on flat ground: base upright at the standing height, legs at
+    /// the default pose, wheels at zero.
+    pub fn standing_qpos(&self) -> Vec<f64> {
+        let mut q = self.model.qpos0();
+        set_free_pose(&mut q, DVec3::new(0.0, 0.0, self.settings.standing_height), DQuat::IDENTITY);
+        for (k, &d) in self.leg_dofs.iter().enumerate() {
+            q[self.model.dof_qposadr(d)] = self.default_leg_pos[k];
+        }
+        q
+    }
+
+    /// Control targets that hold the default pose with wheels still.
+    pub fn default_ctrl(&self) -> Vec<f64> {
+        let mut c = vec![0.0; self.model.nv];
+        for (k, &d) in self.leg_dofs.iter().enumerate() {
+            c[d] = self.default_leg_pos[k];
+        }
+        c
+    }
+}

@@ -1,0 +1,196 @@
+//! `uprise bench`: throughput figures, each against a baseline measured in the same run.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::Subcommand;
+use glam::{DQuat, DVec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::model::{set_free_pose, Actuator, Options};
+use uprise_sim::{step, Batch, Data, Plane};
+
+/// What to measure.
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Physics steps/s per core (dt 5 ms) standing, lying and flailing, against MuJoCo.
+    Sim {
+        /// Robots (built-in names or settings files).
+        #[arg(long, value_delimiter = ',', default_value = "go2w,kyon")]
+        robots: Vec<String>,
+        /// Timed steps per scene.
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Environments for the thread-scaling measurement.
+        #[arg(long, default_value_t = 256)]
+        envs: usize,
+        /// Skip the MuJoCo baseline.
+        #[arg(long)]
+        no_mujoco: bool,
+    },
+}
+
+/// Runs a benchmark.
+pub fn run(cmd: BenchCommand) -> Result<(), Box<dyn std::error::Error>> {
+    match cmd {
+        BenchCommand::Sim { robots, steps, envs, no_mujoco } => bench_sim(&robots, steps, envs, no_mujoco),
+    }
+}
+
+const SCENES: [&str; 3] = ["standing", "lying", "flailing"];
+/// Steps between new flailing targets (0.2 s at 5 ms).
+const CHUNK: usize = 40;
+
+/// The scene's start state (the lying scenes settle for 1 s first, untimed).
+fn scene_start(robot: &Robot, scene: &str) -> Data {
+    let model = &robot.model;
+    let mut data = Data::new(model);
+    data.ctrl.copy_from_slice(&robot.default_ctrl());
+    data.qpos.copy_from_slice(&robot.standing_qpos());
+    if scene == "standing" {
+        data.qpos[2] += 0.01;
+    } else {
+        // On its back, dropped from 0.5 m.
+        set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.5), DQuat::from_rotation_x(std::f64::consts::PI));
+        for _ in 0..(1.0 / model.opt.dt) as usize {
+            step(model, &mut data, &Plane::flat());
+        }
+    }
+    data
+}
+
+/// New random targets: legs uniform within their limits, wheels uniform in +-10 rad/s.
+fn flail_targets(robot: &Robot, data: &mut Data, rng: &mut ChaCha8Rng) {
+    for &d in &robot.leg_dofs {
+        let (lo, hi) = robot.model.dof[d].range.unwrap_or((-1.0, 1.0));
+        data.ctrl[d] = rng.random_range(lo..hi);
+    }
+    for &d in &robot.wheel_dofs {
+        data.ctrl[d] = rng.random_range(-10.0..10.0);
+    }
+}
+
+/// Steps/s of one environment on one thread, and the mean contact count.
+fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
+    let mut data = scene_start(robot, scene);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let ground = Plane::flat();
+    let chunks = steps.div_ceil(CHUNK);
+    let mut contacts = 0usize;
+    let mut wall = 0.0;
+    for _ in 0..chunks {
+        if scene == "flailing" {
+            flail_targets(robot, &mut data, &mut rng);
+        }
+        let t0 = Instant::now();
+        for _ in 0..CHUNK {
+            step(&robot.model, &mut data, &ground);
+        }
+        wall += t0.elapsed().as_secs_f64();
+        contacts += data.contacts.len();
+    }
+    assert!(data.is_finite(), "{scene}: state went non-finite");
+    ((chunks * CHUNK) as f64 / wall, contacts as f64 / chunks as f64)
+}
+
+/// Batch throughput (env steps/s) flailing on a pool of `threads`.
+fn time_batch(robot: &Robot, envs: usize, threads: usize, chunks: usize) -> f64 {
+    let start = scene_start(robot, "flailing");
+    let mut batch = Batch::new(Arc::new(robot.model.clone()), envs);
+    batch.envs.iter_mut().for_each(|d| *d = start.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    let ground = Plane::flat();
+    let mut wall = 0.0;
+    for _ in 0..chunks {
+        for d in batch.envs.iter_mut() {
+            flail_targets(robot, d, &mut rng);
+        }
+        let t0 = Instant::now();
+        pool.install(|| batch.step(&ground, CHUNK));
+        wall += t0.elapsed().as_secs_f64();
+    }
+    (envs * chunks * CHUNK) as f64 / wall
+}
+
+/// Per-joint settings for the MuJoCo script, so both simulators run the same robot.
+fn joint_settings_json(robot: &Robot) -> String {
+    let m = &robot.model;
+    let mut entries = Vec::new();
+    for d in 6..m.nv {
+        let name = &m.joint_name[m.dof_body[d]];
+        let p = m.dof[d];
+        let (kp, kd) = match m.dof_actuator[d] {
+            Actuator::Position { kp, kd } => (kp, kd),
+            Actuator::Velocity { kd } => (0.0, kd),
+            _ => (0.0, 0.0),
+        };
+        let default = robot.leg_dofs.iter().position(|&x| x == d).map(|k| robot.default_leg_pos[k]).unwrap_or(0.0);
+        entries.push(format!(
+            "\"{name}\": {{\"kp\": {kp}, \"kd\": {kd}, \"armature\": {}, \"damping\": {}, \"frictionloss\": {}, \"default\": {default}}}",
+            p.armature, p.damping, p.frictionloss
+        ));
+    }
+    format!("{{{}}}", entries.join(", "))
+}
+
+fn repo_root() -> PathBuf {
+    // The binary may run from anywhere; the tools live next to the workspace.
+    let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    here.canonicalize().unwrap_or(here)
+}
+
+/// MuJoCo's steps/s and mean contacts for the same scene, via `tools/bench_mujoco.py`.
+fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), String> {
+    let root = repo_root();
+    let urdf = root.join("assets/robots").join(&robot.settings.urdf);
+    let settings = std::env::temp_dir().join(format!("uprise-bench-{}-{}.json", robot.name, std::process::id()));
+    std::fs::File::create(&settings)
+        .and_then(|mut f| f.write_all(joint_settings_json(robot).as_bytes()))
+        .map_err(|e| e.to_string())?;
+    let out = Command::new("python3")
+        .arg(root.join("tools/bench_mujoco.py"))
+        .args(["--urdf", urdf.to_str().unwrap(), "--scene", scene, "--steps", &steps.to_string(), "--json"])
+        .args(["--joint-settings", settings.to_str().unwrap()])
+        .output()
+        .map_err(|e| format!("python3: {e}"))?;
+    let _ = std::fs::remove_file(&settings);
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(err.lines().last().unwrap_or("failed").to_string());
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| e.to_string())?;
+    Ok((v["steps_per_s"].as_f64().unwrap_or(f64::NAN), v["mean_contacts"].as_f64().unwrap_or(f64::NAN)))
+}
+
+fn bench_sim(robots: &[String], steps: usize, envs: usize, no_mujoco: bool) -> Result<(), Box<dyn std::error::Error>> {
+    println!("uprise bench sim: dt 5 ms, one environment per core, {steps} timed steps per scene");
+    println!("{:<8} {:<9} {:>14} {:>9} {:>14} {:>9} {:>8}", "robot", "scene", "uprise step/s", "contacts", "MuJoCo step/s", "contacts", "ratio");
+    for name in robots {
+        let robot = Robot::load(name, WheelMode::Active, Options::default())?;
+        for scene in SCENES {
+            let (ours, ncon) = time_scene(&robot, scene, steps);
+            let theirs = if no_mujoco { Err("skipped".to_string()) } else { mujoco_scene(&robot, scene, steps) };
+            match theirs {
+                Ok((mj, mj_con)) => println!(
+                    "{:<8} {:<9} {:>14.0} {:>9.2} {:>14.0} {:>9.2} {:>7.2}x",
+                    robot.name, scene, ours, ncon, mj, mj_con, ours / mj
+                ),
+                Err(e) => println!("{:<8} {:<9} {:>14.0} {:>9.2}   MuJoCo: {e}", robot.name, scene, ours, ncon),
+            }
+        }
+        let chunks = (steps / CHUNK / envs).max(5);
+        let one = time_batch(&robot, envs, 1, chunks);
+        let two = time_batch(&robot, envs, 2, chunks);
+        println!(
+            "{:<8} batch of {envs} flailing: 1 thread {one:.0} step/s, 2 threads {two:.0} step/s, scaling {:.2}x",
+            robot.name,
+            two / one
+        );
+    }
+    Ok(())
+}
