@@ -4,7 +4,10 @@
 //! plane and a heightfield share every shape routine. Each shape yields its candidate deepest
 //! points (sphere: one; capsule: two; box: eight corners; cylinder: the lowest rim point of
 //! each cap, plus three more rim points of the lower cap when it faces the ground); a point
-//! becomes a contact when its gap to the ground's tangent plane is below the margin.
+//! becomes a contact when its gap to the ground's tangent plane is below a margin: a small
+//! fixed one plus twice the distance the point could close within a step at its current
+//! approach speed (speculative contacts: a falling body is caught at the surface, and points
+//! that are neither touching nor approaching cost no constraint rows).
 //! Self-collision is off: robots here only touch the ground.
 
 use glam::{DMat3, DVec3};
@@ -67,6 +70,14 @@ struct Sink<'a> {
     out: &'a mut Vec<Contact>,
     margin: f64,
     friction: f64,
+    /// Look-ahead time: twice the step.
+    horizon: f64,
+    /// Speed gained from gravity within one step.
+    gravity_dv: f64,
+    /// World angular velocity, linear velocity and origin of the current body.
+    w: DVec3,
+    v: DVec3,
+    origin: DVec3,
 }
 
 impl Sink<'_> {
@@ -75,7 +86,14 @@ impl Sink<'_> {
     /// (sphere radius).
     #[inline]
     fn push(&mut self, body: usize, geom: usize, feature: usize, p: DVec3, gap: f64, n: DVec3) {
-        if gap >= self.margin || self.out.len() >= MAX_CONTACTS {
+        if gap >= self.margin {
+            // Not touching: keep it only if it approaches fast enough to touch next step.
+            let approach = -(self.v + self.w.cross(p - self.origin)).dot(n) + self.gravity_dv;
+            if gap >= self.margin + self.horizon * approach.max(0.0) {
+                return;
+            }
+        }
+        if self.out.len() >= MAX_CONTACTS {
             return;
         }
         let (t1, t2) = tangents(n);
@@ -99,13 +117,28 @@ impl Sink<'_> {
 pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     std::mem::swap(&mut data.contacts, &mut data.contacts_prev);
     data.contacts.clear();
-    let mut sink = Sink { out: &mut data.contacts, margin: model.opt.contact_margin, friction: data.friction };
+    let dt = model.opt.dt;
+    let mut sink = Sink {
+        out: &mut data.contacts,
+        margin: model.opt.contact_margin,
+        friction: data.friction,
+        horizon: 2.0 * dt,
+        gravity_dv: model.gravity().length() * dt,
+        w: DVec3::ZERO,
+        v: DVec3::ZERO,
+        origin: DVec3::ZERO,
+    };
     for (gi, g) in model.geoms.iter().enumerate() {
         let rot: DMat3 = data.xrot[g.body] * g.rot;
         let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
-        // Cheap rejection: the bounding sphere is clear of the ground.
+        sink.w = data.xrot[g.body] * data.cvel[g.body].ang;
+        sink.v = data.xrot[g.body] * data.cvel[g.body].lin;
+        sink.origin = data.xpos[g.body];
+        // Cheap rejection: the bounding sphere is clear of the ground even at full speed.
         let (gap_c, n) = gap_at(ground, c);
-        if gap_c > g.shape.bounding_radius() + sink.margin + 0.05 {
+        let radius = g.shape.bounding_radius();
+        let reach = sink.margin + sink.horizon * ((sink.v + sink.w.cross(c - sink.origin)).length() + sink.w.length() * radius + sink.gravity_dv);
+        if gap_c > radius + reach {
             continue;
         }
         let b = g.body;

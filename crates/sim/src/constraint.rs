@@ -16,9 +16,24 @@ use crate::model::Model;
 
 const NONE: usize = usize::MAX;
 
+/// Dot product with four partial sums (a fixed order, so results are reproducible; a single
+/// running sum would serialise on the add latency).
 #[inline]
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let chunks = n / 4;
+    for c in 0..chunks {
+        for k in 0..4 {
+            acc[k] += a[4 * c + k] * b[4 * c + k];
+        }
+    }
+    let mut tail = 0.0;
+    for i in 4 * chunks..n {
+        tail += a[i] * b[i];
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[inline]
@@ -48,6 +63,7 @@ fn dof_row(model: &Model, data: &mut Data, r: usize, d: usize, sign: f64) {
     let row = &mut data.efc_j[r * nv..(r + 1) * nv];
     row.iter_mut().for_each(|x| *x = 0.0);
     row[d] = sign;
+    data.efc_dof[r] = (d, sign);
 }
 
 /// Velocity target that closes a gap `gap` (>= 0) within the step, or pushes out a
@@ -70,23 +86,37 @@ fn add_limit_row(model: &Model, data: &mut Data, r: usize, d: usize, side: usize
     data.limit_rows[d] |= 1 << side;
 }
 
-/// `W_r = M^-1 J_r^T` and the regularised diagonal `J_r W_r` for rows `from..to`.
+/// `W_r = M^-1 J_r^T` and the regularised diagonal `J_r W_r` for rows `from..to`, all
+/// right-hand sides solved together (dof-major scratch, then transposed into `efc_w`).
 fn prepare_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
     let nv = model.nv;
+    let n = to - from;
+    let stride = n;
+    let x = &mut data.efc_scratch[..nv * stride];
+    for r in 0..n {
+        for d in 0..nv {
+            x[d * stride + r] = data.efc_j[(from + r) * nv + d];
+        }
+    }
+    crba::solve_many(model, &data.qld, x, n, stride);
     let reg = 1.0 + model.opt.regularization;
-    for r in from..to {
-        let (j, w) = (&data.efc_j[r * nv..(r + 1) * nv], &mut data.efc_w[r * nv..(r + 1) * nv]);
-        w.copy_from_slice(j);
-        crba::solve(model, &data.qld, w);
-        data.efc_diag[r] = dot(j, w) * reg + 1e-14;
+    for r in 0..n {
+        let row = from + r;
+        for d in 0..nv {
+            data.efc_w[row * nv + d] = x[d * stride + r];
+        }
+        let (j, w) = (&data.efc_j[row * nv..(row + 1) * nv], &data.efc_w[row * nv..(row + 1) * nv]);
+        data.efc_diag[row] = dot(j, w) * reg + 1e-14;
     }
 }
 
 /// Projected Gauss-Seidel sweeps over `nrow` rows (the first `3 ncon` are contacts), keeping
-/// `qvel = qvel_free + W lambda` current. Returns the sweeps used and the last residual.
+/// `qvel = qvel_free + W lambda` current. Returns the sweeps used and the last residual: the
+/// largest velocity change (m/s or rad/s) any row's update made in the last sweep.
 fn sweeps(model: &Model, data: &mut Data, ncon: usize, nrow: usize, max_sweeps: usize) -> (usize, f64) {
     let nv = model.nv;
-    let Data { efc_j, efc_w, efc_diag, efc_lambda, efc_target, efc_lo, efc_hi, efc_t12, qvel, contacts, .. } = data;
+    let Data { efc_j, efc_w, efc_diag, efc_lambda, efc_target, efc_lo, efc_hi, efc_t12, efc_dof, qvel, contacts, .. } =
+        data;
     let mut iters = 0;
     let mut residual = 0.0;
     for _ in 0..max_sweeps.max(1) {
@@ -102,7 +132,7 @@ fn sweeps(model: &Model, data: &mut Data, ncon: usize, nrow: usize, max_sweeps: 
             if dl != 0.0 {
                 axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
                 efc_lambda[r] = ln;
-                residual = residual.max(dl.abs());
+                residual = residual.max(dl.abs() * efc_diag[r]);
             }
             // Friction: a step against the slip velocity, then projection onto the disk. The
             // step is isotropic (1 / largest eigenvalue of the 2x2 block) so that a sliding
@@ -129,17 +159,19 @@ fn sweeps(model: &Model, data: &mut Data, ncon: usize, nrow: usize, max_sweeps: 
             }
             efc_lambda[r + 1] = l1;
             efc_lambda[r + 2] = l2;
-            residual = residual.max(d1.abs()).max(d2.abs());
+            residual = residual.max((d1.abs() + d2.abs()) * efc_t12[ci]);
         }
         for r in 3 * ncon..nrow {
-            let v = dot(&efc_j[r * nv..(r + 1) * nv], qvel);
+            // Joint rows: J = sign * e_d, so J v needs one entry.
+            let (d, sign) = efc_dof[r];
+            let v = sign * qvel[d];
             let old = efc_lambda[r];
             let l = (old - (v - efc_target[r]) / efc_diag[r]).clamp(efc_lo[r], efc_hi[r]);
             let dl = l - old;
             if dl != 0.0 {
                 axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
                 efc_lambda[r] = l;
-                residual = residual.max(dl.abs());
+                residual = residual.max(dl.abs() * efc_diag[r]);
             }
         }
         if residual < model.opt.solver_tolerance {

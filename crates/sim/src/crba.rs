@@ -114,3 +114,38 @@ pub fn mul_m(model: &Model, qm: &[f64], x: &[f64], y: &mut [f64]) {
         }
     }
 }
+
+/// Solves `(qm + diag(qdamp)) X = B` in place for `nrhs` right-hand sides stored dof-major:
+/// `x[d * stride + r]` is entry `d` of right-hand side `r`. The inner loops run over the
+/// right-hand sides, contiguous in memory, so they vectorise.
+pub fn solve_many(model: &Model, qld: &[f64], x: &mut [f64], nrhs: usize, stride: usize) {
+    let nv = model.nv;
+    for i in (0..nv).rev() {
+        let mut j = model.dof_parent[i];
+        while j != NONE {
+            let l = qld[i * nv + j];
+            let (lo, hi) = x.split_at_mut(i * stride);
+            let xi = &hi[..nrhs];
+            for (xj, xi) in lo[j * stride..j * stride + nrhs].iter_mut().zip(xi) {
+                *xj -= l * xi;
+            }
+            j = model.dof_parent[j];
+        }
+    }
+    for i in 0..nv {
+        let inv = 1.0 / qld[i * nv + i];
+        x[i * stride..i * stride + nrhs].iter_mut().for_each(|v| *v *= inv);
+    }
+    for i in 0..nv {
+        let mut j = model.dof_parent[i];
+        while j != NONE {
+            let l = qld[i * nv + j];
+            let (lo, hi) = x.split_at_mut(i * stride);
+            let xj = &lo[j * stride..j * stride + nrhs];
+            for (xi, xj) in hi[..nrhs].iter_mut().zip(xj) {
+                *xi -= l * xj;
+            }
+            j = model.dof_parent[j];
+        }
+    }
+}

@@ -116,6 +116,8 @@ pub struct Data {
     pub efc_j: Vec<f64>,
     /// Constraint rows scratch: `M^-1 J^T` columns `[rows * nv]`.
     pub efc_w: Vec<f64>,
+    /// Dof-major scratch for solving all rows at once `[nv * rows]`.
+    pub efc_scratch: Vec<f64>,
     /// Constraint rows scratch: diagonal of `J M^-1 J^T` `[rows]`.
     pub efc_diag: Vec<f64>,
     /// Constraint rows scratch: impulses `[rows]`.
@@ -124,6 +126,8 @@ pub struct Data {
     pub efc_target: Vec<f64>,
     /// Constraint rows scratch: impulse bounds `[rows]` (scalar rows).
     pub efc_lo: Vec<f64>,
+    /// Constraint rows scratch: `(dof, sign)` of joint rows (`J = sign e_dof`) `[rows]`.
+    pub efc_dof: Vec<(usize, f64)>,
     /// Constraint rows scratch: impulse bounds `[rows]` (scalar rows).
     pub efc_hi: Vec<f64>,
     /// Largest eigenvalue of each contact's 2x2 friction block of `J M^-1 J^T`
@@ -133,7 +137,7 @@ pub struct Data {
     pub limit_rows: Vec<u8>,
     /// Sweeps the solver used in the last step.
     pub solver_iterations: usize,
-    /// Largest impulse change in the last sweep (N s).
+    /// Largest constraint-velocity change in the last sweep (m/s or rad/s).
     pub solver_residual: f64,
     /// Scratch vector `[nv]`.
     pub scratch: Vec<f64>,
@@ -191,10 +195,12 @@ impl Data {
             body_contact_force: vec![DVec3::ZERO; nb],
             efc_j: vec![0.0; rows * nv],
             efc_w: vec![0.0; rows * nv],
+            efc_scratch: vec![0.0; rows * nv],
             efc_diag: vec![0.0; rows],
             efc_lambda: vec![0.0; rows],
             efc_target: vec![0.0; rows],
             efc_lo: vec![0.0; rows],
+            efc_dof: vec![(0, 0.0); rows],
             efc_hi: vec![0.0; rows],
             efc_t12: vec![0.0; MAX_CONTACTS],
             limit_rows: vec![0; nv],

@@ -181,16 +181,20 @@ pub struct Options {
     pub integrator: Integrator,
     /// Gravity in the world frame (m/s^2).
     pub gravity: [f64; 3],
-    /// Maximum projected Gauss-Seidel sweeps per step.
+    /// Maximum projected Gauss-Seidel sweeps per step. Warm starting carries the impulses
+    /// across steps, so a few sweeps suffice for simulation at control rates (PhysX-based
+    /// RL simulators run 4 to 8); tests check resting, sliding and limits at this value.
     pub solver_iterations: usize,
-    /// Sweeps stop early once no impulse changes by more than this (N s).
+    /// Sweeps stop once no row's update changes its constraint velocity by more than this
+    /// (m/s or rad/s).
     pub solver_tolerance: f64,
     /// Fraction of a penetration (beyond `contact_slop`) corrected per step.
     pub contact_erp: f64,
     /// Penetration tolerated without correction (m), so resting contacts do not jitter.
     pub contact_slop: f64,
-    /// Contacts are created when the gap is below this (m): speculative contacts stop fast
-    /// bodies at the surface instead of inside it.
+    /// Contacts are created when the gap is below this (m), or below what the point's
+    /// approach speed closes in two steps (speculative contacts stop fast bodies at the
+    /// surface instead of inside it).
     pub contact_margin: f64,
     /// Relative regularisation added to each constraint's diagonal (keeps redundant contacts
     /// well posed; small enough that static friction does not creep).
@@ -205,11 +209,11 @@ impl Default for Options {
             dt: 0.005,
             integrator: Integrator::Euler,
             gravity: [0.0, 0.0, -9.81],
-            solver_iterations: 30,
-            solver_tolerance: 1e-7,
+            solver_iterations: 12,
+            solver_tolerance: 1e-5,
             contact_erp: 0.2,
             contact_slop: 0.0005,
-            contact_margin: 0.01,
+            contact_margin: 0.001,
             regularization: 1e-8,
             friction: 1.0,
         }

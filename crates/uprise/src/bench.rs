@@ -82,6 +82,7 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
     let chunks = steps.div_ceil(CHUNK);
     let mut contacts = 0usize;
     let mut wall = 0.0;
+    let mut sweeps = 0usize;
     for _ in 0..chunks {
         if scene == "flailing" {
             flail_targets(robot, &mut data, &mut rng);
@@ -89,11 +90,13 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
         let t0 = Instant::now();
         for _ in 0..CHUNK {
             step(&robot.model, &mut data, &ground);
+            if std::env::var("UPRISE_BENCH_DEBUG").is_ok() { sweeps += data.solver_iterations; }
         }
         wall += t0.elapsed().as_secs_f64();
         contacts += data.contacts.len();
     }
     assert!(data.is_finite(), "{scene}: state went non-finite");
+    if std::env::var("UPRISE_BENCH_DEBUG").is_ok() { eprintln!("{scene}: mean sweeps {:.1}", sweeps as f64 / (chunks * CHUNK) as f64); }
     ((chunks * CHUNK) as f64 / wall, contacts as f64 / chunks as f64)
 }
 
@@ -168,13 +171,29 @@ fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), 
 }
 
 fn bench_sim(robots: &[String], steps: usize, envs: usize, no_mujoco: bool) -> Result<(), Box<dyn std::error::Error>> {
-    println!("uprise bench sim: dt 5 ms, one environment per core, {steps} timed steps per scene");
+    println!("uprise bench sim: dt 5 ms, one environment per core, {steps} timed steps per scene, best of 3");
     println!("{:<8} {:<9} {:>14} {:>9} {:>14} {:>9} {:>8}", "robot", "scene", "uprise step/s", "contacts", "MuJoCo step/s", "contacts", "ratio");
     for name in robots {
         let robot = Robot::load(name, WheelMode::Active, Options::default())?;
         for scene in SCENES {
-            let (ours, ncon) = time_scene(&robot, scene, steps);
-            let theirs = if no_mujoco { Err("skipped".to_string()) } else { mujoco_scene(&robot, scene, steps) };
+            // Best of three runs each, interleaved: the machine is shared and noisy.
+            let mut ours = (0.0f64, 0.0);
+            let mut theirs: Result<(f64, f64), String> = Err("skipped".to_string());
+            for _ in 0..3 {
+                let o = time_scene(&robot, scene, steps);
+                if o.0 > ours.0 {
+                    ours = o;
+                }
+                if !no_mujoco {
+                    match (mujoco_scene(&robot, scene, steps), &theirs) {
+                        (Ok(t), Ok(best)) if t.0 <= best.0 => {}
+                        (Ok(t), _) => theirs = Ok(t),
+                        (Err(e), Err(_)) => theirs = Err(e),
+                        (Err(_), Ok(_)) => {}
+                    }
+                }
+            }
+            let (ours, ncon) = ours;
             match theirs {
                 Ok((mj, mj_con)) => println!(
                     "{:<8} {:<9} {:>14.0} {:>9.2} {:>14.0} {:>9.2} {:>7.2}x",
@@ -184,8 +203,8 @@ fn bench_sim(robots: &[String], steps: usize, envs: usize, no_mujoco: bool) -> R
             }
         }
         let chunks = (steps / CHUNK / envs).max(5);
-        let one = time_batch(&robot, envs, 1, chunks);
-        let two = time_batch(&robot, envs, 2, chunks);
+        let one = (0..3).map(|_| time_batch(&robot, envs, 1, chunks)).fold(0.0, f64::max);
+        let two = (0..3).map(|_| time_batch(&robot, envs, 2, chunks)).fold(0.0, f64::max);
         println!(
             "{:<8} batch of {envs} flailing: 1 thread {one:.0} step/s, 2 threads {two:.0} step/s, scaling {:.2}x",
             robot.name,
