@@ -33,9 +33,11 @@ pub mod kinematics;
 pub mod model;
 pub mod rnea;
 pub mod spatial;
+pub mod terrain;
 
 pub use batch::Batch;
 pub use collision::{Ground, Plane};
 pub use data::{Contact, Data};
 pub use forward::{step, step_n};
+pub use terrain::{Heightfield, Terrain, TerrainConfig, TerrainKind};
 pub use model::{Actuator, BodySpec, DofProps, Geom, Integrator, JointKind, Model, Options, Shape, WORLD};

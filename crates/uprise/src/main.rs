@@ -1,6 +1,7 @@
 //! `uprise`: teach wheeled-legged robots to get up after a fall.
 
 mod bench;
+mod terrain_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -15,6 +16,8 @@ struct Cli {
 enum Command {
     /// Train a recovery policy (not built yet: see the issue tracker).
     Train,
+    /// Generate a terrain tile and write a shaded image of it.
+    Terrain(terrain_cmd::TerrainArgs),
     /// Measure throughput.
     Bench {
         #[command(subcommand)]
@@ -31,6 +34,7 @@ fn main() {
             Ok(())
         }
         Command::Bench { what } => bench::run(what),
+        Command::Terrain(args) => terrain_cmd::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

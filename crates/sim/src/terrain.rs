@@ -1,0 +1,367 @@
+//! Heightfield terrains and the generators of the paper's five evaluation terrains.
+//!
+//! A [`Heightfield`] is a grid of heights (Isaac Lab's resolution: 0.1 m horizontal, 5 mm
+//! vertical), each cell split into two triangles along its diagonal, so heights interpolate
+//! linearly and every point has the normal of a real surface (a stair edge is a steep
+//! triangle, not an averaged bump). Outside the grid the border height continues.
+//!
+//! [`Terrain::generate`] lays out tiles of 8 m x 8 m, one per environment slot, each made by a
+//! generator with a difficulty `d` in [0, 1] and a seed, following Isaac Lab's generators.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use crate::collision::Ground;
+
+/// A regular grid of heights; cell `(i, j)` spans `[x0 + i h, x0 + (i + 1) h]` in x.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Heightfield {
+    /// World x of sample column 0 (m).
+    pub x0: f64,
+    /// World y of sample row 0 (m).
+    pub y0: f64,
+    /// Horizontal spacing (m).
+    pub spacing: f64,
+    /// Samples along x.
+    pub nx: usize,
+    /// Samples along y.
+    pub ny: usize,
+    /// Heights, row-major `[j * nx + i]` (m).
+    pub heights: Vec<f64>,
+}
+
+impl Heightfield {
+    /// A flat field of `nx * ny` samples at height 0.
+    pub fn flat(x0: f64, y0: f64, spacing: f64, nx: usize, ny: usize) -> Heightfield {
+        Heightfield { x0, y0, spacing, nx, ny, heights: vec![0.0; nx * ny] }
+    }
+
+    #[inline]
+    fn at(&self, i: usize, j: usize) -> f64 {
+        self.heights[j * self.nx + i]
+    }
+
+    /// Sample height with indices clamped into the grid.
+    #[inline]
+    pub fn sample(&self, i: isize, j: isize) -> f64 {
+        let i = i.clamp(0, self.nx as isize - 1) as usize;
+        let j = j.clamp(0, self.ny as isize - 1) as usize;
+        self.at(i, j)
+    }
+
+    /// Lowest and highest sample.
+    pub fn range(&self) -> (f64, f64) {
+        self.heights.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &h| (lo.min(h), hi.max(h)))
+    }
+}
+
+impl Ground for Heightfield {
+    /// Height and normal of the triangle under `(x, y)`; cells split along the diagonal from
+    /// `(i, j)` to `(i + 1, j + 1)`.
+    fn height_normal(&self, x: f64, y: f64) -> (f64, DVec3) {
+        let h = self.spacing;
+        // Clamp into the grid: outside, the border cells extend flat.
+        let max_x = (self.nx - 1) as f64 * h;
+        let max_y = (self.ny - 1) as f64 * h;
+        let u = (x - self.x0).clamp(0.0, max_x);
+        let v = (y - self.y0).clamp(0.0, max_y);
+        let i = ((u / h) as usize).min(self.nx - 2);
+        let j = ((v / h) as usize).min(self.ny - 2);
+        let fx = u / h - i as f64;
+        let fy = v / h - j as f64;
+        let z00 = self.at(i, j);
+        let z10 = self.at(i + 1, j);
+        let z01 = self.at(i, j + 1);
+        let z11 = self.at(i + 1, j + 1);
+        // Plane z = z0 + a fx + b fy over the triangle; slopes per metre are a/h, b/h.
+        let (z, a, b) = if fx >= fy {
+            // Lower triangle (00, 10, 11).
+            (z00 + (z10 - z00) * fx + (z11 - z10) * fy, z10 - z00, z11 - z10)
+        } else {
+            // Upper triangle (00, 01, 11).
+            (z00 + (z11 - z01) * fx + (z01 - z00) * fy, z11 - z01, z01 - z00)
+        };
+        let n = DVec3::new(-a / h, -b / h, 1.0).normalize();
+        // Beyond the border the surface is flat at the border height.
+        let outside = x - self.x0 < 0.0 || x - self.x0 > max_x || y - self.y0 < 0.0 || y - self.y0 > max_y;
+        if outside {
+            (z, DVec3::Z)
+        } else {
+            (z, n)
+        }
+    }
+}
+
+/// The terrains of the paper's evaluation (Sec. IV-E), plus flat.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TerrainKind {
+    /// Flat ground.
+    Flat,
+    /// Random boxes: a 0.45 m grid of platforms 0.05 .. 0.2 m high.
+    Boxes,
+    /// Random rough ground: uniform noise of amplitude 0.02 .. 0.10 m.
+    Rough,
+    /// Pyramid of slopes, 20% .. 60% gradient, 3 m platform on top.
+    Slopes,
+    /// Pyramid stairs, steps 0.05 .. 0.23 m high and 0.3 m wide, 3 m platform on top.
+    Stairs,
+    /// Inverted pyramid stairs (descending into a 3 m pit).
+    StairsInv,
+}
+
+impl TerrainKind {
+    /// All kinds, flat first.
+    pub const ALL: [TerrainKind; 6] =
+        [TerrainKind::Flat, TerrainKind::Boxes, TerrainKind::Rough, TerrainKind::Slopes, TerrainKind::Stairs, TerrainKind::StairsInv];
+
+    /// The command-line name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            TerrainKind::Flat => "flat",
+            TerrainKind::Boxes => "boxes",
+            TerrainKind::Rough => "rough",
+            TerrainKind::Slopes => "slopes",
+            TerrainKind::Stairs => "stairs",
+            TerrainKind::StairsInv => "stairs-inv",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn parse(s: &str) -> Option<TerrainKind> {
+        TerrainKind::ALL.into_iter().find(|k| k.name() == s)
+    }
+}
+
+/// Generator settings: Isaac Lab's resolutions and the paper's ranges.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerrainConfig {
+    /// Tile side (m).
+    pub tile_size: f64,
+    /// Horizontal resolution (m).
+    pub horizontal_resolution: f64,
+    /// Vertical resolution: heights are multiples of this (m).
+    pub vertical_resolution: f64,
+    /// Flat platform side at the centre of pyramid tiles (m).
+    pub platform: f64,
+    /// Random boxes: grid cell (m).
+    pub box_grid: f64,
+    /// Random boxes: height range at difficulty 0 and 1 (m).
+    pub box_height: [f64; 2],
+    /// Rough: noise amplitude at difficulty 0 and 1 (m).
+    pub rough_noise: [f64; 2],
+    /// Slopes: gradient at difficulty 0 and 1.
+    pub slope: [f64; 2],
+    /// Stairs: step height at difficulty 0 and 1 (m).
+    pub step_height: [f64; 2],
+    /// Stairs: step width (m).
+    pub step_width: f64,
+}
+
+impl Default for TerrainConfig {
+    fn default() -> Self {
+        TerrainConfig {
+            tile_size: 8.0,
+            horizontal_resolution: 0.1,
+            vertical_resolution: 0.005,
+            platform: 3.0,
+            box_grid: 0.45,
+            box_height: [0.05, 0.2],
+            rough_noise: [0.02, 0.10],
+            slope: [0.2, 0.6],
+            step_height: [0.05, 0.23],
+            step_width: 0.3,
+        }
+    }
+}
+
+fn lerp(r: [f64; 2], d: f64) -> f64 {
+    r[0] + (r[1] - r[0]) * d
+}
+
+/// SplitMix64: a tiny, well-known generator, so terrains depend on nothing but the seed.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    fn uniform(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Height at `(u, v)` (metres from the tile corner) of a tile of `kind`.
+fn tile_height(kind: TerrainKind, cfg: &TerrainConfig, d: f64, u: f64, v: f64, rng: &mut SplitMix, cells: &[f64]) -> f64 {
+    let s = cfg.tile_size;
+    // Distance to the nearest tile edge, and how far that is from the platform's edge.
+    let edge = u.min(v).min(s - u).min(s - v);
+    let to_platform = ((s - cfg.platform) * 0.5).max(0.0);
+    match kind {
+        TerrainKind::Flat => 0.0,
+        TerrainKind::Boxes => {
+            let n = (s / cfg.box_grid).ceil() as usize;
+            let (ci, cj) = ((u / cfg.box_grid) as usize, (v / cfg.box_grid) as usize);
+            cells[cj.min(n - 1) * n + ci.min(n - 1)]
+        }
+        TerrainKind::Rough => {
+            let a = lerp(cfg.rough_noise, d);
+            (rng.uniform() * 2.0 - 1.0) * a * 0.5
+        }
+        TerrainKind::Slopes => lerp(cfg.slope, d) * edge.min(to_platform),
+        TerrainKind::Stairs | TerrainKind::StairsInv => {
+            let step = (edge.min(to_platform) / cfg.step_width).floor();
+            let h = step * lerp(cfg.step_height, d);
+            if kind == TerrainKind::Stairs {
+                h
+            } else {
+                -h
+            }
+        }
+    }
+}
+
+/// A grid of tiles with the robot of environment `k` starting on tile `k % tiles`.
+#[derive(Clone, Debug)]
+pub struct Terrain {
+    /// The heights of all tiles.
+    pub field: Heightfield,
+    /// Tiles along x.
+    pub cols: usize,
+    /// Tiles along y.
+    pub rows: usize,
+    /// Tile side (m).
+    pub tile_size: f64,
+    /// Kind of every tile.
+    pub kinds: Vec<TerrainKind>,
+}
+
+impl Terrain {
+    /// `rows x cols` tiles; tile `t` gets `kinds[t % kinds.len()]` at `difficulty`, drawn from
+    /// `seed`. Tile `(0, 0)` is centred on the origin.
+    pub fn generate(kinds: &[TerrainKind], difficulty: f64, rows: usize, cols: usize, seed: u64, cfg: &TerrainConfig) -> Terrain {
+        let d = difficulty.clamp(0.0, 1.0);
+        let h = cfg.horizontal_resolution;
+        let per_tile = (cfg.tile_size / h).round() as usize;
+        let nx = cols * per_tile + 1;
+        let ny = rows * per_tile + 1;
+        let x0 = -0.5 * cfg.tile_size;
+        let mut field = Heightfield::flat(x0, x0, h, nx, ny);
+        let mut tile_kinds = Vec::with_capacity(rows * cols);
+        for tr in 0..rows {
+            for tc in 0..cols {
+                let t = tr * cols + tc;
+                let kind = kinds[t % kinds.len()];
+                tile_kinds.push(kind);
+                let mut rng = SplitMix(seed ^ (t as u64).wrapping_mul(0xA24B_AED4_963E_E407));
+                // Random boxes: one height per grid cell.
+                let n = (cfg.tile_size / cfg.box_grid).ceil() as usize;
+                let hb = lerp(cfg.box_height, d);
+                let cells: Vec<f64> = (0..n * n).map(|_| rng.uniform() * hb).collect();
+                for j in 0..=per_tile {
+                    for i in 0..=per_tile {
+                        let (u, v) = (i as f64 * h, j as f64 * h);
+                        let z = tile_height(kind, cfg, d, u, v, &mut rng, &cells);
+                        let z = (z / cfg.vertical_resolution).round() * cfg.vertical_resolution;
+                        let (gi, gj) = (tc * per_tile + i, tr * per_tile + j);
+                        // Shared borders: the later tile wins, deterministically.
+                        field.heights[gj * nx + gi] = z;
+                    }
+                }
+            }
+        }
+        Terrain { field, cols, rows, tile_size: cfg.tile_size, kinds: tile_kinds }
+    }
+
+    /// Number of tiles.
+    pub fn tiles(&self) -> usize {
+        self.rows * self.cols
+    }
+
+    /// Centre (x, y) of the tile for environment `env`.
+    pub fn tile_center(&self, env: usize) -> (f64, f64) {
+        let t = env % self.tiles();
+        ((t % self.cols) as f64 * self.tile_size, (t / self.cols) as f64 * self.tile_size)
+    }
+}
+
+impl Ground for Terrain {
+    #[inline]
+    fn height_normal(&self, x: f64, y: f64) -> (f64, DVec3) {
+        self.field.height_normal(x, y)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heightfield_interpolates_planes_exactly_with_their_normal() {
+        // z = 0.3 x - 0.1 y sampled on the grid is reproduced everywhere inside.
+        let mut f = Heightfield::flat(-1.0, -1.0, 0.1, 21, 21);
+        for j in 0..21 {
+            for i in 0..21 {
+                let (x, y) = (-1.0 + 0.1 * i as f64, -1.0 + 0.1 * j as f64);
+                f.heights[j * 21 + i] = 0.3 * x - 0.1 * y;
+            }
+        }
+        let want_n = DVec3::new(-0.3, 0.1, 1.0).normalize();
+        for (x, y) in [(0.0, 0.0), (0.123, -0.456), (0.77, 0.31), (-0.95, 0.99)] {
+            let (z, n) = f.height_normal(x, y);
+            assert!((z - (0.3 * x - 0.1 * y)).abs() < 1e-12);
+            assert!((n - want_n).length() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn generators_respect_their_ranges() {
+        let cfg = TerrainConfig::default();
+        for kind in TerrainKind::ALL {
+            for d in [0.0, 0.5, 1.0] {
+                let t = Terrain::generate(&[kind], d, 1, 1, 3, &cfg);
+                let (lo, hi) = t.field.range();
+                let steps = (0.05 + 0.18 * d) * ((8.0 - 3.0) / 2.0 / 0.3f64).floor();
+                let (want_lo, want_hi) = match kind {
+                    TerrainKind::Flat => (0.0, 0.0),
+                    TerrainKind::Boxes => (0.0, 0.05 + 0.15 * d),
+                    TerrainKind::Rough => (-(0.02 + 0.08 * d) / 2.0, (0.02 + 0.08 * d) / 2.0),
+                    TerrainKind::Slopes => (0.0, (0.2 + 0.4 * d) * 2.5),
+                    TerrainKind::Stairs => (0.0, steps),
+                    TerrainKind::StairsInv => (-steps, 0.0),
+                };
+                let tol = 0.0026;
+                assert!(lo >= want_lo - tol && hi <= want_hi + tol, "{kind:?} d {d}: range {lo}..{hi} vs {want_lo}..{want_hi}");
+                if kind != TerrainKind::Flat {
+                    assert!(hi - lo > 0.5 * (want_hi - want_lo), "{kind:?} d {d}: too flat ({lo}..{hi})");
+                }
+                // Heights sit on the 5 mm grid.
+                assert!(t.field.heights.iter().all(|h| ((h / 0.005) - (h / 0.005).round()).abs() < 1e-9));
+            }
+        }
+        // Same seed, same field; another seed, another field.
+        let a = Terrain::generate(&[TerrainKind::Rough], 0.5, 1, 1, 1, &cfg);
+        let b = Terrain::generate(&[TerrainKind::Rough], 0.5, 1, 1, 1, &cfg);
+        let c = Terrain::generate(&[TerrainKind::Rough], 0.5, 1, 1, 2, &cfg);
+        assert_eq!(a.field, b.field);
+        assert_ne!(a.field, c.field);
+    }
+
+    #[test]
+    fn stairs_have_the_configured_step_height() {
+        let cfg = TerrainConfig::default();
+        let t = Terrain::generate(&[TerrainKind::Stairs], 1.0, 1, 1, 0, &cfg);
+        // Walking in from the tile edge along y = 0, heights rise in steps of 0.23 m.
+        let (z_outer, n_outer) = t.height_normal(-3.95, 0.0);
+        let (z_next, _) = t.height_normal(-3.65, 0.0);
+        assert!(z_outer.abs() < 1e-9 && n_outer.z > 0.999);
+        assert!((z_next - 0.23).abs() < 0.003, "second step at {z_next}");
+    }
+}
