@@ -13,8 +13,5 @@ gen() {  # gen URDF [--floating]
 
 gen tests/fixtures/arm3.urdf                    # fixed base
 gen tests/fixtures/wheeled_quad.urdf --floating
-if [[ -f assets/robots/go2w.urdf ]]; then
-  gen assets/robots/go2w.urdf --floating
-else
-  echo "skipping go2w: assets/robots/go2w.urdf not found" >&2
-fi
+gen assets/robots/go2w.urdf --floating
+gen assets/robots/kyon.urdf --floating

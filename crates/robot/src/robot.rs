@@ -4,15 +4,25 @@
 use std::path::{Path, PathBuf};
 
 use glam::{DQuat, DVec3};
+use uprise_sim::kinematics::fwd_position;
 use uprise_sim::model::{set_free_pose, Actuator, Model, Options};
+use uprise_sim::Data;
 
 use crate::settings::{glob_match, RobotSettings, SettingsError};
 use crate::urdf::{parse_urdf, LoadOptions, UrdfError};
 
 /// Robots shipped inside the binary: (name, settings text, URDF text).
 const BUILTIN: &[(&str, &str, &str)] = &[
-    ("go2w", include_str!("../../../assets/robots/go2w.toml"), include_str!("../../../assets/robots/go2w.urdf")),
-    ("kyon", include_str!("../../../assets/robots/kyon.toml"), include_str!("../../../assets/robots/kyon.urdf")),
+    (
+        "go2w",
+        include_str!("../../../assets/robots/go2w.toml"),
+        include_str!("../../../assets/robots/go2w.urdf"),
+    ),
+    (
+        "kyon",
+        include_str!("../../../assets/robots/kyon.toml"),
+        include_str!("../../../assets/robots/kyon.urdf"),
+    ),
 ];
 
 /// Names of the built-in robots.
@@ -92,7 +102,11 @@ impl Robot {
             key: "urdf".into(),
             message: format!("cannot read {}: {e}", urdf_path.display()),
         })?;
-        let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("robot").to_string();
+        let name = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("robot")
+            .to_string();
         Robot::build(&name, settings, path, &urdf, &urdf_path, wheels, opt)
     }
 
@@ -105,31 +119,84 @@ impl Robot {
         wheels: WheelMode,
         opt: Options,
     ) -> Result<Robot, RobotError> {
-        let err = |key: &str, message: String| SettingsError { file: settings_file.to_path_buf(), key: key.into(), message };
-        let locked = if wheels == WheelMode::Fixed { settings.wheel_joints.clone() } else { vec![] };
+        let err = |key: &str, message: String| SettingsError {
+            file: settings_file.to_path_buf(),
+            key: key.into(),
+            message,
+        };
+        let locked = if wheels == WheelMode::Fixed {
+            settings.wheel_joints.clone()
+        } else {
+            vec![]
+        };
         // Check the wheel names first, so a typo is reported against the settings file.
-        let free = parse_urdf(urdf, urdf_file, &LoadOptions { floating: true, locked: vec![], opt })?;
+        let free = parse_urdf(
+            urdf,
+            urdf_file,
+            &LoadOptions {
+                floating: true,
+                locked: vec![],
+                opt,
+            },
+        )?;
         for w in &settings.wheel_joints {
             let Some(d) = free.joint_dof(w) else {
-                return Err(err("wheel_joints", format!("joint '{w}' is not in {}", urdf_file.display())).into());
+                return Err(err(
+                    "wheel_joints",
+                    format!("joint '{w}' is not in {}", urdf_file.display()),
+                )
+                .into());
             };
             if free.dof[d].range.is_some() {
-                return Err(err("wheel_joints", format!("joint '{w}' is limited: wheels must be continuous")).into());
+                return Err(err(
+                    "wheel_joints",
+                    format!("joint '{w}' is limited: wheels must be continuous"),
+                )
+                .into());
             }
         }
-        let mut model = if locked.is_empty() { free } else { parse_urdf(urdf, urdf_file, &LoadOptions { floating: true, locked, opt })? };
+        let mut model = if locked.is_empty() {
+            free
+        } else {
+            parse_urdf(
+                urdf,
+                urdf_file,
+                &LoadOptions {
+                    floating: true,
+                    locked,
+                    opt,
+                },
+            )?
+        };
         if model.body_name[0] != settings.base {
-            return Err(err("base", format!("the URDF's root link is '{}', not '{}'", model.body_name[0], settings.base)).into());
+            return Err(err(
+                "base",
+                format!(
+                    "the URDF's root link is '{}', not '{}'",
+                    model.body_name[0], settings.base
+                ),
+            )
+            .into());
         }
         for k in settings.default_pose.keys() {
             if model.joint_dof(k).is_none() || settings.wheel_joints.contains(k) {
-                return Err(err(&format!("default_pose.{k}"), format!("'{k}' is not a leg joint of {}", urdf_file.display())).into());
+                return Err(err(
+                    &format!("default_pose.{k}"),
+                    format!("'{k}' is not a leg joint of {}", urdf_file.display()),
+                )
+                .into());
             }
         }
         for o in &settings.overrides {
-            let hits = (0..model.nbody()).filter(|&b| glob_match(&o.joints, &model.joint_name[b])).count();
+            let hits = (0..model.nbody())
+                .filter(|&b| glob_match(&o.joints, &model.joint_name[b]))
+                .count();
             if hits == 0 {
-                return Err(err("overrides.joints", format!("pattern '{}' matches no joint", o.joints)).into());
+                return Err(err(
+                    "overrides.joints",
+                    format!("pattern '{}' matches no joint", o.joints),
+                )
+                .into());
             }
         }
         let mut leg_dofs = Vec::new();
@@ -150,11 +217,19 @@ impl Robot {
                 continue;
             }
             let Some(&q0) = settings.default_pose.get(&jname) else {
-                return Err(err("default_pose", format!("leg joint '{jname}' has no default angle")).into());
+                return Err(err(
+                    "default_pose",
+                    format!("leg joint '{jname}' has no default angle"),
+                )
+                .into());
             };
             let l = &settings.legs;
             let (mut kp, mut kd, mut scale) = (l.kp, l.kd, l.action_scale);
-            for o in settings.overrides.iter().filter(|o| glob_match(&o.joints, &jname)) {
+            for o in settings
+                .overrides
+                .iter()
+                .filter(|o| glob_match(&o.joints, &jname))
+            {
                 kp = o.kp.unwrap_or(kp);
                 kd = o.kd.unwrap_or(kd);
                 scale = o.action_scale.unwrap_or(scale);
@@ -170,9 +245,12 @@ impl Robot {
         }
         let mut collision_bodies = Vec::new();
         for b in &settings.collision_bodies {
-            let id = model
-                .body_id(b)
-                .ok_or_else(|| err("collision_bodies", format!("'{b}' is not a moving link of {}", urdf_file.display())))?;
+            let id = model.body_id(b).ok_or_else(|| {
+                err(
+                    "collision_bodies",
+                    format!("'{b}' is not a moving link of {}", urdf_file.display()),
+                )
+            })?;
             collision_bodies.push(id);
         }
         Ok(Robot {
@@ -194,11 +272,25 @@ impl Robot {
     /// the default pose, wheels at zero.
     pub fn standing_qpos(&self) -> Vec<f64> {
         let mut q = self.model.qpos0();
-        set_free_pose(&mut q, DVec3::new(0.0, 0.0, self.settings.standing_height), DQuat::IDENTITY);
+        set_free_pose(
+            &mut q,
+            DVec3::new(0.0, 0.0, self.settings.standing_height),
+            DQuat::IDENTITY,
+        );
         for (k, &d) in self.leg_dofs.iter().enumerate() {
             q[self.model.dof_qposadr(d)] = self.default_leg_pos[k];
         }
         q
+    }
+
+    /// Base height at which the robot in its default pose just touches flat ground (forward
+    /// kinematics: the lowest point of any collision geom).
+    pub fn standing_height_from_kinematics(&self) -> f64 {
+        let mut data = Data::new(&self.model);
+        data.qpos.copy_from_slice(&self.standing_qpos());
+        data.qpos[2] = 0.0;
+        fwd_position(&self.model, &mut data);
+        -lowest_point(&self.model, &data)
     }
 
     /// Control targets that hold the default pose with wheels still.
@@ -209,4 +301,17 @@ impl Robot {
         }
         c
     }
+}
+
+/// Lowest world z of any collision geom, after `fwd_position`.
+pub fn lowest_point(model: &Model, data: &Data) -> f64 {
+    model
+        .geoms
+        .iter()
+        .map(|g| {
+            let rot = data.xrot[g.body] * g.rot;
+            let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
+            g.shape.lowest_z(rot, c)
+        })
+        .fold(f64::INFINITY, f64::min)
 }

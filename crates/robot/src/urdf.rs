@@ -69,10 +69,13 @@ impl Ctx<'_> {
         let raw = node
             .attribute(attr)
             .ok_or_else(|| self.err(node, what, format!("missing attribute '{attr}'")))?;
-        let v: f64 = raw
-            .trim()
-            .parse()
-            .map_err(|_| self.err(node, what, format!("attribute '{attr}' is not a number: '{raw}'")))?;
+        let v: f64 = raw.trim().parse().map_err(|_| {
+            self.err(
+                node,
+                what,
+                format!("attribute '{attr}' is not a number: '{raw}'"),
+            )
+        })?;
         if !v.is_finite() {
             return Err(self.err(node, what, format!("attribute '{attr}' is not finite")));
         }
@@ -88,10 +91,22 @@ impl Ctx<'_> {
     }
 
     fn vec3(&self, node: Node, what: &str, attr: &str, default: DVec3) -> Result<DVec3, UrdfError> {
-        let Some(raw) = node.attribute(attr) else { return Ok(default) };
-        let parts: Vec<f64> = raw.split_whitespace().filter_map(|s| s.parse().ok()).collect();
-        if parts.len() != 3 || raw.split_whitespace().count() != 3 || parts.iter().any(|x| !x.is_finite()) {
-            return Err(self.err(node, what, format!("attribute '{attr}' needs three numbers, got '{raw}'")));
+        let Some(raw) = node.attribute(attr) else {
+            return Ok(default);
+        };
+        let parts: Vec<f64> = raw
+            .split_whitespace()
+            .filter_map(|s| s.parse().ok())
+            .collect();
+        if parts.len() != 3
+            || raw.split_whitespace().count() != 3
+            || parts.iter().any(|x| !x.is_finite())
+        {
+            return Err(self.err(
+                node,
+                what,
+                format!("attribute '{attr}' needs three numbers, got '{raw}'"),
+            ));
         }
         Ok(DVec3::new(parts[0], parts[1], parts[2]))
     }
@@ -111,7 +126,8 @@ impl Ctx<'_> {
 }
 
 fn child<'a, 'i>(node: Node<'a, 'i>, name: &str) -> Option<Node<'a, 'i>> {
-    node.children().find(|c| c.is_element() && c.tag_name().name() == name)
+    node.children()
+        .find(|c| c.is_element() && c.tag_name().name() == name)
 }
 
 /// URDF roll-pitch-yaw (fixed axes X, then Y, then Z): `R = Rz(y) Ry(p) Rx(r)`.
@@ -136,23 +152,40 @@ struct Joint<'a, 'i> {
 pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, UrdfError> {
     let doc = Document::parse(text).map_err(|e| {
         let pos = e.pos();
-        UrdfError { file: file.to_path_buf(), line: pos.row, element: "XML".into(), message: e.to_string() }
+        UrdfError {
+            file: file.to_path_buf(),
+            line: pos.row,
+            element: "XML".into(),
+            message: e.to_string(),
+        }
     })?;
     let cx = Ctx { file, doc: &doc };
     let robot = doc.root_element();
     if robot.tag_name().name() != "robot" {
-        return Err(cx.err(robot, format!("<{}>", robot.tag_name().name()), "the root element must be <robot>"));
+        return Err(cx.err(
+            robot,
+            format!("<{}>", robot.tag_name().name()),
+            "the root element must be <robot>",
+        ));
     }
 
     // --- links and joints -------------------------------------------------------------------
     let mut links: Vec<Link> = Vec::new();
     let mut link_index: HashMap<String, usize> = HashMap::new();
-    for n in robot.children().filter(|c| c.is_element() && c.tag_name().name() == "link") {
-        let name = n.attribute("name").ok_or_else(|| cx.err(n, "<link>", "missing attribute 'name'"))?;
+    for n in robot
+        .children()
+        .filter(|c| c.is_element() && c.tag_name().name() == "link")
+    {
+        let name = n
+            .attribute("name")
+            .ok_or_else(|| cx.err(n, "<link>", "missing attribute 'name'"))?;
         if link_index.insert(name.to_string(), links.len()).is_some() {
             return Err(cx.err(n, format!("link '{name}'"), "duplicate link name"));
         }
-        links.push(Link { node: n, name: name.to_string() });
+        links.push(Link {
+            node: n,
+            name: name.to_string(),
+        });
     }
     if links.is_empty() {
         return Err(cx.err(robot, "<robot>", "no <link> elements"));
@@ -160,23 +193,36 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
     let mut joints: Vec<Joint> = Vec::new();
     let mut parent_joint: Vec<Option<usize>> = vec![None; links.len()];
     let mut seen_joint_names: HashMap<String, ()> = HashMap::new();
-    for n in robot.children().filter(|c| c.is_element() && c.tag_name().name() == "joint") {
-        let name = n.attribute("name").ok_or_else(|| cx.err(n, "<joint>", "missing attribute 'name'"))?;
+    for n in robot
+        .children()
+        .filter(|c| c.is_element() && c.tag_name().name() == "joint")
+    {
+        let name = n
+            .attribute("name")
+            .ok_or_else(|| cx.err(n, "<joint>", "missing attribute 'name'"))?;
         let what = format!("joint '{name}'");
         if seen_joint_names.insert(name.to_string(), ()).is_some() {
             return Err(cx.err(n, &what, "duplicate joint name"));
         }
-        let kind = n.attribute("type").ok_or_else(|| cx.err(n, &what, "missing attribute 'type'"))?;
+        let kind = n
+            .attribute("type")
+            .ok_or_else(|| cx.err(n, &what, "missing attribute 'type'"))?;
         match kind {
             "revolute" | "continuous" | "fixed" => {}
             "prismatic" | "floating" | "planar" => {
-                return Err(cx.err(n, &what, format!("joint type '{kind}' is not supported (revolute, continuous, fixed)")))
+                return Err(cx.err(
+                    n,
+                    &what,
+                    format!("joint type '{kind}' is not supported (revolute, continuous, fixed)"),
+                ))
             }
             other => return Err(cx.err(n, &what, format!("unknown joint type '{other}'"))),
         }
         let link_of = |tag: &str| -> Result<usize, UrdfError> {
             let e = child(n, tag).ok_or_else(|| cx.err(n, &what, format!("missing <{tag}>")))?;
-            let l = e.attribute("link").ok_or_else(|| cx.err(e, format!("{what} <{tag}>"), "missing attribute 'link'"))?;
+            let l = e
+                .attribute("link")
+                .ok_or_else(|| cx.err(e, format!("{what} <{tag}>"), "missing attribute 'link'"))?;
             link_index
                 .get(l)
                 .copied()
@@ -188,24 +234,52 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
             return Err(cx.err(
                 n,
                 &what,
-                format!("link '{}' already has parent joint '{}': the links do not form a tree", links[child_link].name, joints[other].name),
+                format!(
+                    "link '{}' already has parent joint '{}': the links do not form a tree",
+                    links[child_link].name, joints[other].name
+                ),
             ));
         }
         parent_joint[child_link] = Some(joints.len());
-        joints.push(Joint { node: n, name: name.to_string(), kind: kind.to_string(), parent, child: child_link });
+        joints.push(Joint {
+            node: n,
+            name: name.to_string(),
+            kind: kind.to_string(),
+            parent,
+            child: child_link,
+        });
     }
     for l in &opts.locked {
         if !joints.iter().any(|j| &j.name == l) {
-            return Err(cx.err(robot, "<robot>", format!("locked joint '{l}' is not in the file")));
+            return Err(cx.err(
+                robot,
+                "<robot>",
+                format!("locked joint '{l}' is not in the file"),
+            ));
         }
     }
-    let roots: Vec<usize> = (0..links.len()).filter(|&l| parent_joint[l].is_none()).collect();
+    let roots: Vec<usize> = (0..links.len())
+        .filter(|&l| parent_joint[l].is_none())
+        .collect();
     let root = match roots.as_slice() {
         [r] => *r,
-        [] => return Err(cx.err(robot, "<robot>", "every link has a parent joint: the joints form a loop")),
+        [] => {
+            return Err(cx.err(
+                robot,
+                "<robot>",
+                "every link has a parent joint: the joints form a loop",
+            ))
+        }
         many => {
             let names: Vec<&str> = many.iter().map(|&l| links[l].name.as_str()).collect();
-            return Err(cx.err(robot, "<robot>", format!("several root links ({}): the links must form one tree", names.join(", "))));
+            return Err(cx.err(
+                robot,
+                "<robot>",
+                format!(
+                    "several root links ({}): the links must form one tree",
+                    names.join(", ")
+                ),
+            ));
         }
     };
     let mut children: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
@@ -218,7 +292,11 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
     let mut geoms: Vec<Geom> = Vec::new();
     // (link, body it belongs to, link frame pose in that body's frame)
     let mut stack: Vec<(usize, usize, DVec3, DMat3)> = Vec::new();
-    let root_joint = if opts.floating { JointKind::Free } else { JointKind::Fixed };
+    let root_joint = if opts.floating {
+        JointKind::Free
+    } else {
+        JointKind::Fixed
+    };
     bodies.push(BodySpec {
         name: links[root].name.clone(),
         parent: WORLD,
@@ -235,7 +313,8 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
     while let Some((li, body, pos, rot)) = stack.pop() {
         visited[li] = true;
         // A link that starts a moving body must carry mass; merged links and a welded root may not.
-        let required = bodies[body].name == links[li].name && bodies[body].joint != JointKind::Fixed;
+        let required =
+            bodies[body].name == links[li].name && bodies[body].joint != JointKind::Fixed;
         let inertia = link_inertia(&cx, &links[li], required)?;
         if let Some(i) = inertia {
             // Link frame -> body frame: the inverse of (rot, pos) as a Plücker transform.
@@ -272,7 +351,9 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
                 }
             }
             if j.kind == "revolute" {
-                let l = limit.ok_or_else(|| cx.err(j.node, &what, "a revolute joint needs <limit lower upper>"))?;
+                let l = limit.ok_or_else(|| {
+                    cx.err(j.node, &what, "a revolute joint needs <limit lower upper>")
+                })?;
                 let lw = format!("{what} <limit>");
                 let lo = cx.float(l, &lw, "lower")?;
                 let hi = cx.float(l, &lw, "upper")?;
@@ -293,7 +374,9 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
             bodies.push(BodySpec {
                 name: links[j.child].name.clone(),
                 parent: body,
-                joint: JointKind::Revolute { axis: axis.normalize() },
+                joint: JointKind::Revolute {
+                    axis: axis.normalize(),
+                },
                 joint_name: j.name.clone(),
                 pos: cpos,
                 rot: crot,
@@ -304,14 +387,22 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
         }
     }
     if let Some(l) = (0..links.len()).find(|&l| !visited[l]) {
-        return Err(cx.err(links[l].node, format!("link '{}'", links[l].name), "not reachable from the root: the joints form a loop"));
+        return Err(cx.err(
+            links[l].node,
+            format!("link '{}'", links[l].name),
+            "not reachable from the root: the joints form a loop",
+        ));
     }
     // A movable body needs mass; a massless leaf would make the mass matrix singular.
     for (b, spec) in bodies.iter().enumerate() {
         let movable = spec.joint != JointKind::Fixed;
         if movable && spec.inertia.mass <= 0.0 {
             let li = link_index[&spec.name];
-            return Err(cx.err(links[li].node, format!("link '{}'", spec.name), format!("body {b} moves but has no mass (add an <inertial>)")));
+            return Err(cx.err(
+                links[li].node,
+                format!("link '{}'", spec.name),
+                format!("body {b} moves but has no mass (add an <inertial>)"),
+            ));
         }
     }
     // Bodies were created depth-first, so parents precede children.
@@ -323,22 +414,43 @@ fn link_inertia(cx: &Ctx, link: &Link, required: bool) -> Result<Option<RigidIne
     let what = format!("link '{}'", link.name);
     let Some(inertial) = child(link.node, "inertial") else {
         if required {
-            return Err(cx.err(link.node, &what, "missing <inertial> (every moving link needs mass and inertia)"));
+            return Err(cx.err(
+                link.node,
+                &what,
+                "missing <inertial> (every moving link needs mass and inertia)",
+            ));
         }
         return Ok(None);
     };
     let iw = format!("{what} <inertial>");
     let (pos, rot) = cx.origin(inertial, &iw)?;
-    let mass_node = child(inertial, "mass").ok_or_else(|| cx.err(inertial, &iw, "missing <mass>"))?;
+    let mass_node =
+        child(inertial, "mass").ok_or_else(|| cx.err(inertial, &iw, "missing <mass>"))?;
     let mass = cx.float(mass_node, &format!("{iw} <mass>"), "value")?;
     if mass < 0.0 {
-        return Err(cx.err(mass_node, format!("{iw} <mass>"), format!("negative mass {mass}")));
+        return Err(cx.err(
+            mass_node,
+            format!("{iw} <mass>"),
+            format!("negative mass {mass}"),
+        ));
     }
-    let inode = child(inertial, "inertia").ok_or_else(|| cx.err(inertial, &iw, "missing <inertia>"))?;
+    let inode =
+        child(inertial, "inertia").ok_or_else(|| cx.err(inertial, &iw, "missing <inertia>"))?;
     let w = format!("{iw} <inertia>");
     let g = |a: &str| cx.float_or(inode, &w, a, 0.0);
-    let (ixx, iyy, izz, ixy, ixz, iyz) = (g("ixx")?, g("iyy")?, g("izz")?, g("ixy")?, g("ixz")?, g("iyz")?);
-    let i = DMat3::from_cols(DVec3::new(ixx, ixy, ixz), DVec3::new(ixy, iyy, iyz), DVec3::new(ixz, iyz, izz));
+    let (ixx, iyy, izz, ixy, ixz, iyz) = (
+        g("ixx")?,
+        g("iyy")?,
+        g("izz")?,
+        g("ixy")?,
+        g("ixz")?,
+        g("iyz")?,
+    );
+    let i = DMat3::from_cols(
+        DVec3::new(ixx, ixy, ixz),
+        DVec3::new(ixy, iyy, iyz),
+        DVec3::new(ixz, iyz, izz),
+    );
     // Positive semi-definite with the triangle inequality of principal moments.
     let tr = ixx + iyy + izz;
     let (m1, m2, m3) = (ixx * iyy - ixy * ixy, i.determinant(), ixx);
@@ -350,8 +462,20 @@ fn link_inertia(cx: &Ctx, link: &Link, required: bool) -> Result<Option<RigidIne
 }
 
 /// Appends the link's collision primitives, placed in the body frame.
-fn link_geoms(cx: &Ctx, link: &Link, body: usize, pos: DVec3, rot: DMat3, out: &mut Vec<Geom>) -> Result<(), UrdfError> {
-    for (k, col) in link.node.children().filter(|c| c.is_element() && c.tag_name().name() == "collision").enumerate() {
+fn link_geoms(
+    cx: &Ctx,
+    link: &Link,
+    body: usize,
+    pos: DVec3,
+    rot: DMat3,
+    out: &mut Vec<Geom>,
+) -> Result<(), UrdfError> {
+    for (k, col) in link
+        .node
+        .children()
+        .filter(|c| c.is_element() && c.tag_name().name() == "collision")
+        .enumerate()
+    {
         let what = format!("link '{}' <collision> #{}", link.name, k + 1);
         let (gpos, grot) = cx.origin(col, &what)?;
         let geo = child(col, "geometry").ok_or_else(|| cx.err(col, &what, "missing <geometry>"))?;
@@ -377,7 +501,9 @@ fn link_geoms(cx: &Ctx, link: &Link, body: usize, pos: DVec3, rot: DMat3, out: &
                 }
                 Shape::Box { half: size * 0.5 }
             }
-            "sphere" => Shape::Sphere { radius: positive(cx.float(shape_node, &sw, "radius")?, shape_node)? },
+            "sphere" => Shape::Sphere {
+                radius: positive(cx.float(shape_node, &sw, "radius")?, shape_node)?,
+            },
             "cylinder" => Shape::Cylinder {
                 radius: positive(cx.float(shape_node, &sw, "radius")?, shape_node)?,
                 half_length: 0.5 * positive(cx.float(shape_node, &sw, "length")?, shape_node)?,
@@ -389,7 +515,12 @@ fn link_geoms(cx: &Ctx, link: &Link, body: usize, pos: DVec3, rot: DMat3, out: &
             "mesh" => continue,
             other => return Err(cx.err(shape_node, &sw, format!("unknown geometry '{other}'"))),
         };
-        out.push(Geom { body, shape, pos: pos + rot * gpos, rot: rot * grot });
+        out.push(Geom {
+            body,
+            shape,
+            pos: pos + rot * gpos,
+            rot: rot * grot,
+        });
     }
     Ok(())
 }

@@ -4,7 +4,8 @@ use std::path::Path;
 
 use uprise_robot::{parse_urdf, LoadOptions};
 
-const GOOD_LINK: &str = r#"<inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01"/></inertial>"#;
+const GOOD_LINK: &str =
+    r#"<inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01"/></inertial>"#;
 
 fn robot(body: &str) -> String {
     format!(
@@ -18,12 +19,18 @@ fn robot(body: &str) -> String {
 
 fn err(text: &str) -> String {
     let file = Path::new("robots/broken.urdf");
-    let opts = LoadOptions { floating: true, ..Default::default() };
+    let opts = LoadOptions {
+        floating: true,
+        ..Default::default()
+    };
     match parse_urdf(text, file, &opts) {
         Ok(_) => panic!("accepted a bad file:\n{text}"),
         Err(e) => {
             let msg = e.to_string();
-            assert!(msg.starts_with("robots/broken.urdf:"), "error does not name the file: {msg}");
+            assert!(
+                msg.starts_with("robots/broken.urdf:"),
+                "error does not name the file: {msg}"
+            );
             msg
         }
     }
@@ -35,7 +42,10 @@ fn missing_inertial_names_the_link() {
         r#"<link name="leg"/>
   <joint name="hip" type="revolute"><parent link="base"/><child link="leg"/><limit lower="-1" upper="1"/></joint>"#,
     ));
-    assert!(msg.contains("link 'leg'") && msg.contains("inertial"), "{msg}");
+    assert!(
+        msg.contains("link 'leg'") && msg.contains("inertial"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -44,7 +54,10 @@ fn unknown_joint_type_names_the_joint() {
         r#"<link name="leg">{GOOD_LINK}</link>
   <joint name="hip" type="wobbly"><parent link="base"/><child link="leg"/></joint>"#
     )));
-    assert!(msg.contains("joint 'hip'") && msg.contains("wobbly"), "{msg}");
+    assert!(
+        msg.contains("joint 'hip'") && msg.contains("wobbly"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -53,7 +66,10 @@ fn negative_mass_names_the_element() {
         r#"<link name="leg"><inertial><mass value="-2"/><inertia ixx="0.01" iyy="0.01" izz="0.01"/></inertial></link>
   <joint name="hip" type="continuous"><parent link="base"/><child link="leg"/></joint>"#,
     ));
-    assert!(msg.contains("link 'leg' <inertial> <mass>") && msg.contains("negative mass"), "{msg}");
+    assert!(
+        msg.contains("link 'leg' <inertial> <mass>") && msg.contains("negative mass"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -78,26 +94,37 @@ fn loop_is_rejected() {
 #[test]
 fn malformed_xml_gives_the_line() {
     let msg = err("<robot name=\"t\">\n  <link name=\"base\">\n</robot>");
-    assert!(msg.contains("robots/broken.urdf:3") && msg.contains("XML"), "{msg}");
+    assert!(
+        msg.contains("robots/broken.urdf:3") && msg.contains("XML"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn other_mistakes_name_their_element() {
     for (body, want) in [
         (
-            format!(r#"<link name="leg">{GOOD_LINK}</link><joint name="hip" type="revolute"><parent link="base"/><child link="nope"/></joint>"#),
+            format!(
+                r#"<link name="leg">{GOOD_LINK}</link><joint name="hip" type="revolute"><parent link="base"/><child link="nope"/></joint>"#
+            ),
             "no link named 'nope'",
         ),
         (
-            format!(r#"<link name="leg">{GOOD_LINK}</link><joint name="hip" type="revolute"><parent link="base"/><child link="leg"/></joint>"#),
+            format!(
+                r#"<link name="leg">{GOOD_LINK}</link><joint name="hip" type="revolute"><parent link="base"/><child link="leg"/></joint>"#
+            ),
             "joint 'hip'",
         ),
         (
-            format!(r#"<link name="leg">{GOOD_LINK}<collision><geometry><box size="1 2"/></geometry></collision></link><joint name="hip" type="continuous"><parent link="base"/><child link="leg"/></joint>"#),
+            format!(
+                r#"<link name="leg">{GOOD_LINK}<collision><geometry><box size="1 2"/></geometry></collision></link><joint name="hip" type="continuous"><parent link="base"/><child link="leg"/></joint>"#
+            ),
             "link 'leg' <collision> #1 <box>",
         ),
         (
-            format!(r#"<link name="leg">{GOOD_LINK}</link><joint name="hip" type="continuous"><origin xyz="0 0 x"/><parent link="base"/><child link="leg"/></joint>"#),
+            format!(
+                r#"<link name="leg">{GOOD_LINK}</link><joint name="hip" type="continuous"><origin xyz="0 0 x"/><parent link="base"/><child link="leg"/></joint>"#
+            ),
             "joint 'hip' <origin>",
         ),
     ] {
@@ -113,13 +140,38 @@ fn locked_joints_become_fixed() {
   <joint name="w" type="continuous"><origin xyz="0 0.2 0"/><parent link="base"/><child link="wheel"/></joint>"#
     ));
     let file = Path::new("t.urdf");
-    let free = parse_urdf(&text, file, &LoadOptions { floating: true, ..Default::default() }).unwrap();
-    let locked = parse_urdf(&text, file, &LoadOptions { floating: true, locked: vec!["w".into()], ..Default::default() }).unwrap();
+    let free = parse_urdf(
+        &text,
+        file,
+        &LoadOptions {
+            floating: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let locked = parse_urdf(
+        &text,
+        file,
+        &LoadOptions {
+            floating: true,
+            locked: vec!["w".into()],
+            ..Default::default()
+        },
+    )
+    .unwrap();
     assert_eq!(free.nv, 7);
     assert_eq!(locked.nv, 6);
     assert!((free.total_mass() - locked.total_mass()).abs() < 1e-12);
     // The merged wheel moves the base's centre of mass towards it.
     assert!((locked.body_inertia[0].com().y - 0.1).abs() < 1e-12);
-    let bad = parse_urdf(&text, file, &LoadOptions { floating: true, locked: vec!["nope".into()], ..Default::default() });
+    let bad = parse_urdf(
+        &text,
+        file,
+        &LoadOptions {
+            floating: true,
+            locked: vec!["nope".into()],
+            ..Default::default()
+        },
+    );
     assert!(bad.unwrap_err().to_string().contains("locked joint 'nope'"));
 }

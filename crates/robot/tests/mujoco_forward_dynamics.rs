@@ -15,7 +15,11 @@ fn repo() -> PathBuf {
 }
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 /// Our dof index for each MuJoCo dof (free joint first when floating).
@@ -26,7 +30,11 @@ fn dof_map(model: &Model, fixture: &Value) -> Vec<usize> {
     }
     for name in fixture["dof_joint_names"].as_array().unwrap() {
         let name = name.as_str().unwrap();
-        map.push(model.joint_dof(name).unwrap_or_else(|| panic!("joint {name} missing")));
+        map.push(
+            model
+                .joint_dof(name)
+                .unwrap_or_else(|| panic!("joint {name} missing")),
+        );
     }
     assert_eq!(map.len(), model.nv, "dof count differs from MuJoCo's");
     map
@@ -58,8 +66,18 @@ fn check_fixture(name: &str) {
     let fixture: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let urdf = repo().join(fixture["urdf"].as_str().unwrap());
     let floating = fixture["floating"].as_bool().unwrap();
-    let model = load_urdf(&urdf, &LoadOptions { floating, ..Default::default() }).unwrap();
-    assert_eq!(model.gravity(), DVec3::from_slice(&floats(&fixture["gravity"])));
+    let model = load_urdf(
+        &urdf,
+        &LoadOptions {
+            floating,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        model.gravity(),
+        DVec3::from_slice(&floats(&fixture["gravity"]))
+    );
     let map = dof_map(&model, &fixture);
     let mut data = Data::new(&model);
     let states = fixture["states"].as_array().unwrap();
@@ -83,7 +101,10 @@ fn check_fixture(name: &str) {
         for (k, (a, b)) in ours.iter().zip(&theirs).enumerate() {
             let rel = (a - b).abs() / scale;
             worst = worst.max(rel);
-            assert!(rel < 1e-6, "{name}: dof {k}: ours {a} vs MuJoCo {b} (relative {rel:e})");
+            assert!(
+                rel < 1e-6,
+                "{name}: dof {k}: ours {a} vs MuJoCo {b} (relative {rel:e})"
+            );
         }
         // Cross-check: the CRBA mass matrix and RNEA reproduce tau from ABA's acceleration.
         crba::crba(&model, &mut data);
@@ -93,8 +114,14 @@ fn check_fixture(name: &str) {
         rnea::bias(&model, &mut data);
         let tscale = tau.iter().map(|x| x.abs()).fold(1.0, f64::max) * 1e-9;
         for d in 0..model.nv {
-            assert!((data.qfrc_inverse[d] - tau[d]).abs() < tscale, "{name}: rnea(aba(tau)) != tau at dof {d}");
-            assert!((mq[d] + data.qfrc_bias[d] - tau[d]).abs() < tscale, "{name}: M qacc + C != tau at dof {d}");
+            assert!(
+                (data.qfrc_inverse[d] - tau[d]).abs() < tscale,
+                "{name}: rnea(aba(tau)) != tau at dof {d}"
+            );
+            assert!(
+                (mq[d] + data.qfrc_bias[d] - tau[d]).abs() < tscale,
+                "{name}: M qacc + C != tau at dof {d}"
+            );
         }
         // And the sparse factorisation solves M x = b.
         data.qdamp.iter_mut().for_each(|x| *x = 0.0);
@@ -102,7 +129,10 @@ fn check_fixture(name: &str) {
         let mut x = mq.clone();
         crba::solve(&model, &data.qld, &mut x);
         for d in 0..model.nv {
-            assert!((x[d] - qacc_aba[d]).abs() < 1e-8 * scale, "{name}: LTDL solve wrong at dof {d}");
+            assert!(
+                (x[d] - qacc_aba[d]).abs() < 1e-8 * scale,
+                "{name}: LTDL solve wrong at dof {d}"
+            );
         }
     }
     eprintln!("{name}: worst relative difference to MuJoCo {worst:e}");
@@ -125,30 +155,68 @@ fn go2w_matches_mujoco() {
 
 #[test]
 fn merged_mass_properties_match_mujoco() {
-    for name in ["fd_arm3.json", "fd_wheeled_quad.json", "fd_go2w.json"] {
-        let fixture: Value =
-            serde_json::from_str(&std::fs::read_to_string(repo().join("tests/fixtures").join(name)).unwrap()).unwrap();
+    for name in [
+        "fd_arm3.json",
+        "fd_wheeled_quad.json",
+        "fd_go2w.json",
+        "fd_kyon.json",
+    ] {
+        let fixture: Value = serde_json::from_str(
+            &std::fs::read_to_string(repo().join("tests/fixtures").join(name)).unwrap(),
+        )
+        .unwrap();
         let urdf = repo().join(fixture["urdf"].as_str().unwrap());
         let floating = fixture["floating"].as_bool().unwrap();
-        let model = load_urdf(&urdf, &LoadOptions { floating, ..Default::default() }).unwrap();
+        let model = load_urdf(
+            &urdf,
+            &LoadOptions {
+                floating,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let total = fixture["urdf_link_mass_sum"].as_f64().unwrap();
-        assert!((model.total_mass() - total).abs() < 1e-9, "{name}: total mass {} vs {total}", model.total_mass());
+        assert!(
+            (model.total_mass() - total).abs() < 1e-9,
+            "{name}: total mass {} vs {total}",
+            model.total_mass()
+        );
         for body in fixture["bodies"].as_array().unwrap() {
             let bname = body["name"].as_str().unwrap();
-            let Some(b) = model.body_id(bname) else { continue };
+            let Some(b) = model.body_id(bname) else {
+                continue;
+            };
             let inertia = model.body_inertia[b];
             let mass = body["mass"].as_f64().unwrap();
             assert!((inertia.mass - mass).abs() < 1e-9, "{name}/{bname}: mass");
             let com = DVec3::from_slice(&floats(&body["com"]));
-            assert!((inertia.com() - com).length() < 1e-9, "{name}/{bname}: com {:?} vs {com:?}", inertia.com());
-            let i_mj: Vec<f64> = body["inertia"].as_array().unwrap().iter().flat_map(floats).collect();
+            assert!(
+                (inertia.com() - com).length() < 1e-9,
+                "{name}/{bname}: com {:?} vs {com:?}",
+                inertia.com()
+            );
+            let i_mj: Vec<f64> = body["inertia"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .flat_map(floats)
+                .collect();
             let i_ours = inertia.inertia_at_com();
             for r in 0..3 {
                 for c in 0..3 {
                     let a = i_ours.col(c)[r];
-                    assert!((a - i_mj[r * 3 + c]).abs() < 1e-9, "{name}/{bname}: inertia[{r}][{c}] {a} vs {}", i_mj[r * 3 + c]);
+                    assert!(
+                        (a - i_mj[r * 3 + c]).abs() < 1e-9,
+                        "{name}/{bname}: inertia[{r}][{c}] {a} vs {}",
+                        i_mj[r * 3 + c]
+                    );
                 }
             }
         }
     }
+}
+
+#[test]
+fn kyon_matches_mujoco() {
+    check_fixture("fd_kyon.json");
 }

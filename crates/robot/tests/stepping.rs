@@ -11,8 +11,17 @@ use uprise_sim::model::{set_free_pose, Actuator};
 use uprise_sim::{step, Batch, Data, Model, Plane};
 
 fn robot(name: &str) -> Model {
-    let path: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots").join(name);
-    load_urdf(&path, &LoadOptions { floating: true, ..Default::default() }).unwrap()
+    let path: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets/robots")
+        .join(name);
+    load_urdf(
+        &path,
+        &LoadOptions {
+            floating: true,
+            ..Default::default()
+        },
+    )
+    .unwrap()
 }
 
 /// Each leg joint driven at full torque in a random direction, redrawn every 0.2 s; the
@@ -23,11 +32,18 @@ fn joint_limits_hold_under_full_torque_flailing() {
     for name in ["go2w.urdf", "kyon.urdf"] {
         let mut model = robot(name);
         for d in 6..model.nv {
-            model.dof_actuator[d] =
-                if model.dof[d].range.is_some() { Actuator::Torque } else { Actuator::Velocity { kd: 0.5 } };
+            model.dof_actuator[d] = if model.dof[d].range.is_some() {
+                Actuator::Torque
+            } else {
+                Actuator::Velocity { kd: 0.5 }
+            };
         }
         let mut data = Data::new(&model);
-        set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.8), DQuat::from_rotation_x(2.0));
+        set_free_pose(
+            &mut data.qpos,
+            DVec3::new(0.0, 0.0, 0.8),
+            DQuat::from_rotation_x(2.0),
+        );
         // Start inside the limits (the zero pose is outside some knee ranges).
         for d in 6..model.nv {
             if let Some((lo, hi)) = model.dof[d].range {
@@ -80,9 +96,16 @@ fn flail_batch(threads: usize) -> Vec<Data> {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for d in batch.envs.iter_mut() {
         let axis = DVec3::new(rng.random(), rng.random(), rng.random()) - 0.5;
-        set_free_pose(&mut d.qpos, DVec3::new(0.0, 0.0, 0.6), DQuat::from_axis_angle(axis.normalize(), rng.random::<f64>() * 3.0));
+        set_free_pose(
+            &mut d.qpos,
+            DVec3::new(0.0, 0.0, 0.6),
+            DQuat::from_axis_angle(axis.normalize(), rng.random::<f64>() * 3.0),
+        );
     }
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     let ground = Plane::flat();
     pool.install(|| {
         for k in 0..1000 {
@@ -110,7 +133,11 @@ fn batch_is_bitwise_deterministic_across_thread_counts() {
     for (a, b) in one.iter().zip(&two) {
         assert!(a.is_finite());
         for (x, y) in a.qpos.iter().zip(&b.qpos).chain(a.qvel.iter().zip(&b.qvel)) {
-            assert_eq!(x.to_bits(), y.to_bits(), "states differ between 1 and 2 threads");
+            assert_eq!(
+                x.to_bits(),
+                y.to_bits(),
+                "states differ between 1 and 2 threads"
+            );
         }
         moved = moved.max(a.qvel.iter().map(|v| v.abs()).fold(0.0, f64::max));
     }

@@ -2,8 +2,8 @@
 //! RBDA section 9.3), gravity as a fictitious base acceleration.
 
 use crate::data::Data;
-use crate::rnea::velocity_product;
 use crate::model::{JointKind, Model, WORLD};
+use crate::rnea::velocity_product;
 use crate::spatial::{Force, Motion};
 
 /// Forward dynamics: `(qpos, qvel, tau)` => `qacc = M^-1 (tau - C - g)`, armature included.
@@ -20,7 +20,9 @@ pub fn aba(model: &Model, data: &mut Data, tau: &[f64]) {
     // Pass 2: articulated inertias from the leaves to the root.
     for b in (0..nb).rev() {
         let p = model.body_parent[b];
-        let JointKind::Revolute { .. } = model.body_joint[b] else { continue };
+        let JointKind::Revolute { .. } = model.body_joint[b] else {
+            continue;
+        };
         let d = model.body_dofadr[b];
         let s = data.cdof[d];
         let u = data.ia[b].mul_motion(&s);
@@ -69,8 +71,16 @@ pub fn aba(model: &Model, data: &mut Data, tau: &[f64]) {
                 for k in 0..6 {
                     m[k][k] += model.dof[da + if k < 3 { 3 + k } else { k - 3 }].armature;
                 }
-                let x = solve6(m, [rhs.ang.x, rhs.ang.y, rhs.ang.z, rhs.lin.x, rhs.lin.y, rhs.lin.z]);
-                let a = Motion::new(glam::DVec3::new(x[0], x[1], x[2]), glam::DVec3::new(x[3], x[4], x[5]));
+                let x = solve6(
+                    m,
+                    [
+                        rhs.ang.x, rhs.ang.y, rhs.ang.z, rhs.lin.x, rhs.lin.y, rhs.lin.z,
+                    ],
+                );
+                let a = Motion::new(
+                    glam::DVec3::new(x[0], x[1], x[2]),
+                    glam::DVec3::new(x[3], x[4], x[5]),
+                );
                 let rel = a - a_in - velocity_product(model, data, b);
                 data.qacc[da..da + 3].copy_from_slice(&(rot * rel.lin).to_array());
                 data.qacc[da + 3..da + 6].copy_from_slice(&rel.ang.to_array());

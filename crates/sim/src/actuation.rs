@@ -46,8 +46,20 @@ pub fn fwd_actuation(model: &Model, data: &mut Data) {
         data.qdamp[d] = dt * k;
         data.qfrc_actuator[d] = explicit - gain * v;
         data.qfrc_smooth[d] = explicit - k * v;
+        // Coulomb friction of a joint sliding fast enough that one step's friction cannot
+        // stop it is a constant force against the motion; only slower joints need a
+        // constraint row (stiction).
+        data.dof_sliding[d] = props.frictionloss > 0.0 && v.abs() > FRICTION_SLIDE_SPEED;
+        if data.dof_sliding[d] {
+            data.qfrc_smooth[d] -= props.frictionloss * v.signum();
+        }
     }
 }
+
+/// Joint speed (rad/s) above which friction loss is applied as a force instead of a
+/// constraint. One step of friction changes a joint's speed by `f dt / I`: 0.09 rad/s on
+/// Go2-W, 0.10 on KYON, well below this, so a sliding joint cannot be reversed by it.
+pub const FRICTION_SLIDE_SPEED: f64 = 0.5;
 
 /// After the step's new velocity `qvel` is known: the torque each actuator really applied,
 /// `explicit - K v'`, clamped to the effort limit (the readout used by rewards).

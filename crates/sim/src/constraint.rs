@@ -78,7 +78,15 @@ fn gap_target(gap: f64, dt: f64, erp: f64, slop: f64) -> f64 {
 }
 
 /// Adds a limit row for `side` (0 lower, 1 upper) of dof `d` at row `r`.
-fn add_limit_row(model: &Model, data: &mut Data, r: usize, d: usize, side: usize, gap: f64, sign: f64) {
+fn add_limit_row(
+    model: &Model,
+    data: &mut Data,
+    r: usize,
+    d: usize,
+    side: usize,
+    gap: f64,
+    sign: f64,
+) {
     dof_row(model, data, r, d, sign);
     data.efc_target[r] = gap_target(gap, model.opt.dt, model.opt.contact_erp, 0.0);
     data.efc_lo[r] = 0.0;
@@ -105,7 +113,10 @@ fn prepare_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
         for d in 0..nv {
             data.efc_w[row * nv + d] = x[d * stride + r];
         }
-        let (j, w) = (&data.efc_j[row * nv..(row + 1) * nv], &data.efc_w[row * nv..(row + 1) * nv]);
+        let (j, w) = (
+            &data.efc_j[row * nv..(row + 1) * nv],
+            &data.efc_w[row * nv..(row + 1) * nv],
+        );
         data.efc_diag[row] = dot(j, w) * reg + 1e-14;
     }
 }
@@ -113,10 +124,28 @@ fn prepare_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
 /// Projected Gauss-Seidel sweeps over `nrow` rows (the first `3 ncon` are contacts), keeping
 /// `qvel = qvel_free + W lambda` current. Returns the sweeps used and the last residual: the
 /// largest velocity change (m/s or rad/s) any row's update made in the last sweep.
-fn sweeps(model: &Model, data: &mut Data, ncon: usize, nrow: usize, max_sweeps: usize) -> (usize, f64) {
+fn sweeps(
+    model: &Model,
+    data: &mut Data,
+    ncon: usize,
+    nrow: usize,
+    max_sweeps: usize,
+) -> (usize, f64) {
     let nv = model.nv;
-    let Data { efc_j, efc_w, efc_diag, efc_lambda, efc_target, efc_lo, efc_hi, efc_t12, efc_dof, qvel, contacts, .. } =
-        data;
+    let Data {
+        efc_j,
+        efc_w,
+        efc_diag,
+        efc_lambda,
+        efc_target,
+        efc_lo,
+        efc_hi,
+        efc_t12,
+        efc_dof,
+        qvel,
+        contacts,
+        ..
+    } = data;
     let mut iters = 0;
     let mut residual = 0.0;
     for _ in 0..max_sweeps.max(1) {
@@ -214,7 +243,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
                 }
             }
         }
-        if props.frictionloss > 0.0 {
+        if props.frictionloss > 0.0 && !data.dof_sliding[d] {
             dof_row(model, data, nrow, d, 1.0);
             data.efc_target[nrow] = 0.0;
             data.efc_lo[nrow] = -props.frictionloss * dt;
@@ -228,7 +257,9 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         data.solver_iterations = 0;
         data.solver_residual = 0.0;
         data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
-        data.body_contact_force.iter_mut().for_each(|f| *f = DVec3::ZERO);
+        data.body_contact_force
+            .iter_mut()
+            .for_each(|f| *f = DVec3::ZERO);
         return;
     }
 
@@ -237,7 +268,10 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     for ci in 0..ncon {
         // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
         let r = 3 * ci;
-        let a12 = dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], &data.efc_w[(r + 2) * nv..(r + 3) * nv]);
+        let a12 = dot(
+            &data.efc_j[(r + 1) * nv..(r + 2) * nv],
+            &data.efc_w[(r + 2) * nv..(r + 3) * nv],
+        );
         let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
         let mean = 0.5 * (a11 + a22);
         data.efc_t12[ci] = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
@@ -248,7 +282,9 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     for ci in 0..ncon {
         let c = data.contacts[ci];
         let key = (c.geom, c.feature);
-        while k < data.contacts_prev.len() && (data.contacts_prev[k].geom, data.contacts_prev[k].feature) < key {
+        while k < data.contacts_prev.len()
+            && (data.contacts_prev[k].geom, data.contacts_prev[k].feature) < key
+        {
             k += 1;
         }
         let lam = match data.contacts_prev.get(k) {
@@ -259,7 +295,9 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
             data.efc_lambda[3 * ci + m] = l;
         }
     }
-    data.efc_lambda[3 * ncon..nrow].iter_mut().for_each(|x| *x = 0.0);
+    data.efc_lambda[3 * ncon..nrow]
+        .iter_mut()
+        .for_each(|x| *x = 0.0);
     for r in 0..3 * ncon {
         let l = data.efc_lambda[r];
         if l != 0.0 {
@@ -272,7 +310,9 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     for _ in 0..2 {
         let before = nrow;
         for d in 0..nv {
-            let Some((lo, hi)) = model.dof[d].range else { continue };
+            let Some((lo, hi)) = model.dof[d].range else {
+                continue;
+            };
             let q = data.qpos[model.dof_qposadr(d)];
             let q_next = q + dt * data.qvel[d];
             let sides = [(q - lo, q_next - lo, 1.0), (hi - q, hi - q_next, -1.0)];
@@ -297,10 +337,16 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     data.solver_residual = residual;
 
     // --- readouts ---------------------------------------------------------------------------
-    data.body_contact_force.iter_mut().for_each(|f| *f = DVec3::ZERO);
+    data.body_contact_force
+        .iter_mut()
+        .for_each(|f| *f = DVec3::ZERO);
     for ci in 0..ncon {
         let r = 3 * ci;
-        let lam = [data.efc_lambda[r], data.efc_lambda[r + 1], data.efc_lambda[r + 2]];
+        let lam = [
+            data.efc_lambda[r],
+            data.efc_lambda[r + 1],
+            data.efc_lambda[r + 2],
+        ];
         let c = &mut data.contacts[ci];
         c.impulse = lam;
         let f = (c.normal * lam[0] + c.t1 * lam[1] + c.t2 * lam[2]) / dt;
@@ -310,7 +356,11 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     for r in 0..nrow {
         let l = data.efc_lambda[r] / dt;
         if l != 0.0 {
-            axpy(&mut data.qfrc_constraint, l, &data.efc_j[r * nv..(r + 1) * nv]);
+            axpy(
+                &mut data.qfrc_constraint,
+                l,
+                &data.efc_j[r * nv..(r + 1) * nv],
+            );
         }
     }
 }

@@ -134,7 +134,9 @@ pub fn solve_many(model: &Model, qld: &[f64], x: &mut [f64], nrhs: usize, stride
     }
     for i in 0..nv {
         let inv = 1.0 / qld[i * nv + i];
-        x[i * stride..i * stride + nrhs].iter_mut().for_each(|v| *v *= inv);
+        x[i * stride..i * stride + nrhs]
+            .iter_mut()
+            .for_each(|v| *v *= inv);
     }
     for i in 0..nv {
         let mut j = model.dof_parent[i];

@@ -133,6 +133,8 @@ pub struct Data {
     /// Largest eigenvalue of each contact's 2x2 friction block of `J M^-1 J^T`
     /// `[MAX_CONTACTS]`.
     pub efc_t12: Vec<f64>,
+    /// Whether each dof's friction loss was applied as a sliding force this step, `[nv]`.
+    pub dof_sliding: Vec<bool>,
     /// Which limit rows of each dof are active (bit 0 lower, bit 1 upper), `[nv]`.
     pub limit_rows: Vec<u8>,
     /// Sweeps the solver used in the last step.
@@ -204,15 +206,25 @@ impl Data {
             efc_hi: vec![0.0; rows],
             efc_t12: vec![0.0; MAX_CONTACTS],
             limit_rows: vec![0; nv],
+            dof_sliding: vec![false; nv],
             solver_iterations: 0,
             solver_residual: 0.0,
             scratch: vec![0.0; nv],
-            rk4: [vec![0.0; model.nq], vec![0.0; nv], vec![0.0; model.nq], vec![0.0; nv], vec![0.0; model.nq]],
+            rk4: [
+                vec![0.0; model.nq],
+                vec![0.0; nv],
+                vec![0.0; model.nq],
+                vec![0.0; nv],
+                vec![0.0; model.nq],
+            ],
         }
     }
 
     /// Whether every position and velocity is finite.
     pub fn is_finite(&self) -> bool {
-        self.qpos.iter().chain(self.qvel.iter()).all(|x| x.is_finite())
+        self.qpos
+            .iter()
+            .chain(self.qvel.iter())
+            .all(|x| x.is_finite())
     }
 }

@@ -2,8 +2,8 @@
 
 use glam::{DQuat, DVec3};
 
-use crate::actuation::explicit_force;
 use crate::aba::aba;
+use crate::actuation::explicit_force;
 use crate::data::Data;
 use crate::kinematics::{fwd_position, fwd_velocity};
 use crate::model::{JointKind, Model};
@@ -26,7 +26,11 @@ pub fn integrate(model: &Model, data: &mut Data) {
                 // Body-frame angular velocity: q <- q * exp(dt w / 2).
                 let w = DVec3::new(v[3], v[4], v[5]);
                 let angle = w.length() * dt;
-                let dq = if angle > 1e-12 { DQuat::from_axis_angle(w / w.length(), angle) } else { DQuat::IDENTITY };
+                let dq = if angle > 1e-12 {
+                    DQuat::from_axis_angle(w / w.length(), angle)
+                } else {
+                    DQuat::IDENTITY
+                };
                 let nq = (quat * dq).normalize();
                 q[3] = nq.w;
                 q[4] = nq.x;
@@ -51,7 +55,15 @@ fn qpos_rate(model: &Model, data: &Data, out: &mut [f64]) {
                 let v = &data.qvel[da..da + 6];
                 let quat = DQuat::from_xyzw(q[4], q[5], q[6], q[3]);
                 let dq = quat * DQuat::from_xyzw(v[3], v[4], v[5], 0.0);
-                out[qa..qa + 7].copy_from_slice(&[v[0], v[1], v[2], 0.5 * dq.w, 0.5 * dq.x, 0.5 * dq.y, 0.5 * dq.z]);
+                out[qa..qa + 7].copy_from_slice(&[
+                    v[0],
+                    v[1],
+                    v[2],
+                    0.5 * dq.w,
+                    0.5 * dq.x,
+                    0.5 * dq.y,
+                    0.5 * dq.z,
+                ]);
             }
             JointKind::Revolute { .. } => out[qa] = data.qvel[da],
             JointKind::Fixed => {}
@@ -72,8 +84,7 @@ fn smooth_acceleration(model: &Model, data: &mut Data) {
 /// One classic RK4 step of the smooth dynamics (no contacts, limits or friction loss).
 pub fn rk4_step(model: &Model, data: &mut Data) {
     let dt = model.opt.dt;
-    let [q0, v0, dq_sum, dv_sum, dq] = std::mem::take(&mut data.rk4);
-    let (mut q0, mut v0, mut dq_sum, mut dv_sum, mut dq) = (q0, v0, dq_sum, dv_sum, dq);
+    let [mut q0, mut v0, mut dq_sum, mut dv_sum, mut dq] = std::mem::take(&mut data.rk4);
     q0.copy_from_slice(&data.qpos);
     v0.copy_from_slice(&data.qvel);
     dq_sum.iter_mut().for_each(|x| *x = 0.0);

@@ -20,7 +20,10 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
             }
             JointKind::Revolute { axis } => {
                 let angle = data.qpos[qa];
-                (model.body_rot[b] * DMat3::from_axis_angle(axis, angle), model.body_pos[b])
+                (
+                    model.body_rot[b] * DMat3::from_axis_angle(axis, angle),
+                    model.body_pos[b],
+                )
             }
             JointKind::Fixed => (model.body_rot[b], model.body_pos[b]),
         };
@@ -52,7 +55,11 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
 pub fn fwd_velocity(model: &Model, data: &mut Data) {
     for b in 0..model.nbody() {
         let p = model.body_parent[b];
-        let mut v = if p == WORLD { Motion::ZERO } else { data.x_parent[b].apply_motion(&data.cvel[p]) };
+        let mut v = if p == WORLD {
+            Motion::ZERO
+        } else {
+            data.x_parent[b].apply_motion(&data.cvel[p])
+        };
         let da = model.body_dofadr[b];
         for d in da..da + model.body_joint[b].nv() {
             v += data.cdof[d].scale(data.qvel[d]);

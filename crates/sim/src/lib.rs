@@ -19,6 +19,8 @@
 //! [`aba`] gives O(n) forward dynamics for callers that need no constraints, [`rnea`] inverse
 //! dynamics, [`batch`] steps many environments in parallel. See `docs/physics.md`.
 #![warn(missing_docs)]
+// Numeric kernels index several arrays with one loop variable; iterator chains would hide it.
+#![allow(clippy::needless_range_loop)]
 
 pub mod aba;
 pub mod actuation;
@@ -39,5 +41,7 @@ pub use batch::Batch;
 pub use collision::{Ground, Plane};
 pub use data::{Contact, Data};
 pub use forward::{step, step_n};
+pub use model::{
+    Actuator, BodySpec, DofProps, Geom, Integrator, JointKind, Model, Options, Shape, WORLD,
+};
 pub use terrain::{Heightfield, Terrain, TerrainConfig, TerrainKind};
-pub use model::{Actuator, BodySpec, DofProps, Geom, Integrator, JointKind, Model, Options, Shape, WORLD};

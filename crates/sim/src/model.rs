@@ -104,13 +104,42 @@ pub enum Shape {
 }
 
 impl Shape {
+    /// Lowest world z of the shape placed at `center` with orientation `rot` (columns: the
+    /// shape's axes in the world).
+    pub fn lowest_z(&self, rot: DMat3, center: DVec3) -> f64 {
+        let az = rot.z_axis.z;
+        match *self {
+            Shape::Sphere { radius } => center.z - radius,
+            Shape::Box { half } => {
+                center.z
+                    - rot.x_axis.z.abs() * half.x
+                    - rot.y_axis.z.abs() * half.y
+                    - az.abs() * half.z
+            }
+            Shape::Cylinder {
+                radius,
+                half_length,
+            } => center.z - az.abs() * half_length - radius * (1.0 - az * az).max(0.0).sqrt(),
+            Shape::Capsule {
+                radius,
+                half_length,
+            } => center.z - az.abs() * half_length - radius,
+        }
+    }
+
     /// Radius of a sphere about the geom origin that contains the shape.
     pub fn bounding_radius(&self) -> f64 {
         match *self {
             Shape::Sphere { radius } => radius,
             Shape::Box { half } => half.length(),
-            Shape::Cylinder { radius, half_length } => (radius * radius + half_length * half_length).sqrt(),
-            Shape::Capsule { radius, half_length } => radius + half_length,
+            Shape::Cylinder {
+                radius,
+                half_length,
+            } => (radius * radius + half_length * half_length).sqrt(),
+            Shape::Capsule {
+                radius,
+                half_length,
+            } => radius + half_length,
         }
     }
 }
@@ -316,7 +345,10 @@ impl Model {
             opt,
         };
         for (b, spec) in bodies.into_iter().enumerate() {
-            assert!(spec.parent == WORLD || spec.parent < b, "body {b}: parent must come first");
+            assert!(
+                spec.parent == WORLD || spec.parent < b,
+                "body {b}: parent must come first"
+            );
             if spec.parent != WORLD {
                 assert!(
                     matches!(spec.joint, JointKind::Revolute { .. }),
@@ -346,10 +378,18 @@ impl Model {
                     JointKind::Revolute { axis } => Motion::new(axis, DVec3::ZERO),
                     JointKind::Fixed => unreachable!(),
                 });
-                m.dof.push(if spec.joint == JointKind::Free { DofProps::default() } else { spec.dof });
+                m.dof.push(if spec.joint == JointKind::Free {
+                    DofProps::default()
+                } else {
+                    spec.dof
+                });
                 m.dof_actuator.push(Actuator::None);
             }
-            m.body_lastdof.push(if spec.joint.nv() > 0 { m.nv + spec.joint.nv() - 1 } else { last });
+            m.body_lastdof.push(if spec.joint.nv() > 0 {
+                m.nv + spec.joint.nv() - 1
+            } else {
+                last
+            });
             m.nq += spec.joint.nq();
             m.nv += spec.joint.nv();
             m.body_name.push(spec.name);
@@ -431,5 +471,8 @@ pub fn set_free_pose(q: &mut [f64], pos: DVec3, quat: DQuat) {
 
 /// Reads a base pose from a free joint's qpos.
 pub fn free_pose(q: &[f64]) -> (DVec3, DQuat) {
-    (DVec3::new(q[0], q[1], q[2]), DQuat::from_xyzw(q[4], q[5], q[6], q[3]))
+    (
+        DVec3::new(q[0], q[1], q[2]),
+        DQuat::from_xyzw(q[4], q[5], q[6], q[3]),
+    )
 }

@@ -37,7 +37,10 @@ pub struct Force {
 
 impl Motion {
     /// The zero motion.
-    pub const ZERO: Motion = Motion { ang: DVec3::ZERO, lin: DVec3::ZERO };
+    pub const ZERO: Motion = Motion {
+        ang: DVec3::ZERO,
+        lin: DVec3::ZERO,
+    };
 
     /// Builds a motion from its angular and linear parts.
     #[inline]
@@ -72,7 +75,10 @@ impl Motion {
     /// `self * s`.
     #[inline]
     pub fn scale(&self, s: f64) -> Motion {
-        Motion { ang: self.ang * s, lin: self.lin * s }
+        Motion {
+            ang: self.ang * s,
+            lin: self.lin * s,
+        }
     }
 }
 
@@ -80,7 +86,10 @@ impl std::ops::Add for Motion {
     type Output = Motion;
     #[inline]
     fn add(self, o: Motion) -> Motion {
-        Motion { ang: self.ang + o.ang, lin: self.lin + o.lin }
+        Motion {
+            ang: self.ang + o.ang,
+            lin: self.lin + o.lin,
+        }
     }
 }
 
@@ -96,18 +105,27 @@ impl std::ops::Sub for Motion {
     type Output = Motion;
     #[inline]
     fn sub(self, o: Motion) -> Motion {
-        Motion { ang: self.ang - o.ang, lin: self.lin - o.lin }
+        Motion {
+            ang: self.ang - o.ang,
+            lin: self.lin - o.lin,
+        }
     }
 }
 
 impl Force {
     /// The zero force.
-    pub const ZERO: Force = Force { ang: DVec3::ZERO, lin: DVec3::ZERO };
+    pub const ZERO: Force = Force {
+        ang: DVec3::ZERO,
+        lin: DVec3::ZERO,
+    };
 
     /// `self * s`.
     #[inline]
     pub fn scale(&self, s: f64) -> Force {
-        Force { ang: self.ang * s, lin: self.lin * s }
+        Force {
+            ang: self.ang * s,
+            lin: self.lin * s,
+        }
     }
 }
 
@@ -115,7 +133,10 @@ impl std::ops::Add for Force {
     type Output = Force;
     #[inline]
     fn add(self, o: Force) -> Force {
-        Force { ang: self.ang + o.ang, lin: self.lin + o.lin }
+        Force {
+            ang: self.ang + o.ang,
+            lin: self.lin + o.lin,
+        }
     }
 }
 
@@ -131,7 +152,10 @@ impl std::ops::Sub for Force {
     type Output = Force;
     #[inline]
     fn sub(self, o: Force) -> Force {
-        Force { ang: self.ang - o.ang, lin: self.lin - o.lin }
+        Force {
+            ang: self.ang - o.ang,
+            lin: self.lin - o.lin,
+        }
     }
 }
 
@@ -160,39 +184,57 @@ impl Default for Transform {
 
 impl Transform {
     /// The identity transform.
-    pub const IDENTITY: Transform = Transform { rot: DMat3::IDENTITY, trans: DVec3::ZERO };
+    pub const IDENTITY: Transform = Transform {
+        rot: DMat3::IDENTITY,
+        trans: DVec3::ZERO,
+    };
 
     /// Transform to a child frame at `pos` whose axes are the columns of `orient` (both in
     /// parent coordinates): `E = orient^T`.
     #[inline]
     pub fn from_pose(orient: DMat3, pos: DVec3) -> Self {
-        Transform { rot: orient.transpose(), trans: pos }
+        Transform {
+            rot: orient.transpose(),
+            trans: pos,
+        }
     }
 
     /// `X m`: a motion in A coordinates to B coordinates.
     #[inline]
     pub fn apply_motion(&self, m: &Motion) -> Motion {
-        Motion { ang: self.rot * m.ang, lin: self.rot * (m.lin - self.trans.cross(m.ang)) }
+        Motion {
+            ang: self.rot * m.ang,
+            lin: self.rot * (m.lin - self.trans.cross(m.ang)),
+        }
     }
 
     /// `X^-1 m`: a motion in B coordinates to A coordinates.
     #[inline]
     pub fn inv_apply_motion(&self, m: &Motion) -> Motion {
         let ang = self.rot.transpose() * m.ang;
-        Motion { ang, lin: self.rot.transpose() * m.lin + self.trans.cross(ang) }
+        Motion {
+            ang,
+            lin: self.rot.transpose() * m.lin + self.trans.cross(ang),
+        }
     }
 
     /// `X* f`: a force in A coordinates to B coordinates.
     #[inline]
     pub fn apply_force(&self, f: &Force) -> Force {
-        Force { ang: self.rot * (f.ang - self.trans.cross(f.lin)), lin: self.rot * f.lin }
+        Force {
+            ang: self.rot * (f.ang - self.trans.cross(f.lin)),
+            lin: self.rot * f.lin,
+        }
     }
 
     /// `X^T f` (= `(X*)^-1 f`): a force in B coordinates to A coordinates.
     #[inline]
     pub fn inv_apply_force(&self, f: &Force) -> Force {
         let lin = self.rot.transpose() * f.lin;
-        Force { ang: self.rot.transpose() * f.ang + self.trans.cross(lin), lin }
+        Force {
+            ang: self.rot.transpose() * f.ang + self.trans.cross(lin),
+            lin,
+        }
     }
 
     /// Composition `self * other`: first `other` (A to B), then `self` (B to C).
@@ -219,7 +261,11 @@ pub struct RigidInertia {
 
 impl Default for RigidInertia {
     fn default() -> Self {
-        RigidInertia { mass: 0.0, h: DVec3::ZERO, io: DMat3::ZERO }
+        RigidInertia {
+            mass: 0.0,
+            h: DVec3::ZERO,
+            io: DMat3::ZERO,
+        }
     }
 }
 
@@ -228,7 +274,11 @@ impl RigidInertia {
     pub fn from_com(mass: f64, com: DVec3, i_com: DMat3) -> Self {
         // Parallel axis: I_o = I_c - m [c]x [c]x.
         let cx = skew(com);
-        RigidInertia { mass, h: com * mass, io: i_com - cx * cx * mass }
+        RigidInertia {
+            mass,
+            h: com * mass,
+            io: i_com - cx * cx * mass,
+        }
     }
 
     /// Centre of mass in the frame (the origin for a massless body).
@@ -275,14 +325,22 @@ impl RigidInertia {
     /// As a dense articulated inertia.
     pub fn to_articulated(&self) -> ArticulatedInertia {
         let hx = skew(self.h);
-        ArticulatedInertia { ang: self.io, cross: hx, lin: DMat3::from_diagonal(DVec3::splat(self.mass)) }
+        ArticulatedInertia {
+            ang: self.io,
+            cross: hx,
+            lin: DMat3::from_diagonal(DVec3::splat(self.mass)),
+        }
     }
 }
 
 impl std::ops::Add for RigidInertia {
     type Output = RigidInertia;
     fn add(self, o: RigidInertia) -> RigidInertia {
-        RigidInertia { mass: self.mass + o.mass, h: self.h + o.h, io: self.io + o.io }
+        RigidInertia {
+            mass: self.mass + o.mass,
+            h: self.h + o.h,
+            io: self.io + o.io,
+        }
     }
 }
 
@@ -308,7 +366,11 @@ pub struct ArticulatedInertia {
 
 impl Default for ArticulatedInertia {
     fn default() -> Self {
-        ArticulatedInertia { ang: DMat3::ZERO, cross: DMat3::ZERO, lin: DMat3::ZERO }
+        ArticulatedInertia {
+            ang: DMat3::ZERO,
+            cross: DMat3::ZERO,
+            lin: DMat3::ZERO,
+        }
     }
 }
 
@@ -388,9 +450,15 @@ mod tests {
 
     #[test]
     fn motion_force_duality_is_preserved_by_transforms() {
-        let x = Transform::from_pose(rot(DVec3::new(1.0, 2.0, 0.5), 0.7), DVec3::new(0.3, -0.2, 0.9));
+        let x = Transform::from_pose(
+            rot(DVec3::new(1.0, 2.0, 0.5), 0.7),
+            DVec3::new(0.3, -0.2, 0.9),
+        );
         let m = Motion::new(DVec3::new(0.1, -0.4, 2.0), DVec3::new(1.5, 0.2, -0.7));
-        let f = Force { ang: DVec3::new(-1.0, 0.3, 0.2), lin: DVec3::new(0.5, 0.5, -2.0) };
+        let f = Force {
+            ang: DVec3::new(-1.0, 0.3, 0.2),
+            lin: DVec3::new(0.5, 0.5, -2.0),
+        };
         // Power is frame independent: (X m) . (X* f) = m . f.
         let p0 = m.dot(&f);
         let p1 = x.apply_motion(&m).dot(&x.apply_force(&f));
@@ -403,7 +471,10 @@ mod tests {
 
     #[test]
     fn inertia_transform_matches_dense_congruence() {
-        let x = Transform::from_pose(rot(DVec3::new(0.2, 1.0, -0.5), 1.1), DVec3::new(0.1, 0.4, -0.3));
+        let x = Transform::from_pose(
+            rot(DVec3::new(0.2, 1.0, -0.5), 1.1),
+            DVec3::new(0.1, 0.4, -0.3),
+        );
         let i_c = DMat3::from_cols(
             DVec3::new(0.3, 0.01, -0.02),
             DVec3::new(0.01, 0.2, 0.03),
@@ -423,7 +494,10 @@ mod tests {
     #[test]
     fn compose_matches_sequential_application() {
         let a = Transform::from_pose(rot(DVec3::X, 0.3), DVec3::new(1.0, 0.0, 0.2));
-        let b = Transform::from_pose(rot(DVec3::new(0.0, 1.0, 1.0), -0.8), DVec3::new(0.0, -0.5, 0.1));
+        let b = Transform::from_pose(
+            rot(DVec3::new(0.0, 1.0, 1.0), -0.8),
+            DVec3::new(0.0, -0.5, 0.1),
+        );
         let m = Motion::new(DVec3::new(0.1, 0.2, 0.3), DVec3::new(-0.3, 0.5, 0.7));
         let seq = b.apply_motion(&a.apply_motion(&m));
         let comp = b.compose(&a).apply_motion(&m);

@@ -33,7 +33,14 @@ pub struct Heightfield {
 impl Heightfield {
     /// A flat field of `nx * ny` samples at height 0.
     pub fn flat(x0: f64, y0: f64, spacing: f64, nx: usize, ny: usize) -> Heightfield {
-        Heightfield { x0, y0, spacing, nx, ny, heights: vec![0.0; nx * ny] }
+        Heightfield {
+            x0,
+            y0,
+            spacing,
+            nx,
+            ny,
+            heights: vec![0.0; nx * ny],
+        }
     }
 
     #[inline]
@@ -51,7 +58,11 @@ impl Heightfield {
 
     /// Lowest and highest sample.
     pub fn range(&self) -> (f64, f64) {
-        self.heights.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &h| (lo.min(h), hi.max(h)))
+        self.heights
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &h| {
+                (lo.min(h), hi.max(h))
+            })
     }
 }
 
@@ -76,18 +87,50 @@ impl Ground for Heightfield {
         // Plane z = z0 + a fx + b fy over the triangle; slopes per metre are a/h, b/h.
         let (z, a, b) = if fx >= fy {
             // Lower triangle (00, 10, 11).
-            (z00 + (z10 - z00) * fx + (z11 - z10) * fy, z10 - z00, z11 - z10)
+            (
+                z00 + (z10 - z00) * fx + (z11 - z10) * fy,
+                z10 - z00,
+                z11 - z10,
+            )
         } else {
             // Upper triangle (00, 01, 11).
-            (z00 + (z11 - z01) * fx + (z01 - z00) * fy, z11 - z01, z01 - z00)
+            (
+                z00 + (z11 - z01) * fx + (z01 - z00) * fy,
+                z11 - z01,
+                z01 - z00,
+            )
         };
         let n = DVec3::new(-a / h, -b / h, 1.0).normalize();
         // Beyond the border the surface is flat at the border height.
-        let outside = x - self.x0 < 0.0 || x - self.x0 > max_x || y - self.y0 < 0.0 || y - self.y0 > max_y;
+        let outside =
+            x - self.x0 < 0.0 || x - self.x0 > max_x || y - self.y0 < 0.0 || y - self.y0 > max_y;
         if outside {
             (z, DVec3::Z)
         } else {
             (z, n)
+        }
+    }
+
+    fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
+        let h = self.spacing;
+        let i0 = (((x - radius - self.x0) / h).ceil().max(0.0)) as usize;
+        let j0 = (((y - radius - self.y0) / h).ceil().max(0.0)) as usize;
+        let i1 = (((x + radius - self.x0) / h).floor() as isize).min(self.nx as isize - 1);
+        let j1 = (((y + radius - self.y0) / h).floor() as isize).min(self.ny as isize - 1);
+        if i1 < 0 || j1 < 0 {
+            return;
+        }
+        for j in j0..=j1 as usize {
+            for i in i0..=i1 as usize {
+                let p = DVec3::new(
+                    self.x0 + i as f64 * h,
+                    self.y0 + j as f64 * h,
+                    self.at(i, j),
+                );
+                if (p.x - x).powi(2) + (p.y - y).powi(2) <= radius * radius {
+                    f(j * self.nx + i, p);
+                }
+            }
         }
     }
 }
@@ -112,8 +155,14 @@ pub enum TerrainKind {
 
 impl TerrainKind {
     /// All kinds, flat first.
-    pub const ALL: [TerrainKind; 6] =
-        [TerrainKind::Flat, TerrainKind::Boxes, TerrainKind::Rough, TerrainKind::Slopes, TerrainKind::Stairs, TerrainKind::StairsInv];
+    pub const ALL: [TerrainKind; 6] = [
+        TerrainKind::Flat,
+        TerrainKind::Boxes,
+        TerrainKind::Rough,
+        TerrainKind::Slopes,
+        TerrainKind::Stairs,
+        TerrainKind::StairsInv,
+    ];
 
     /// The command-line name.
     pub fn name(&self) -> &'static str {
@@ -199,7 +248,15 @@ impl SplitMix {
 }
 
 /// Height at `(u, v)` (metres from the tile corner) of a tile of `kind`.
-fn tile_height(kind: TerrainKind, cfg: &TerrainConfig, d: f64, u: f64, v: f64, rng: &mut SplitMix, cells: &[f64]) -> f64 {
+fn tile_height(
+    kind: TerrainKind,
+    cfg: &TerrainConfig,
+    d: f64,
+    u: f64,
+    v: f64,
+    rng: &mut SplitMix,
+    cells: &[f64],
+) -> f64 {
     let s = cfg.tile_size;
     // Distance to the nearest tile edge, and how far that is from the platform's edge.
     let edge = u.min(v).min(s - u).min(s - v);
@@ -246,7 +303,14 @@ pub struct Terrain {
 impl Terrain {
     /// `rows x cols` tiles; tile `t` gets `kinds[t % kinds.len()]` at `difficulty`, drawn from
     /// `seed`. Tile `(0, 0)` is centred on the origin.
-    pub fn generate(kinds: &[TerrainKind], difficulty: f64, rows: usize, cols: usize, seed: u64, cfg: &TerrainConfig) -> Terrain {
+    pub fn generate(
+        kinds: &[TerrainKind],
+        difficulty: f64,
+        rows: usize,
+        cols: usize,
+        seed: u64,
+        cfg: &TerrainConfig,
+    ) -> Terrain {
         let d = difficulty.clamp(0.0, 1.0);
         let h = cfg.horizontal_resolution;
         let per_tile = (cfg.tile_size / h).round() as usize;
@@ -277,7 +341,13 @@ impl Terrain {
                 }
             }
         }
-        Terrain { field, cols, rows, tile_size: cfg.tile_size, kinds: tile_kinds }
+        Terrain {
+            field,
+            cols,
+            rows,
+            tile_size: cfg.tile_size,
+            kinds: tile_kinds,
+        }
     }
 
     /// Number of tiles.
@@ -288,7 +358,10 @@ impl Terrain {
     /// Centre (x, y) of the tile for environment `env`.
     pub fn tile_center(&self, env: usize) -> (f64, f64) {
         let t = env % self.tiles();
-        ((t % self.cols) as f64 * self.tile_size, (t / self.cols) as f64 * self.tile_size)
+        (
+            (t % self.cols) as f64 * self.tile_size,
+            (t / self.cols) as f64 * self.tile_size,
+        )
     }
 }
 
@@ -296,6 +369,10 @@ impl Ground for Terrain {
     #[inline]
     fn height_normal(&self, x: f64, y: f64) -> (f64, DVec3) {
         self.field.height_normal(x, y)
+    }
+
+    fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
+        self.field.for_each_vertex_near(x, y, radius, f)
     }
 }
 
@@ -338,12 +415,22 @@ mod tests {
                     TerrainKind::StairsInv => (-steps, 0.0),
                 };
                 let tol = 0.0026;
-                assert!(lo >= want_lo - tol && hi <= want_hi + tol, "{kind:?} d {d}: range {lo}..{hi} vs {want_lo}..{want_hi}");
+                assert!(
+                    lo >= want_lo - tol && hi <= want_hi + tol,
+                    "{kind:?} d {d}: range {lo}..{hi} vs {want_lo}..{want_hi}"
+                );
                 if kind != TerrainKind::Flat {
-                    assert!(hi - lo > 0.5 * (want_hi - want_lo), "{kind:?} d {d}: too flat ({lo}..{hi})");
+                    assert!(
+                        hi - lo > 0.5 * (want_hi - want_lo),
+                        "{kind:?} d {d}: too flat ({lo}..{hi})"
+                    );
                 }
                 // Heights sit on the 5 mm grid.
-                assert!(t.field.heights.iter().all(|h| ((h / 0.005) - (h / 0.005).round()).abs() < 1e-9));
+                assert!(t
+                    .field
+                    .heights
+                    .iter()
+                    .all(|h| ((h / 0.005) - (h / 0.005).round()).abs() < 1e-9));
             }
         }
         // Same seed, same field; another seed, another field.

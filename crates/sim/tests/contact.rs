@@ -4,7 +4,9 @@ mod scenes;
 
 use glam::{DMat3, DQuat, DVec3};
 use scenes::*;
-use uprise_sim::model::{set_free_pose, Actuator, DofProps, Geom, JointKind, Model, Options, Shape, WORLD};
+use uprise_sim::model::{
+    set_free_pose, Actuator, DofProps, Geom, JointKind, Model, Options, Shape, WORLD,
+};
 use uprise_sim::spatial::RigidInertia;
 use uprise_sim::{step, Data, Ground, Plane};
 
@@ -31,7 +33,11 @@ fn box_comes_to_rest_without_penetration_or_drift() {
     let ground = Plane::flat();
     let mut data = Data::new(&model);
     // Dropped from 10 cm with a small tilt.
-    set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.15), DQuat::from_rotation_x(0.05));
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(0.0, 0.0, 0.15),
+        DQuat::from_rotation_x(0.05),
+    );
     let mut worst_pen: f64 = 0.0;
     while data.time < 1.0 {
         step(&model, &mut data, &ground);
@@ -44,10 +50,18 @@ fn box_comes_to_rest_without_penetration_or_drift() {
         worst_pen = worst_pen.max(-min_corner_gap(&data, half, &ground));
         drift = drift.max((DVec3::from_slice(&data.qpos[..3]) - rest).length());
     }
-    eprintln!("box: worst penetration {:.3} mm, drift over 10 s {:.4} mm", worst_pen * 1e3, drift * 1e3);
+    eprintln!(
+        "box: worst penetration {:.3} mm, drift over 10 s {:.4} mm",
+        worst_pen * 1e3,
+        drift * 1e3
+    );
     assert!(worst_pen <= 0.002, "penetration {worst_pen}");
     assert!(drift <= 0.001, "drift {drift}");
-    assert!((data.qpos[2] - half.z).abs() < 0.002, "rest height {}", data.qpos[2]);
+    assert!(
+        (data.qpos[2] - half.z).abs() < 0.002,
+        "rest height {}",
+        data.qpos[2]
+    );
 }
 
 /// A block resting on an incline of `angle`; returns its displacement along the slope at
@@ -80,7 +94,10 @@ fn static_friction_holds_below_the_friction_angle() {
     let angle = 0.8 * mu.atan();
     let s = slide(angle, mu, &[0.5, 5.5]);
     let moved = (s[1] - s[0]).abs();
-    eprintln!("incline at 0.8 friction angle: moved {:.4} mm in 5 s", moved * 1e3);
+    eprintln!(
+        "incline at 0.8 friction angle: moved {:.4} mm in 5 s",
+        moved * 1e3
+    );
     assert!(moved < 0.001, "block crept {moved} m");
 }
 
@@ -102,14 +119,40 @@ fn block_slides_with_coulomb_acceleration_above_the_friction_angle() {
 fn cart(kd: f64, radius: f64) -> Model {
     let half = DVec3::new(0.2, 0.1, 0.03);
     let chassis = RigidInertia::from_com(2.0, DVec3::ZERO, box_inertia(2.0, half));
-    let mut bodies = vec![body("chassis", WORLD, JointKind::Free, DVec3::ZERO, chassis)];
+    let mut bodies = vec![body(
+        "chassis",
+        WORLD,
+        JointKind::Free,
+        DVec3::ZERO,
+        chassis,
+    )];
     let mut geoms = vec![];
-    for (k, (x, y)) in [(0.15, 0.13), (0.15, -0.13), (-0.15, 0.13), (-0.15, -0.13)].into_iter().enumerate() {
+    for (k, (x, y)) in [(0.15, 0.13), (0.15, -0.13), (-0.15, 0.13), (-0.15, -0.13)]
+        .into_iter()
+        .enumerate()
+    {
         let wheel = RigidInertia::from_com(0.2, DVec3::ZERO, cylinder_y_inertia(0.2, radius, 0.02));
-        let mut b = body(&format!("wheel{k}"), 0, JointKind::Revolute { axis: DVec3::Y }, DVec3::new(x, y, 0.0), wheel);
-        b.dof = DofProps { effort: 5.0, ..DofProps::default() };
+        let mut b = body(
+            &format!("wheel{k}"),
+            0,
+            JointKind::Revolute { axis: DVec3::Y },
+            DVec3::new(x, y, 0.0),
+            wheel,
+        );
+        b.dof = DofProps {
+            effort: 5.0,
+            ..DofProps::default()
+        };
         bodies.push(b);
-        geoms.push(Geom { body: k + 1, shape: Shape::Cylinder { radius, half_length: 0.01 }, pos: DVec3::ZERO, rot: z_to_y() });
+        geoms.push(Geom {
+            body: k + 1,
+            shape: Shape::Cylinder {
+                radius,
+                half_length: 0.01,
+            },
+            pos: DVec3::ZERO,
+            rot: z_to_y(),
+        });
     }
     let mut m = Model::new(bodies, geoms, Options::default());
     for d in 6..m.nv {
@@ -124,7 +167,11 @@ fn driven_wheels_roll_without_slip() {
     // Gain low enough that the commanded torque stays below the traction limit mu N r.
     let model = cart(0.05, r);
     let mut data = Data::new(&model);
-    set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, r + 0.001), DQuat::IDENTITY);
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(0.0, 0.0, r + 0.001),
+        DQuat::IDENTITY,
+    );
     for d in 6..model.nv {
         data.ctrl[d] = 4.0;
     }
@@ -134,9 +181,16 @@ fn driven_wheels_roll_without_slip() {
     }
     let v = (data.xrot[0] * DVec3::from_slice(&data.qvel[..3])).x;
     let w: f64 = data.qvel[6..].iter().sum::<f64>() / 4.0;
-    eprintln!("cart: v = {v:.5} m/s, w r = {:.5} m/s, wheel speed {w:.3} rad/s", w * r);
+    eprintln!(
+        "cart: v = {v:.5} m/s, w r = {:.5} m/s, wheel speed {w:.3} rad/s",
+        w * r
+    );
     assert!(w > 2.0, "wheels barely turn: {w}");
-    assert!((v - w * r).abs() / (w * r) < 0.02, "slip: v {v} vs w r {}", w * r);
+    assert!(
+        (v - w * r).abs() / (w * r) < 0.02,
+        "slip: v {v} vs w r {}",
+        w * r
+    );
 }
 
 #[test]
@@ -150,7 +204,10 @@ fn resting_contact_force_carries_the_weight() {
         step(&model, &mut data, &ground);
     }
     let f = data.body_contact_force[0];
-    assert!((f.z - 2.0 * 9.81).abs() < 1e-3 * 2.0 * 9.81, "support force {f:?}");
+    assert!(
+        (f.z - 2.0 * 9.81).abs() < 1e-3 * 2.0 * 9.81,
+        "support force {f:?}"
+    );
     assert!(f.truncate().length() < 1e-6);
 }
 
@@ -158,8 +215,23 @@ fn resting_contact_force_carries_the_weight() {
 fn sphere_rolls_down_an_incline_at_five_sevenths_g_sin() {
     let (r, m, angle) = (0.05, 0.5, 0.2f64);
     let i = DMat3::from_diagonal(DVec3::splat(0.4 * m * r * r));
-    let b = body("ball", WORLD, JointKind::Free, DVec3::ZERO, RigidInertia::from_com(m, DVec3::ZERO, i));
-    let model = Model::new(vec![b], vec![Geom { body: 0, shape: Shape::Sphere { radius: r }, pos: DVec3::ZERO, rot: DMat3::IDENTITY }], Options::default());
+    let b = body(
+        "ball",
+        WORLD,
+        JointKind::Free,
+        DVec3::ZERO,
+        RigidInertia::from_com(m, DVec3::ZERO, i),
+    );
+    let model = Model::new(
+        vec![b],
+        vec![Geom {
+            body: 0,
+            shape: Shape::Sphere { radius: r },
+            pos: DVec3::ZERO,
+            rot: DMat3::IDENTITY,
+        }],
+        Options::default(),
+    );
     let ground = Plane::incline(angle);
     let mut data = Data::new(&model);
     set_free_pose(&mut data.qpos, ground.normal * r, DQuat::IDENTITY);
@@ -174,5 +246,8 @@ fn sphere_rolls_down_an_incline_at_five_sevenths_g_sin() {
     let a = (s[2] - 2.0 * s[1] + s[0]) / 0.25;
     let want = 5.0 / 7.0 * 9.81 * angle.sin();
     eprintln!("rolling sphere: a = {a:.4}, analytic {want:.4}");
-    assert!((a - want).abs() / want < 0.05, "rolling acceleration {a} vs {want}");
+    assert!(
+        (a - want).abs() / want < 0.05,
+        "rolling acceleration {a} vs {want}"
+    );
 }

@@ -5,7 +5,13 @@ use glam::{DMat3, DVec3};
 use uprise_sim::model::{BodySpec, DofProps, Geom, JointKind, Model, Options, Shape, WORLD};
 use uprise_sim::spatial::RigidInertia;
 
-pub fn body(name: &str, parent: usize, joint: JointKind, pos: DVec3, inertia: RigidInertia) -> BodySpec {
+pub fn body(
+    name: &str,
+    parent: usize,
+    joint: JointKind,
+    pos: DVec3,
+    inertia: RigidInertia,
+) -> BodySpec {
     BodySpec {
         name: name.into(),
         parent,
@@ -20,13 +26,34 @@ pub fn body(name: &str, parent: usize, joint: JointKind, pos: DVec3, inertia: Ri
 
 pub fn box_inertia(mass: f64, half: DVec3) -> DMat3 {
     let s = half * 2.0;
-    DMat3::from_diagonal(DVec3::new(s.y * s.y + s.z * s.z, s.x * s.x + s.z * s.z, s.x * s.x + s.y * s.y) * (mass / 12.0))
+    DMat3::from_diagonal(
+        DVec3::new(
+            s.y * s.y + s.z * s.z,
+            s.x * s.x + s.z * s.z,
+            s.x * s.x + s.y * s.y,
+        ) * (mass / 12.0),
+    )
 }
 
 /// A free box of `mass` and half extents `half`, with a box geom.
 pub fn free_box(mass: f64, half: DVec3, opt: Options) -> Model {
-    let b = body("box", WORLD, JointKind::Free, DVec3::ZERO, RigidInertia::from_com(mass, DVec3::ZERO, box_inertia(mass, half)));
-    Model::new(vec![b], vec![Geom { body: 0, shape: Shape::Box { half }, pos: DVec3::ZERO, rot: DMat3::IDENTITY }], opt)
+    let b = body(
+        "box",
+        WORLD,
+        JointKind::Free,
+        DVec3::ZERO,
+        RigidInertia::from_com(mass, DVec3::ZERO, box_inertia(mass, half)),
+    );
+    Model::new(
+        vec![b],
+        vec![Geom {
+            body: 0,
+            shape: Shape::Box { half },
+            pos: DVec3::ZERO,
+            rot: DMat3::IDENTITY,
+        }],
+        opt,
+    )
 }
 
 /// Inertia of a solid cylinder about its centre, axis along y.

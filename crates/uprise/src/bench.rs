@@ -37,7 +37,12 @@ pub enum BenchCommand {
 /// Runs a benchmark.
 pub fn run(cmd: BenchCommand) -> Result<(), Box<dyn std::error::Error>> {
     match cmd {
-        BenchCommand::Sim { robots, steps, envs, no_mujoco } => bench_sim(&robots, steps, envs, no_mujoco),
+        BenchCommand::Sim {
+            robots,
+            steps,
+            envs,
+            no_mujoco,
+        } => bench_sim(&robots, steps, envs, no_mujoco),
     }
 }
 
@@ -55,7 +60,11 @@ fn scene_start(robot: &Robot, scene: &str) -> Data {
         data.qpos[2] += 0.01;
     } else {
         // On its back, dropped from 0.5 m.
-        set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.5), DQuat::from_rotation_x(std::f64::consts::PI));
+        set_free_pose(
+            &mut data.qpos,
+            DVec3::new(0.0, 0.0, 0.5),
+            DQuat::from_rotation_x(std::f64::consts::PI),
+        );
         for _ in 0..(1.0 / model.opt.dt) as usize {
             step(model, &mut data, &Plane::flat());
         }
@@ -90,14 +99,24 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
         let t0 = Instant::now();
         for _ in 0..CHUNK {
             step(&robot.model, &mut data, &ground);
-            if std::env::var("UPRISE_BENCH_DEBUG").is_ok() { sweeps += data.solver_iterations; }
+            if std::env::var("UPRISE_BENCH_DEBUG").is_ok() {
+                sweeps += data.solver_iterations;
+            }
         }
         wall += t0.elapsed().as_secs_f64();
         contacts += data.contacts.len();
     }
     assert!(data.is_finite(), "{scene}: state went non-finite");
-    if std::env::var("UPRISE_BENCH_DEBUG").is_ok() { eprintln!("{scene}: mean sweeps {:.1}", sweeps as f64 / (chunks * CHUNK) as f64); }
-    ((chunks * CHUNK) as f64 / wall, contacts as f64 / chunks as f64)
+    if std::env::var("UPRISE_BENCH_DEBUG").is_ok() {
+        eprintln!(
+            "{scene}: mean sweeps {:.1}",
+            sweeps as f64 / (chunks * CHUNK) as f64
+        );
+    }
+    (
+        (chunks * CHUNK) as f64 / wall,
+        contacts as f64 / chunks as f64,
+    )
 }
 
 /// Batch throughput (env steps/s) flailing on a pool of `threads`.
@@ -106,7 +125,10 @@ fn time_batch(robot: &Robot, envs: usize, threads: usize, chunks: usize) -> f64 
     let mut batch = Batch::new(Arc::new(robot.model.clone()), envs);
     batch.envs.iter_mut().for_each(|d| *d = start.clone());
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
     let ground = Plane::flat();
     let mut wall = 0.0;
     for _ in 0..chunks {
@@ -132,7 +154,12 @@ fn joint_settings_json(robot: &Robot) -> String {
             Actuator::Velocity { kd } => (0.0, kd),
             _ => (0.0, 0.0),
         };
-        let default = robot.leg_dofs.iter().position(|&x| x == d).map(|k| robot.default_leg_pos[k]).unwrap_or(0.0);
+        let default = robot
+            .leg_dofs
+            .iter()
+            .position(|&x| x == d)
+            .map(|k| robot.default_leg_pos[k])
+            .unwrap_or(0.0);
         entries.push(format!(
             "\"{name}\": {{\"kp\": {kp}, \"kd\": {kd}, \"armature\": {}, \"damping\": {}, \"frictionloss\": {}, \"default\": {default}}}",
             p.armature, p.damping, p.frictionloss
@@ -151,13 +178,25 @@ fn repo_root() -> PathBuf {
 fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), String> {
     let root = repo_root();
     let urdf = root.join("assets/robots").join(&robot.settings.urdf);
-    let settings = std::env::temp_dir().join(format!("uprise-bench-{}-{}.json", robot.name, std::process::id()));
+    let settings = std::env::temp_dir().join(format!(
+        "uprise-bench-{}-{}.json",
+        robot.name,
+        std::process::id()
+    ));
     std::fs::File::create(&settings)
         .and_then(|mut f| f.write_all(joint_settings_json(robot).as_bytes()))
         .map_err(|e| e.to_string())?;
     let out = Command::new("python3")
         .arg(root.join("tools/bench_mujoco.py"))
-        .args(["--urdf", urdf.to_str().unwrap(), "--scene", scene, "--steps", &steps.to_string(), "--json"])
+        .args([
+            "--urdf",
+            urdf.to_str().unwrap(),
+            "--scene",
+            scene,
+            "--steps",
+            &steps.to_string(),
+            "--json",
+        ])
         .args(["--joint-settings", settings.to_str().unwrap()])
         .output()
         .map_err(|e| format!("python3: {e}"))?;
@@ -167,12 +206,23 @@ fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), 
         return Err(err.lines().last().unwrap_or("failed").to_string());
     }
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| e.to_string())?;
-    Ok((v["steps_per_s"].as_f64().unwrap_or(f64::NAN), v["mean_contacts"].as_f64().unwrap_or(f64::NAN)))
+    Ok((
+        v["steps_per_s"].as_f64().unwrap_or(f64::NAN),
+        v["mean_contacts"].as_f64().unwrap_or(f64::NAN),
+    ))
 }
 
-fn bench_sim(robots: &[String], steps: usize, envs: usize, no_mujoco: bool) -> Result<(), Box<dyn std::error::Error>> {
+fn bench_sim(
+    robots: &[String],
+    steps: usize,
+    envs: usize,
+    no_mujoco: bool,
+) -> Result<(), Box<dyn std::error::Error>> {
     println!("uprise bench sim: dt 5 ms, one environment per core, {steps} timed steps per scene, best of 3");
-    println!("{:<8} {:<9} {:>14} {:>9} {:>14} {:>9} {:>8}", "robot", "scene", "uprise step/s", "contacts", "MuJoCo step/s", "contacts", "ratio");
+    println!(
+        "{:<8} {:<9} {:>14} {:>9} {:>14} {:>9} {:>8}",
+        "robot", "scene", "uprise step/s", "contacts", "MuJoCo step/s", "contacts", "ratio"
+    );
     for name in robots {
         let robot = Robot::load(name, WheelMode::Active, Options::default())?;
         for scene in SCENES {
@@ -197,14 +247,27 @@ fn bench_sim(robots: &[String], steps: usize, envs: usize, no_mujoco: bool) -> R
             match theirs {
                 Ok((mj, mj_con)) => println!(
                     "{:<8} {:<9} {:>14.0} {:>9.2} {:>14.0} {:>9.2} {:>7.2}x",
-                    robot.name, scene, ours, ncon, mj, mj_con, ours / mj
+                    robot.name,
+                    scene,
+                    ours,
+                    ncon,
+                    mj,
+                    mj_con,
+                    ours / mj
                 ),
-                Err(e) => println!("{:<8} {:<9} {:>14.0} {:>9.2}   MuJoCo: {e}", robot.name, scene, ours, ncon),
+                Err(e) => println!(
+                    "{:<8} {:<9} {:>14.0} {:>9.2}   MuJoCo: {e}",
+                    robot.name, scene, ours, ncon
+                ),
             }
         }
         let chunks = (steps / CHUNK / envs).max(5);
-        let one = (0..3).map(|_| time_batch(&robot, envs, 1, chunks)).fold(0.0, f64::max);
-        let two = (0..3).map(|_| time_batch(&robot, envs, 2, chunks)).fold(0.0, f64::max);
+        let one = (0..3)
+            .map(|_| time_batch(&robot, envs, 1, chunks))
+            .fold(0.0, f64::max);
+        let two = (0..3)
+            .map(|_| time_batch(&robot, envs, 2, chunks))
+            .fold(0.0, f64::max);
         println!(
             "{:<8} batch of {envs} flailing: 1 thread {one:.0} step/s, 2 threads {two:.0} step/s, scaling {:.2}x",
             robot.name,

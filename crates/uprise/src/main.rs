@@ -6,7 +6,11 @@ mod terrain_cmd;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "uprise", version, about = "Fall recovery for wheeled-legged robots, trained on a CPU")]
+#[command(
+    name = "uprise",
+    version,
+    about = "Fall recovery for wheeled-legged robots, trained on a CPU"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

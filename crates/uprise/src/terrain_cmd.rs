@@ -54,7 +54,11 @@ pub fn render_tile(terrain: &Terrain, size: u32) -> Vec<u8> {
             let (z, n) = terrain.height_normal(x, y);
             let shade = 0.35 + 0.65 * n.dot(light).max(0.0);
             let c = colormap((z - lo) / span) * shade;
-            rgb.extend([(c.x * 255.0) as u8, (c.y * 255.0) as u8, (c.z * 255.0) as u8]);
+            rgb.extend([
+                (c.x * 255.0) as u8,
+                (c.y * 255.0) as u8,
+                (c.z * 255.0) as u8,
+            ]);
         }
     }
     rgb
@@ -82,11 +86,19 @@ pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(),
 /// Runs `uprise terrain`.
 pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let names: Vec<&str> = TerrainKind::ALL.iter().map(|k| k.name()).collect();
-    let kind = TerrainKind::parse(&args.kind).ok_or_else(|| format!("unknown terrain '{}': use one of {names:?}", args.kind))?;
+    let kind = TerrainKind::parse(&args.kind)
+        .ok_or_else(|| format!("unknown terrain '{}': use one of {names:?}", args.kind))?;
     if !(0.0..=1.0).contains(&args.difficulty) {
         return Err(format!("--difficulty must be in [0, 1], got {}", args.difficulty).into());
     }
-    let terrain = Terrain::generate(&[kind], args.difficulty, 1, 1, args.seed, &TerrainConfig::default());
+    let terrain = Terrain::generate(
+        &[kind],
+        args.difficulty,
+        1,
+        1,
+        args.seed,
+        &TerrainConfig::default(),
+    );
     let rgb = render_tile(&terrain, args.size);
     write_png(&args.png, args.size, args.size, &rgb)?;
     let (lo, hi) = terrain.field.range();
