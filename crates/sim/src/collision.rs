@@ -23,10 +23,9 @@ pub trait Ground: Sync {
     /// Height of the surface at `(x, y)` and its unit upward normal there.
     fn height_normal(&self, x: f64, y: f64) -> (f64, DVec3);
 
-    /// Calls `f(id, point)` for the ground's own vertices within `radius` of `(x, y)` in
-    /// increasing `id` (a heightfield's samples; a plane has none). Sharp ground features
-    /// (box and stair edges) reach into shapes between the shapes' candidate points; these
-    /// vertices catch them.
+    /// Calls `f(id, point)` for the ground's convex vertices within `radius` of `(x, y)` in
+    /// increasing `id` (a heightfield's edge and peak samples; a plane has none). Sharp ground
+    /// features reach into shapes between the shapes' candidate points; these catch them.
     fn for_each_vertex_near(
         &self,
         _x: f64,
@@ -330,15 +329,9 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 }
             }
         }
-        // Ground vertices standing out of the local ground plane (edges of boxes and
-        // stairs) that reach into the shape.
-        let (h_c, n_c) = ground.height_normal(c.x, c.y);
-        let plane_point = DVec3::new(c.x, c.y, h_c);
+        // Convex ground vertices (edges of boxes and stairs, peaks) that reach into the shape.
         let rot_t = rot.transpose();
         let mut vertex = |id: usize, v: DVec3| {
-            if (v - plane_point).dot(n_c) < 0.002 {
-                return;
-            }
             let (dist, n_local) = shape_distance(&g.shape, rot_t * (v - c));
             // The ground pushes the body away from the vertex.
             let n = -(rot * n_local);

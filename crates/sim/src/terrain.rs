@@ -127,7 +127,19 @@ impl Ground for Heightfield {
                     self.y0 + j as f64 * h,
                     self.at(i, j),
                 );
-                if (p.x - x).powi(2) + (p.y - y).powi(2) <= radius * radius {
+                if (p.x - x).powi(2) + (p.y - y).powi(2) > radius * radius {
+                    continue;
+                }
+                // Only convex vertices (above the mean of their four neighbours: the top of an
+                // edge, a peak) can reach into a shape between its candidate points; flat and
+                // planar regions are covered by the shapes' own points.
+                let (ii, jj) = (i as isize, j as isize);
+                let mean = 0.25
+                    * (self.sample(ii - 1, jj)
+                        + self.sample(ii + 1, jj)
+                        + self.sample(ii, jj - 1)
+                        + self.sample(ii, jj + 1));
+                if p.z - mean > 0.002 {
                     f(j * self.nx + i, p);
                 }
             }
