@@ -1,0 +1,268 @@
+//! Every number of the recovery task, with the paper's values as defaults (Sec. III, IV-A).
+//! Loadable from TOML; unknown keys are errors.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// Episode timing and the fall that starts each episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    /// Control period (s): 50 Hz.
+    pub control_dt: f64,
+    /// Physics steps per control step (physics dt 5 ms).
+    pub substeps: usize,
+    /// Episode length (s); every episode ends by timeout.
+    pub episode_s: f64,
+    /// Drop height of the base (m).
+    pub drop_height: f64,
+    /// Zero-torque fall before the episode starts (s).
+    pub drop_s: f64,
+    /// The fall goes on past `drop_s` until the base is at rest (speed below 0.05 m/s), up to
+    /// this long (s): a few limp robots are still folding at 2 s.
+    pub drop_max_s: f64,
+    /// Pre-dropped fallen states kept per environment (at least 1); each reset draws one
+    /// and the slot is re-dropped in the background of later steps.
+    pub pool_per_env: usize,
+    /// Pool slots re-dropped per control step (spread over the batch).
+    pub pool_refresh_per_step: usize,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            control_dt: 0.02,
+            substeps: 4,
+            episode_s: 5.0,
+            drop_height: 1.1,
+            drop_s: 2.0,
+            drop_max_s: 6.0,
+            pool_per_env: 1,
+            pool_refresh_per_step: 16,
+        }
+    }
+}
+
+/// Actor observation: terms, history, noise and scales.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObservationConfig {
+    /// Include the base linear velocity (the paper lists it; a public deployment omits it).
+    pub base_lin_vel: bool,
+    /// Past readings kept besides the current one.
+    pub history: usize,
+    /// Spacing of the readings (s); the paper samples every 0.01 s.
+    pub history_spacing_s: f64,
+    /// Noise std of the base angular velocity (rad/s, before scaling).
+    pub noise_ang_vel: f64,
+    /// Noise std of the base linear velocity (m/s).
+    pub noise_lin_vel: f64,
+    /// Noise std of the projected gravity.
+    pub noise_gravity: f64,
+    /// Noise std of the leg joint velocities (rad/s).
+    pub noise_joint_vel: f64,
+    /// Noise std of the wheel velocities (rad/s).
+    pub noise_wheel_vel: f64,
+    /// Scale of the angular velocity.
+    pub scale_ang_vel: f64,
+    /// Scale of the linear velocity.
+    pub scale_lin_vel: f64,
+    /// Scale of joint and wheel velocities.
+    pub scale_joint_vel: f64,
+    /// Scale of contact forces in the critic's observation (1 / N).
+    pub scale_contact_force: f64,
+}
+
+impl Default for ObservationConfig {
+    fn default() -> Self {
+        // Noise levels and scales as in legged_gym / Isaac Lab locomotion configs, with the
+        // paper's emphasis: velocities noisier, joint positions and the last action clean.
+        ObservationConfig {
+            base_lin_vel: true,
+            history: 1,
+            history_spacing_s: 0.01,
+            noise_ang_vel: 0.2,
+            noise_lin_vel: 0.1,
+            noise_gravity: 0.05,
+            noise_joint_vel: 1.5,
+            noise_wheel_vel: 1.5,
+            scale_ang_vel: 0.25,
+            scale_lin_vel: 2.0,
+            scale_joint_vel: 0.05,
+            scale_contact_force: 0.01,
+        }
+    }
+}
+
+/// Reward scales (Table I) and shaping (Eq. 1-4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Stand joint position, `exp(-sum (q* - q)^2 / (sigma_p N_j))`.
+    pub joint_pos: f64,
+    /// `sigma_p` of the joint-position kernel (rad^2).
+    pub sigma_joint_pos: f64,
+    /// Base height, `exp(-max(h* - h, 0)^2 / sigma_h)`.
+    pub base_height: f64,
+    /// `sigma_h` of the base-height kernel (m^2).
+    pub sigma_base_height: f64,
+    /// Base orientation `|g_b - e_z|^2`: 4 upright, 0 upside down, so a positive scale
+    /// rewards being upright.
+    pub base_orientation: f64,
+    /// Support state: all wheels on the ground (not in Table I; the paper names it without
+    /// a scale). Weighted by `ed` like the task terms, since it rewards the final posture.
+    pub support_state: f64,
+    /// Body collision, `sum_b |f_b|^2` over the collision bodies, forces in robot weights.
+    pub collision: f64,
+    /// Action rate `sum (a_t - a_{t-1})^2`, wheels excluded.
+    pub action_rate: f64,
+    /// Joint velocity `sum qd^2` (legs).
+    pub joint_vel: f64,
+    /// Torques `sum tau^2` (legs).
+    pub torques: f64,
+    /// Joint acceleration `sum qdd^2` (legs).
+    pub joint_acc: f64,
+    /// Wheel velocity `sum qd_w^2`, unweighted.
+    pub wheel_vel: f64,
+    /// Episode factor on (the paper's ED) or off (its baseline: ed = 1).
+    pub episode_factor: bool,
+    /// `a` of `ed = (a t / T)^k` (seconds, T/2 of a 5 s episode).
+    pub ed_a: f64,
+    /// `k` of `ed = (a t / T)^k`.
+    pub ed_k: f64,
+    /// Initial curriculum weight.
+    pub cw0: f64,
+    /// Curriculum progress rate: `cw <- cw^beta` before each reset.
+    pub cw_beta: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            joint_pos: 42.0,
+            sigma_joint_pos: 0.5,
+            base_height: 120.0,
+            sigma_base_height: 0.05,
+            base_orientation: 50.0,
+            support_state: 10.0,
+            collision: -5e-2,
+            action_rate: -1e-2,
+            joint_vel: -2e-2,
+            torques: -2.5e-5,
+            joint_acc: -2.5e-7,
+            wheel_vel: -2e-2,
+            episode_factor: true,
+            ed_a: 2.5,
+            ed_k: 3.0,
+            cw0: 0.3,
+            cw_beta: 0.968,
+        }
+    }
+}
+
+/// Domain randomisation, drawn per episode (Sec. IV-A).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomizationConfig {
+    /// Randomise at all.
+    pub enabled: bool,
+    /// Base mass offset, uniform in +-this (kg).
+    pub base_mass: f64,
+    /// Link mass scale, uniform in 1 +- this.
+    pub link_mass: f64,
+    /// Friction coefficient range.
+    pub friction: [f64; 2],
+    /// PD stiffness offset, uniform in +-this (N m / rad).
+    pub kp: f64,
+    /// PD damping offset, uniform in +-this (N m s / rad).
+    pub kd: f64,
+    /// Action noise std during training.
+    pub action_noise: f64,
+}
+
+impl Default for RandomizationConfig {
+    fn default() -> Self {
+        RandomizationConfig {
+            enabled: true,
+            base_mass: 5.0,
+            link_mass: 0.1,
+            friction: [0.7, 1.3],
+            kp: 1.0,
+            kd: 0.1,
+            action_noise: 0.02,
+        }
+    }
+}
+
+/// Success criterion at the final step (Sec. IV-B, IV-E).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuccessConfig {
+    /// Every leg joint within this of its default (rad).
+    pub joint_deviation: f64,
+    /// Maximum leg joint speed (rad/s), wheels excluded.
+    pub joint_speed: f64,
+    /// Terrain variant: `sum |g_b - (0, 0, -1)|` below this (replaces the height test).
+    pub gravity_error: f64,
+}
+
+impl Default for SuccessConfig {
+    fn default() -> Self {
+        SuccessConfig {
+            joint_deviation: 0.5,
+            joint_speed: 0.1,
+            gravity_error: 0.1,
+        }
+    }
+}
+
+/// The whole task configuration.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskConfig {
+    /// Episode timing and the fall.
+    pub episode: EpisodeConfig,
+    /// Actor and critic observations.
+    pub observation: ObservationConfig,
+    /// Rewards and shaping.
+    pub reward: RewardConfig,
+    /// Domain randomisation.
+    pub randomization: RandomizationConfig,
+    /// Success criterion.
+    pub success: SuccessConfig,
+}
+
+/// A configuration that could not be read.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {message}")]
+pub struct ConfigError {
+    /// The file.
+    pub file: String,
+    /// What is wrong (toml names the key).
+    pub message: String,
+}
+
+impl TaskConfig {
+    /// Control steps per episode (250).
+    pub fn episode_steps(&self) -> usize {
+        (self.episode.episode_s / self.episode.control_dt).round() as usize
+    }
+
+    /// Parses TOML text; `file` names the source in errors.
+    pub fn parse(text: &str, file: &str) -> Result<TaskConfig, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError {
+            file: file.into(),
+            message: e.message().to_string(),
+        })
+    }
+
+    /// Reads a TOML file.
+    pub fn load(path: &Path) -> Result<TaskConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+}

@@ -1,0 +1,300 @@
+//! The recovery environment against the paper's specification.
+
+use std::sync::Arc;
+
+use glam::{DQuat, DVec3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use uprise_robot::robot::lowest_point;
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::kinematics::fwd_position;
+use uprise_sim::model::{set_free_pose, Options};
+use uprise_sim::{Data, Plane};
+use uprise_task::env::sample_fall_pose;
+use uprise_task::{RecoveryEnv, TaskConfig, World};
+
+fn go2w() -> Arc<Robot> {
+    Arc::new(Robot::load("go2w", WheelMode::Active, Options::default()).unwrap())
+}
+
+fn flat() -> Arc<World> {
+    Arc::new(World::Flat(Plane::flat()))
+}
+
+#[test]
+fn fall_poses_cover_every_orientation_and_respect_limits() {
+    let robot = go2w();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut gz: Vec<f64> = Vec::with_capacity(10_000);
+    for _ in 0..10_000 {
+        let (q, joints) = sample_fall_pose(&robot, &mut rng);
+        gz.push((q.inverse() * DVec3::new(0.0, 0.0, -1.0)).z);
+        for (&d, a) in robot.leg_dofs.iter().zip(&joints) {
+            let (lo, hi) = robot.model.dof[d].range.unwrap();
+            assert!(*a >= lo && *a <= hi, "joint {d}: {a} outside {lo}..{hi}");
+        }
+    }
+    gz.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert!(
+        gz[0] < -0.99 && gz[gz.len() - 1] > 0.99,
+        "range {} .. {}",
+        gz[0],
+        gz[gz.len() - 1]
+    );
+    let gap = gz.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    assert!(gap < 0.1, "gap {gap} in projected gravity z");
+    // Uniform rotations give a uniform projected-gravity z: a quarter below -0.5.
+    let below = gz.iter().filter(|&&z| z < -0.5).count() as f64 / gz.len() as f64;
+    assert!((below - 0.25).abs() < 0.02, "fraction below -0.5: {below}");
+}
+
+#[test]
+fn every_episode_starts_at_rest_on_the_ground() {
+    let robot = go2w();
+    let n = 500;
+    let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), flat(), n, 1);
+    env.training = false;
+    env.reset();
+    for k in 0..n {
+        let d = env.data(k);
+        assert!(d.is_finite());
+        let speed = DVec3::from_slice(&d.qvel[..3]).length();
+        assert!(speed < 0.05, "env {k}: base moving at {speed} m/s");
+        let mut probe = Data::new(&robot.model);
+        probe.qpos.copy_from_slice(&d.qpos);
+        fwd_position(&robot.model, &mut probe);
+        let low = lowest_point(&robot.model, &probe);
+        assert!(low.abs() < 0.01, "env {k}: lowest point at {low} m");
+        for &dof in &robot.leg_dofs {
+            let (lo, hi) = robot.model.dof[dof].range.unwrap();
+            let q = d.qpos[robot.model.dof_qposadr(dof)];
+            assert!(
+                q > lo - 0.05 && q < hi + 0.05,
+                "env {k}: joint outside its limits"
+            );
+        }
+    }
+}
+
+#[test]
+fn observation_noise_has_the_configured_std_and_the_actor_sees_nothing_privileged() {
+    let robot = go2w();
+    let cfg = TaskConfig::default();
+    let mut env = RecoveryEnv::new(cfg.clone(), robot.clone(), flat(), 1, 2);
+    env.reset();
+    let n_obs = env.num_obs;
+    let samples = 10_000;
+    let mut sum = vec![0.0f64; n_obs];
+    let mut sq = vec![0.0f64; n_obs];
+    let mut changed = vec![false; n_obs];
+    env.observe();
+    let first = env.obs.clone();
+    for _ in 0..samples {
+        env.observe();
+        for i in 0..n_obs {
+            // Shifted by the first sample, so the variance formula does not cancel.
+            let x = (env.obs[i] - first[i]) as f64;
+            sum[i] += x;
+            sq[i] += x * x;
+            changed[i] |= env.obs[i] != first[i];
+        }
+    }
+    let std: Vec<f64> = (0..n_obs)
+        .map(|i| {
+            (sq[i] / samples as f64 - (sum[i] / samples as f64).powi(2))
+                .max(0.0)
+                .sqrt()
+        })
+        .collect();
+    let o = &cfg.observation;
+    let nl = robot.leg_dofs.len();
+    // Reading layout: ang vel 3, lin vel 3, gravity 3, leg pos nl, leg vel nl, wheel vel nw.
+    let want = |i: usize| -> f64 {
+        match i {
+            0..=2 => o.noise_ang_vel * o.scale_ang_vel,
+            3..=5 => o.noise_lin_vel * o.scale_lin_vel,
+            6..=8 => o.noise_gravity,
+            i if i < 9 + nl => 0.0,
+            i if i < 9 + 2 * nl => o.noise_joint_vel * o.scale_joint_vel,
+            _ => o.noise_wheel_vel * o.scale_joint_vel,
+        }
+    };
+    let reading = 9 + 2 * nl + robot.wheel_dofs.len();
+    for (i, s) in std.iter().enumerate() {
+        let w = if i < reading * (o.history + 1) {
+            want(i % reading)
+        } else {
+            0.0
+        };
+        if w == 0.0 {
+            assert!(!changed[i], "entry {i} is noisy ({s}) but should be clean");
+        } else {
+            assert!((s - w).abs() / w < 0.05, "entry {i}: std {s} vs {w}");
+        }
+    }
+    // Privileged terms: changing friction or mass changes the critic's input, not the actor's.
+    let mut a = RecoveryEnv::new(cfg.clone(), robot.clone(), flat(), 2, 3);
+    a.training = false;
+    a.reset();
+    let qpos = a.data(0).qpos.clone();
+    let qvel = a.data(0).qvel.clone();
+    for k in 0..2 {
+        a.data_mut(k).qpos.copy_from_slice(&qpos);
+        a.data_mut(k).qvel.copy_from_slice(&qvel);
+    }
+    a.data_mut(1).friction = 1.3;
+    a.data_mut(1).body_contact_force[0] = DVec3::new(0.0, 0.0, 50.0);
+    a.sync_readings(0);
+    a.sync_readings(1);
+    a.observe();
+    let (o0, o1) = (&a.obs[..a.num_obs], &a.obs[a.num_obs..]);
+    assert_eq!(o0, o1, "the actor saw a privileged difference");
+    let (c0, c1) = (
+        &a.critic_obs[..a.num_critic_obs],
+        &a.critic_obs[a.num_critic_obs..],
+    );
+    assert_ne!(c0, c1, "the critic missed a privileged difference");
+}
+
+#[test]
+fn success_criterion_on_constructed_states() {
+    let robot = go2w();
+    let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), flat(), 3, 4);
+    env.training = false;
+    env.reset();
+    let stand = robot.standing_qpos();
+    for k in 0..3 {
+        let d = env.data_mut(k);
+        d.qpos.copy_from_slice(&stand);
+        d.qvel.iter_mut().for_each(|v| *v = 0.0);
+    }
+    // 1: on its back; 2: upright with one knee 0.6 rad off.
+    set_free_pose(
+        &mut env.data_mut(1).qpos,
+        DVec3::new(0.0, 0.0, 0.1),
+        DQuat::from_rotation_x(std::f64::consts::PI),
+    );
+    let knee = robot.model.joint_qpos("FL_calf_joint").unwrap();
+    env.data_mut(2).qpos[knee] += 0.6;
+    assert!(
+        env.success_now(0),
+        "standing at the default pose should count"
+    );
+    assert!(!env.success_now(1), "lying on its back should not");
+    assert!(!env.success_now(2), "a knee 0.6 rad off should not");
+}
+
+#[test]
+fn randomisation_stays_in_range_and_changes_between_episodes() {
+    let robot = go2w();
+    let cfg = TaskConfig::default();
+    let mut env = RecoveryEnv::new(cfg.clone(), robot.clone(), flat(), 8, 6);
+    env.reset();
+    let r = &cfg.randomization;
+    let mut draws = Vec::new();
+    let zeros = vec![0.0f32; 8 * env.num_actions];
+    for _ in 0..(2 * cfg.episode_steps() + 1) {
+        env.step(&zeros);
+        for k in 0..8 {
+            let d = env.randomization(k);
+            assert!(d.base_mass.abs() <= r.base_mass);
+            assert!((d.link_mass - 1.0).abs() <= r.link_mass);
+            assert!(d.friction >= r.friction[0] && d.friction <= r.friction[1]);
+            assert!(d.kp.abs() <= r.kp && d.kd.abs() <= r.kd);
+            let data = env.data(k);
+            assert_eq!(data.friction, d.friction);
+            let base = data.body_inertia[0].mass - robot.model.body_inertia[0].mass;
+            assert!((base - d.base_mass).abs() < 1e-9);
+        }
+        draws.push(env.randomization(0));
+    }
+    draws.dedup();
+    assert!(
+        draws.len() >= 2,
+        "env 0 kept the same randomisation across episodes"
+    );
+}
+
+#[test]
+fn curriculum_weight_steps_at_each_reset() {
+    let robot = go2w();
+    let cfg = TaskConfig::default();
+    let mut env = RecoveryEnv::new(cfg.clone(), robot, flat(), 2, 7);
+    env.training = false; // no staggering: both episodes end together
+    env.reset();
+    let zeros = vec![0.0f32; 2 * env.num_actions];
+    assert!((env.curriculum_weight(0) - 0.3).abs() < 1e-12);
+    let mut finished = 0;
+    for _ in 0..(2 * cfg.episode_steps()) {
+        env.step(&zeros);
+        finished += env.finished().count();
+    }
+    assert_eq!(finished, 4, "each env ends an episode every 250 steps");
+    assert!((env.curriculum_weight(0) - 0.3f64.powf(0.968f64.powi(2))).abs() < 1e-12);
+}
+
+fn run(threads: usize) -> (Vec<f32>, Vec<f32>) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut env = RecoveryEnv::new(TaskConfig::default(), go2w(), flat(), 16, 9);
+        env.reset();
+        let mut obs = Vec::new();
+        let mut rew = Vec::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        for _ in 0..60 {
+            let actions: Vec<f32> = (0..16 * env.num_actions)
+                .map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0))
+                .collect();
+            env.step(&actions);
+            obs.extend_from_slice(&env.obs);
+            rew.extend_from_slice(&env.rewards);
+        }
+        (obs, rew)
+    })
+}
+
+#[test]
+fn same_seed_same_trajectory_with_one_or_two_threads() {
+    let (o1, r1) = run(1);
+    let (o2, r2) = run(2);
+    assert!(
+        o1.iter().zip(&o2).all(|(a, b)| a.to_bits() == b.to_bits()),
+        "observations differ"
+    );
+    assert!(
+        r1.iter().zip(&r2).all(|(a, b)| a.to_bits() == b.to_bits()),
+        "rewards differ"
+    );
+    assert!(r1.iter().any(|r| *r != 0.0));
+}
+
+#[test]
+fn config_defaults_are_the_papers_and_unknown_keys_fail() {
+    let cfg = TaskConfig::default();
+    assert_eq!(cfg.episode_steps(), 250);
+    assert_eq!(cfg.episode.substeps, 4);
+    assert_eq!(cfg.episode.drop_height, 1.1);
+    assert_eq!(
+        (
+            cfg.reward.joint_pos,
+            cfg.reward.base_height,
+            cfg.reward.base_orientation
+        ),
+        (42.0, 120.0, 50.0)
+    );
+    assert_eq!((cfg.reward.cw0, cfg.reward.cw_beta), (0.3, 0.968));
+    assert_eq!(cfg.randomization.friction, [0.7, 1.3]);
+    let parsed = TaskConfig::parse("[reward]\nepisode_factor = false\n", "t.toml").unwrap();
+    assert!(!parsed.reward.episode_factor);
+    assert_eq!(parsed.reward.joint_pos, 42.0);
+    let err = TaskConfig::parse("[reward]\nepisode_factr = false\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("t.toml") && err.contains("episode_factr"),
+        "{err}"
+    );
+}
