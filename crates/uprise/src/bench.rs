@@ -17,6 +17,19 @@ use uprise_sim::{step, Batch, Data, Plane};
 /// What to measure.
 #[derive(Subcommand)]
 pub enum BenchCommand {
+    /// Control steps/s of the recovery task (4 physics substeps, observations, rewards)
+    /// with random actions, on 1 and 2 threads.
+    Env {
+        /// Robot.
+        #[arg(long, default_value = "go2w")]
+        robot: String,
+        /// Environments.
+        #[arg(long, default_value_t = 4096)]
+        envs: usize,
+        /// Timed control steps.
+        #[arg(long, default_value_t = 50)]
+        steps: usize,
+    },
     /// Physics steps/s per core (dt 5 ms) standing, lying and flailing, against MuJoCo.
     Sim {
         /// Robots (built-in names or settings files).
@@ -43,6 +56,7 @@ pub fn run(cmd: BenchCommand) -> Result<(), Box<dyn std::error::Error>> {
             envs,
             no_mujoco,
         } => bench_sim(&robots, steps, envs, no_mujoco),
+        BenchCommand::Env { robot, envs, steps } => bench_env(&robot, envs, steps),
     }
 }
 
@@ -274,5 +288,36 @@ fn bench_sim(
             two / one
         );
     }
+    Ok(())
+}
+
+/// Env steps/s of the recovery task on a pool of `threads`, resets included.
+fn time_env(robot: &Arc<Robot>, envs: usize, steps: usize, threads: usize) -> (f64, f64) {
+    use uprise_task::{RecoveryEnv, TaskConfig, World};
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    pool.install(|| {
+        let t0 = Instant::now();
+        let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), Arc::new(World::Flat(Plane::flat())), envs, 0);
+        env.reset();
+        let setup = t0.elapsed().as_secs_f64();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut actions = vec![0.0f32; envs * env.num_actions];
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            actions.iter_mut().for_each(|a| *a = rng.random_range(-1.0..1.0));
+            env.step(&actions);
+        }
+        ((envs * steps) as f64 / t0.elapsed().as_secs_f64(), setup)
+    })
+}
+
+fn bench_env(robot: &str, envs: usize, steps: usize) -> Result<(), Box<dyn std::error::Error>> {
+    let robot = Arc::new(Robot::load(robot, WheelMode::Active, Options::default())?);
+    println!("uprise bench env: {} recovery task, {envs} envs, {steps} control steps (4 physics steps each), random actions", robot.name);
+    let (one, setup1) = time_env(&robot, envs, steps, 1);
+    let (two, setup2) = time_env(&robot, envs, steps, 2);
+    println!("1 thread : {one:>9.0} env steps/s ({:.0} physics steps/s); initial fall pool {setup1:.1} s", one * 4.0);
+    println!("2 threads: {two:>9.0} env steps/s ({:.0} physics steps/s); initial fall pool {setup2:.1} s", two * 4.0);
+    println!("scaling {:.2}x", two / one);
     Ok(())
 }
