@@ -61,7 +61,8 @@ fn to_mujoco_order(map: &[usize], qacc: &[f64]) -> Vec<f64> {
     map.iter().map(|&d| qacc[d]).collect()
 }
 
-fn check_fixture(name: &str) {
+/// A fixture and our model of the URDF it was made from.
+fn load_fixture(name: &str) -> (Value, Model) {
     let path = repo().join("tests/fixtures").join(name);
     let fixture: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let urdf = repo().join(fixture["urdf"].as_str().unwrap());
@@ -74,6 +75,12 @@ fn check_fixture(name: &str) {
         },
     )
     .unwrap();
+    (fixture, model)
+}
+
+fn check_fixture(name: &str) {
+    let (fixture, model) = load_fixture(name);
+    let floating = model.floating();
     assert_eq!(
         model.gravity(),
         DVec3::from_slice(&floats(&fixture["gravity"]))
@@ -161,20 +168,7 @@ fn merged_mass_properties_match_mujoco() {
         "fd_go2w.json",
         "fd_kyon.json",
     ] {
-        let fixture: Value = serde_json::from_str(
-            &std::fs::read_to_string(repo().join("tests/fixtures").join(name)).unwrap(),
-        )
-        .unwrap();
-        let urdf = repo().join(fixture["urdf"].as_str().unwrap());
-        let floating = fixture["floating"].as_bool().unwrap();
-        let model = load_urdf(
-            &urdf,
-            &LoadOptions {
-                floating,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let (fixture, model) = load_fixture(name);
         let total = fixture["urdf_link_mass_sum"].as_f64().unwrap();
         assert!(
             (model.total_mass() - total).abs() < 1e-9,

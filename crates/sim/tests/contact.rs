@@ -2,7 +2,7 @@
 
 mod scenes;
 
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DQuat, DVec3};
 use scenes::*;
 use uprise_sim::model::{
     set_free_pose, Actuator, DofProps, Geom, JointKind, Model, Options, Shape, WORLD,
@@ -214,24 +214,7 @@ fn resting_contact_force_carries_the_weight() {
 #[test]
 fn sphere_rolls_down_an_incline_at_five_sevenths_g_sin() {
     let (r, m, angle) = (0.05, 0.5, 0.2f64);
-    let i = DMat3::from_diagonal(DVec3::splat(0.4 * m * r * r));
-    let b = body(
-        "ball",
-        WORLD,
-        JointKind::Free,
-        DVec3::ZERO,
-        RigidInertia::from_com(m, DVec3::ZERO, i),
-    );
-    let model = Model::new(
-        vec![b],
-        vec![Geom {
-            body: 0,
-            shape: Shape::Sphere { radius: r },
-            pos: DVec3::ZERO,
-            rot: DMat3::IDENTITY,
-        }],
-        Options::default(),
-    );
+    let model = ball(r, m);
     let ground = Plane::incline(angle);
     let mut data = Data::new(&model);
     set_free_pose(&mut data.qpos, ground.normal * r, DQuat::IDENTITY);

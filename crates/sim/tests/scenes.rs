@@ -67,3 +67,22 @@ pub fn cylinder_y_inertia(mass: f64, r: f64, len: f64) -> DMat3 {
 pub fn z_to_y() -> DMat3 {
     DMat3::from_rotation_x(-std::f64::consts::FRAC_PI_2)
 }
+
+/// A free solid sphere of radius `r` and mass `m` with a sphere geom.
+pub fn ball(r: f64, m: f64) -> Model {
+    let i = DMat3::from_diagonal(DVec3::splat(0.4 * m * r * r));
+    let b = body(
+        "ball",
+        WORLD,
+        JointKind::Free,
+        DVec3::ZERO,
+        RigidInertia::from_com(m, DVec3::ZERO, i),
+    );
+    let geom = Geom {
+        body: 0,
+        shape: Shape::Sphere { radius: r },
+        pos: DVec3::ZERO,
+        rot: DMat3::IDENTITY,
+    };
+    Model::new(vec![b], vec![geom], Options::default())
+}

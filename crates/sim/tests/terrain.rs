@@ -2,10 +2,9 @@
 
 mod scenes;
 
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DQuat, DVec3};
 use scenes::*;
-use uprise_sim::model::{set_free_pose, Geom, JointKind, Model, Options, Shape, WORLD};
-use uprise_sim::spatial::RigidInertia;
+use uprise_sim::model::{set_free_pose, Options};
 use uprise_sim::{step, Data, Ground, Terrain, TerrainConfig, TerrainKind};
 
 #[test]
@@ -56,21 +55,7 @@ fn sphere_rolls_down_a_generated_slope_at_the_analytic_rate() {
     let slope = 0.2 + 0.4 * 0.5;
     let angle = f64::atan(slope);
     let (r, m) = (0.05, 0.5);
-    let i = DMat3::from_diagonal(DVec3::splat(0.4 * m * r * r));
-    let b = body(
-        "ball",
-        WORLD,
-        JointKind::Free,
-        DVec3::ZERO,
-        RigidInertia::from_com(m, DVec3::ZERO, i),
-    );
-    let geom = Geom {
-        body: 0,
-        shape: Shape::Sphere { radius: r },
-        pos: DVec3::ZERO,
-        rot: DMat3::IDENTITY,
-    };
-    let model = Model::new(vec![b], vec![geom], Options::default());
+    let model = ball(r, m);
     let mut data = Data::new(&model);
     // On the face rising towards +x from the tile's -x edge: start high on it, roll towards -x.
     let (x0, y0) = (-2.0, 0.0);

@@ -304,5 +304,8 @@ fn observation_sizes_for_go2w() {
     let env = RecoveryEnv::new(TaskConfig::default(), go2w(), flat(), 1, 0);
     // Reading 37 (3 + 3 + 3 + 12 + 12 + 4) x 2 + 16 actions; critic adds 9 bodies x 4,
     // the vector to go 12, the base height and 5 randomisation values.
-    assert_eq!((env.num_obs, env.num_critic_obs, env.num_actions), (90, 144, 16));
+    assert_eq!(
+        (env.num_obs, env.num_critic_obs, env.num_actions),
+        (90, 144, 16)
+    );
 }

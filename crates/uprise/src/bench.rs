@@ -294,17 +294,28 @@ fn bench_sim(
 /// Env steps/s of the recovery task on a pool of `threads`, resets included.
 fn time_env(robot: &Arc<Robot>, envs: usize, steps: usize, threads: usize) -> (f64, f64) {
     use uprise_task::{RecoveryEnv, TaskConfig, World};
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
     pool.install(|| {
         let t0 = Instant::now();
-        let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), Arc::new(World::Flat(Plane::flat())), envs, 0);
+        let mut env = RecoveryEnv::new(
+            TaskConfig::default(),
+            robot.clone(),
+            Arc::new(World::Flat(Plane::flat())),
+            envs,
+            0,
+        );
         env.reset();
         let setup = t0.elapsed().as_secs_f64();
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let mut actions = vec![0.0f32; envs * env.num_actions];
         let t0 = Instant::now();
         for _ in 0..steps {
-            actions.iter_mut().for_each(|a| *a = rng.random_range(-1.0..1.0));
+            actions
+                .iter_mut()
+                .for_each(|a| *a = rng.random_range(-1.0..1.0));
             env.step(&actions);
         }
         ((envs * steps) as f64 / t0.elapsed().as_secs_f64(), setup)
