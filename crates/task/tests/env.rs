@@ -51,7 +51,10 @@ fn fall_poses_cover_every_orientation_and_respect_limits() {
 #[test]
 fn every_episode_starts_at_rest_on_the_ground() {
     let robot = go2w();
-    let n = 500;
+    let n = std::env::var("UPRISE_RESETS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10_000);
     let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), flat(), n, 1);
     env.training = false;
     env.reset();
@@ -308,4 +311,41 @@ fn observation_sizes_for_go2w() {
         (env.num_obs, env.num_critic_obs, env.num_actions),
         (90, 144, 16)
     );
+}
+
+#[test]
+fn runs_on_terrain_and_with_fixed_wheels() {
+    use uprise_sim::{Terrain, TerrainConfig, TerrainKind};
+    let fixed = Arc::new(Robot::load("go2w", WheelMode::Fixed, Options::default()).unwrap());
+    let terrain = Terrain::generate(
+        &[TerrainKind::Boxes, TerrainKind::Stairs],
+        0.5,
+        1,
+        2,
+        3,
+        &TerrainConfig::default(),
+    );
+    let world = Arc::new(World::Terrain(terrain));
+    let mut env = RecoveryEnv::new(TaskConfig::default(), fixed, world, 4, 11);
+    env.reset();
+    assert_eq!(
+        env.num_actions, 12,
+        "wheel-fixed Go2-W has leg actions only"
+    );
+    let zeros = vec![0.0f32; 4 * env.num_actions];
+    for _ in 0..30 {
+        env.step(&zeros);
+        assert!(env.rewards.iter().all(|r| r.is_finite()));
+    }
+    // Environments fall onto their own tiles: 0 and 2 on the first, 1 and 3 on the second.
+    for k in 0..4 {
+        let x = env.data(k).qpos[0];
+        let tile_x = if k % 2 == 0 { 0.0 } else { 8.0 };
+        assert!(
+            (x - tile_x).abs() < 4.0,
+            "env {k} at x {x}, tile centred at {tile_x}"
+        );
+    }
+    // No wheel-velocity term without wheels.
+    assert_eq!(env.term_means[9], 0.0);
 }
