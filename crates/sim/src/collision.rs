@@ -34,6 +34,11 @@ pub trait Ground: Sync {
         _f: &mut dyn FnMut(usize, DVec3),
     ) {
     }
+
+    /// Whether the ground is one plane (then no point needs a second look-up).
+    fn is_planar(&self) -> bool {
+        false
+    }
 }
 
 /// Signed distance from `q` (shape frame) to the shape's surface and the outward normal at
@@ -131,6 +136,10 @@ impl Ground for Plane {
         let n = self.normal;
         ((self.offset - n.x * x - n.y * y) / n.z, n)
     }
+
+    fn is_planar(&self) -> bool {
+        true
+    }
 }
 
 /// Signed distance (along the normal) from `p` to the ground's tangent plane below it.
@@ -172,6 +181,8 @@ struct Sink<'a> {
     horizon: f64,
     /// Speed gained from gravity within one step.
     gravity_dv: f64,
+    /// The ground is one plane.
+    planar: bool,
     /// World angular velocity, linear velocity and origin of the current body.
     w: DVec3,
     v: DVec3,
@@ -195,7 +206,7 @@ impl Sink<'_> {
         let vp = self.v + self.w.cross(p - self.origin);
         let (mut gap, mut n) = gap_at(ground, p);
         let ahead = p + vp * self.horizon * 0.5;
-        if (ahead.x - p.x).abs() + (ahead.y - p.y).abs() > 1e-9 {
+        if !self.planar && (ahead.x - p.x).abs() + (ahead.y - p.y).abs() > 1e-9 {
             let (g2, n2) = gap_to_plane_at(ground, p, ahead);
             if g2 < gap {
                 gap = g2;
@@ -240,6 +251,7 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         friction: data.friction,
         horizon: 2.0 * dt,
         gravity_dv: model.gravity().length() * dt,
+        planar: ground.is_planar(),
         w: DVec3::ZERO,
         v: DVec3::ZERO,
         origin: DVec3::ZERO,

@@ -42,6 +42,10 @@ impl Ground for World {
             t.for_each_vertex_near(x, y, radius, f)
         }
     }
+
+    fn is_planar(&self) -> bool {
+        matches!(self, World::Flat(_))
+    }
 }
 
 /// One episode's domain-randomisation draw.
