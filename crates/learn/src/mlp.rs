@@ -1,0 +1,371 @@
+//! A multilayer perceptron written out by hand: forward, backward and its parameters in one
+//! flat `f32` vector, matrix products on the `gemm` crate. Scratch buffers live in an
+//! [`MlpCache`] sized once for the largest batch, so no minibatch allocates.
+
+use gemm::{gemm, Parallelism};
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// Hidden-layer activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// `x` for `x > 0`, else `e^x - 1`.
+    Elu,
+    /// `max(x, 0)`.
+    Relu,
+    /// `tanh(x)`.
+    Tanh,
+}
+
+impl Activation {
+    #[inline]
+    fn apply(self, x: f32) -> f32 {
+        match self {
+            Activation::Elu => {
+                if x > 0.0 {
+                    x
+                } else {
+                    x.exp_m1()
+                }
+            }
+            Activation::Relu => x.max(0.0),
+            Activation::Tanh => x.tanh(),
+        }
+    }
+
+    /// Derivative from the pre-activation `z` and output `y`.
+    #[inline]
+    fn grad(self, z: f32, y: f32) -> f32 {
+        match self {
+            Activation::Elu => {
+                if z > 0.0 {
+                    1.0
+                } else {
+                    y + 1.0
+                }
+            }
+            Activation::Relu => {
+                if z > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Activation::Tanh => 1.0 - y * y,
+        }
+    }
+}
+
+/// `dst[m x n] (+)= lhs[m x k] * rhs[k x n]`, all row-major with the given strides.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (isize, isize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (isize, isize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    debug_assert!(dst.len() >= m * n);
+    let threads = rayon::current_num_threads();
+    let par = if threads > 1 && m * n * k > 1 << 16 {
+        Parallelism::Rayon(threads)
+    } else {
+        Parallelism::None
+    };
+    // SAFETY: the slices cover every element the strides address (checked by the callers'
+    // shapes), and dst does not alias lhs or rhs.
+    unsafe {
+        gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs,
+            lhs_rs,
+            rhs.as_ptr(),
+            rhs_cs,
+            rhs_rs,
+            if accumulate { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+/// An MLP `sizes[0] -> ... -> sizes[L]`, linear output layer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp {
+    /// Layer widths, input first.
+    pub sizes: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Parameters: for each layer, weights `[in][out]` then biases `[out]`.
+    pub params: Vec<f32>,
+}
+
+/// Per-batch scratch of an [`Mlp`]: pre-activations and outputs of every layer.
+#[derive(Clone, Debug)]
+pub struct MlpCache {
+    batch: usize,
+    /// Pre-activations per layer `[batch][out]`.
+    z: Vec<Vec<f32>>,
+    /// Outputs per layer `[batch][out]` (the last is the network's output).
+    y: Vec<Vec<f32>>,
+    /// Gradient scratch, two buffers of the widest layer.
+    g: [Vec<f32>; 2],
+}
+
+impl Mlp {
+    /// A network with orthogonal-like scaled Gaussian weights (std `gain / sqrt(in)`) and
+    /// zero biases; the last layer uses `out_gain`.
+    pub fn new(sizes: &[usize], activation: Activation, out_gain: f32, rng: &mut impl Rng) -> Mlp {
+        let mut params = Vec::new();
+        for l in 0..sizes.len() - 1 {
+            let (i, o) = (sizes[l], sizes[l + 1]);
+            let gain = if l + 2 == sizes.len() {
+                out_gain
+            } else {
+                2f32.sqrt()
+            };
+            let std = gain / (i as f32).sqrt();
+            for _ in 0..i * o {
+                let x: f32 = StandardNormal.sample(rng);
+                params.push(x * std);
+            }
+            params.extend(std::iter::repeat_n(0.0, o));
+        }
+        Mlp {
+            sizes: sizes.to_vec(),
+            activation,
+            params,
+        }
+    }
+
+    /// Number of layers (weight matrices).
+    pub fn layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// Offset of layer `l`'s weights in `params` (biases follow them).
+    pub fn offset(&self, l: usize) -> usize {
+        (0..l)
+            .map(|k| self.sizes[k] * self.sizes[k + 1] + self.sizes[k + 1])
+            .sum()
+    }
+
+    /// Input and output widths.
+    pub fn io(&self) -> (usize, usize) {
+        (self.sizes[0], *self.sizes.last().unwrap())
+    }
+
+    /// Scratch for batches of up to `batch` rows.
+    pub fn cache(&self, batch: usize) -> MlpCache {
+        let widest = *self.sizes.iter().max().unwrap();
+        MlpCache {
+            batch,
+            z: (1..self.sizes.len())
+                .map(|l| vec![0.0; batch * self.sizes[l]])
+                .collect(),
+            y: (1..self.sizes.len())
+                .map(|l| vec![0.0; batch * self.sizes[l]])
+                .collect(),
+            g: [vec![0.0; batch * widest], vec![0.0; batch * widest]],
+        }
+    }
+
+    /// Forward pass of `batch` rows of `x` (`[batch][in]`); the output is
+    /// `cache.output(batch)`.
+    pub fn forward(&self, x: &[f32], batch: usize, cache: &mut MlpCache) {
+        assert!(
+            batch <= cache.batch,
+            "batch {batch} larger than the cache's {}",
+            cache.batch
+        );
+        assert_eq!(x.len(), batch * self.sizes[0], "input: wrong length");
+        let last = self.layers() - 1;
+        for l in 0..self.layers() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            let off = self.offset(l);
+            let w = &self.params[off..off + i * o];
+            let b = &self.params[off + i * o..off + i * o + o];
+            let (prev, rest) = cache.y.split_at_mut(l);
+            let input: &[f32] = if l == 0 { x } else { &prev[l - 1][..batch * i] };
+            let z = &mut cache.z[l][..batch * o];
+            matmul(
+                batch,
+                o,
+                i,
+                z,
+                false,
+                input,
+                (i as isize, 1),
+                w,
+                (o as isize, 1),
+            );
+            let y = &mut rest[0][..batch * o];
+            for r in 0..batch {
+                for c in 0..o {
+                    let v = z[r * o + c] + b[c];
+                    z[r * o + c] = v;
+                    y[r * o + c] = if l == last {
+                        v
+                    } else {
+                        self.activation.apply(v)
+                    };
+                }
+            }
+        }
+    }
+
+    /// The output of the last forward pass, `[batch][out]`.
+    pub fn output<'a>(&self, cache: &'a MlpCache, batch: usize) -> &'a [f32] {
+        &cache.y[self.layers() - 1][..batch * self.io().1]
+    }
+
+    /// Backward pass after [`Mlp::forward`] on the same `x`: adds `d loss / d params` to
+    /// `grad` given `d loss / d output` (`[batch][out]`).
+    pub fn backward(
+        &self,
+        x: &[f32],
+        batch: usize,
+        cache: &mut MlpCache,
+        d_out: &[f32],
+        grad: &mut [f32],
+    ) {
+        assert_eq!(grad.len(), self.params.len());
+        let n = self.layers();
+        let out = self.io().1;
+        let MlpCache { z, y, g, .. } = cache;
+        let [ga, gb] = g;
+        ga[..batch * out].copy_from_slice(&d_out[..batch * out]);
+        for l in (0..n).rev() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            // dz = dy * act'(z) on hidden layers (the output layer is linear).
+            let dz = &mut ga[..batch * o];
+            if l != n - 1 {
+                let (zl, yl) = (&z[l][..batch * o], &y[l][..batch * o]);
+                for k in 0..batch * o {
+                    dz[k] *= self.activation.grad(zl[k], yl[k]);
+                }
+            }
+            let off = self.offset(l);
+            let input: &[f32] = if l == 0 { x } else { &y[l - 1][..batch * i] };
+            // dW += input^T dz ; db += sum over the batch of dz.
+            let (gw, gbias) = grad[off..off + i * o + o].split_at_mut(i * o);
+            matmul(
+                i,
+                o,
+                batch,
+                gw,
+                true,
+                input,
+                (1, i as isize),
+                dz,
+                (o as isize, 1),
+            );
+            for r in 0..batch {
+                for c in 0..o {
+                    gbias[c] += dz[r * o + c];
+                }
+            }
+            if l > 0 {
+                // d input = dz W^T.
+                let w = &self.params[off..off + i * o];
+                let dx = &mut gb[..batch * i];
+                matmul(
+                    batch,
+                    i,
+                    o,
+                    dx,
+                    false,
+                    dz,
+                    (o as isize, 1),
+                    w,
+                    (1, o as isize),
+                );
+                std::mem::swap(ga, gb);
+            }
+        }
+    }
+}
+
+impl MlpCache {
+    /// Largest batch this cache holds.
+    pub fn capacity(&self) -> usize {
+        self.batch
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// Loss = sum of w_k * output_k, with fixed random w: its gradient is exact to compare.
+    fn loss(net: &Mlp, x: &[f32], batch: usize, w: &[f32]) -> f64 {
+        let mut cache = net.cache(batch);
+        net.forward(x, batch, &mut cache);
+        net.output(&cache, batch)
+            .iter()
+            .zip(w)
+            .map(|(a, b)| (*a as f64) * (*b as f64))
+            .sum()
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        for act in [Activation::Elu, Activation::Tanh, Activation::Relu] {
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut net = Mlp::new(&[5, 7, 6, 3], act, 1.0, &mut rng);
+            let batch = 4;
+            let x: Vec<f32> = (0..batch * 5)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let w: Vec<f32> = (0..batch * 3)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut cache = net.cache(batch);
+            net.forward(&x, batch, &mut cache);
+            let mut grad = vec![0.0; net.params.len()];
+            net.backward(&x, batch, &mut cache, &w, &mut grad);
+            let eps = 1e-2f32;
+            let mut worst: f64 = 0.0;
+            for p in 0..net.params.len() {
+                let orig = net.params[p];
+                net.params[p] = orig + eps;
+                let up = loss(&net, &x, batch, &w);
+                net.params[p] = orig - eps;
+                let down = loss(&net, &x, batch, &w);
+                net.params[p] = orig;
+                let fd = (up - down) / (2.0 * eps as f64);
+                let err =
+                    (fd - grad[p] as f64).abs() / (fd.abs().max(grad[p].abs() as f64).max(1e-2));
+                worst = worst.max(err);
+            }
+            // ReLU's kink can sit inside the difference interval for a parameter or two.
+            let bound = if act == Activation::Relu { 5e-2 } else { 1e-2 };
+            assert!(
+                worst < bound,
+                "{act:?}: worst relative gradient error {worst}"
+            );
+        }
+    }
+}

@@ -1,0 +1,511 @@
+//! Asymmetric PPO (Schulman et al. 2017) as rsl_rl runs it: a Gaussian actor with a learned,
+//! state-independent log-std, a critic reading privileged observations, GAE, the clipped
+//! surrogate with value clipping, an entropy bonus, global gradient-norm clipping and the
+//! adaptive-KL learning rate. Read top to bottom: `act` -> `record` -> `returns` -> `update`.
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::adam::Adam;
+use crate::mlp::{Activation, Mlp, MlpCache};
+use crate::VecEnv;
+
+/// PPO hyperparameters; defaults are rsl_rl's and the paper's lineage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Rollout steps per environment per iteration.
+    pub num_steps: usize,
+    /// Passes over each rollout.
+    pub epochs: usize,
+    /// Minibatches per pass.
+    pub minibatches: usize,
+    /// Discount.
+    pub gamma: f32,
+    /// GAE lambda.
+    pub lambda: f32,
+    /// Surrogate (and value) clip range.
+    pub clip: f32,
+    /// Value loss coefficient.
+    pub value_coef: f32,
+    /// Entropy bonus coefficient.
+    pub entropy_coef: f32,
+    /// Initial learning rate.
+    pub learning_rate: f32,
+    /// Adapt the learning rate to keep the KL near `desired_kl`.
+    pub adaptive_lr: bool,
+    /// KL target of the adaptive schedule.
+    pub desired_kl: f32,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+    /// Initial action std.
+    pub init_std: f32,
+    /// Actor hidden layers.
+    pub actor_hidden: Vec<usize>,
+    /// Critic hidden layers.
+    pub critic_hidden: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            num_steps: 24,
+            epochs: 5,
+            minibatches: 4,
+            gamma: 0.99,
+            lambda: 0.95,
+            clip: 0.2,
+            value_coef: 1.0,
+            entropy_coef: 0.01,
+            learning_rate: 1e-3,
+            adaptive_lr: true,
+            desired_kl: 0.01,
+            max_grad_norm: 1.0,
+            init_std: 1.0,
+            actor_hidden: vec![128, 128, 128],
+            critic_hidden: vec![128, 128, 128],
+            activation: Activation::Elu,
+        }
+    }
+}
+
+/// What one update measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Mean clipped value loss.
+    pub value_loss: f32,
+    /// Mean surrogate loss.
+    pub surrogate: f32,
+    /// Policy entropy (per sample).
+    pub entropy: f32,
+    /// Mean KL between the rollout policy and the updated one (last minibatch).
+    pub kl: f32,
+    /// Learning rate after the update.
+    pub lr: f32,
+    /// Fraction of samples whose ratio was clipped.
+    pub clip_fraction: f32,
+    /// Mean action std.
+    pub action_std: f32,
+}
+
+/// Rollout buffers `[step][env][dim]`, filled through a cursor.
+#[derive(Clone, Debug)]
+struct Storage {
+    obs: Vec<f32>,
+    critic_obs: Vec<f32>,
+    actions: Vec<f32>,
+    mu: Vec<f32>,
+    log_prob: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<f32>,
+    returns: Vec<f32>,
+    advantages: Vec<f32>,
+    step: usize,
+}
+
+/// Minibatch scratch, allocated once.
+#[derive(Clone, Debug)]
+struct Batch {
+    obs: Vec<f32>,
+    critic_obs: Vec<f32>,
+    d_mu: Vec<f32>,
+    d_v: Vec<f32>,
+    index: Vec<usize>,
+}
+
+/// The agent: actor, critic, optimiser state, rollout storage.
+#[derive(Clone, Debug)]
+pub struct Ppo {
+    /// Hyperparameters.
+    pub cfg: PpoConfig,
+    /// Policy mean network (actor observation -> action mean).
+    pub actor: Mlp,
+    /// Value network (critic observation -> value).
+    pub critic: Mlp,
+    /// Log std of every action dimension.
+    pub log_std: Vec<f32>,
+    /// Optimiser of the actor, the critic and the log-std.
+    pub opt: [Adam; 3],
+    /// Current learning rate.
+    pub lr: f32,
+    /// Log std the stored rollout was sampled with.
+    rollout_log_std: Vec<f32>,
+    /// Sampling and shuffling.
+    pub rng: ChaCha8Rng,
+    n_envs: usize,
+    n_obs: usize,
+    n_critic: usize,
+    n_act: usize,
+    storage: Storage,
+    batch: Batch,
+    actor_cache: MlpCache,
+    critic_cache: MlpCache,
+    mb_actor: MlpCache,
+    mb_critic: MlpCache,
+    grads: [Vec<f32>; 3],
+}
+
+const LOG_2PI: f32 = 1.837_877;
+
+impl Ppo {
+    /// A fresh agent for `env`'s sizes.
+    pub fn new(
+        cfg: PpoConfig,
+        n_envs: usize,
+        n_obs: usize,
+        n_critic: usize,
+        n_act: usize,
+        seed: u64,
+    ) -> Ppo {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let sizes = |input: usize, hidden: &[usize], out: usize| {
+            let mut s = vec![input];
+            s.extend_from_slice(hidden);
+            s.push(out);
+            s
+        };
+        let actor = Mlp::new(
+            &sizes(n_obs, &cfg.actor_hidden, n_act),
+            cfg.activation,
+            0.01,
+            &mut rng,
+        );
+        let critic = Mlp::new(
+            &sizes(n_critic, &cfg.critic_hidden, 1),
+            cfg.activation,
+            1.0,
+            &mut rng,
+        );
+        let log_std = vec![cfg.init_std.ln(); n_act];
+        let total = cfg.num_steps * n_envs;
+        let mb = total / cfg.minibatches.max(1);
+        let storage = Storage {
+            obs: vec![0.0; total * n_obs],
+            critic_obs: vec![0.0; total * n_critic],
+            actions: vec![0.0; total * n_act],
+            mu: vec![0.0; total * n_act],
+            log_prob: vec![0.0; total],
+            values: vec![0.0; total],
+            rewards: vec![0.0; total],
+            dones: vec![0.0; total],
+            returns: vec![0.0; total],
+            advantages: vec![0.0; total],
+            step: 0,
+        };
+        let batch = Batch {
+            obs: vec![0.0; mb * n_obs],
+            critic_obs: vec![0.0; mb * n_critic],
+            d_mu: vec![0.0; mb * n_act],
+            d_v: vec![0.0; mb],
+            index: (0..total).collect(),
+        };
+        Ppo {
+            opt: [
+                Adam::new(actor.params.len()),
+                Adam::new(critic.params.len()),
+                Adam::new(n_act),
+            ],
+            grads: [
+                vec![0.0; actor.params.len()],
+                vec![0.0; critic.params.len()],
+                vec![0.0; n_act],
+            ],
+            actor_cache: actor.cache(n_envs),
+            critic_cache: critic.cache(n_envs),
+            mb_actor: actor.cache(mb),
+            mb_critic: critic.cache(mb),
+            lr: cfg.learning_rate,
+            rollout_log_std: log_std.clone(),
+            cfg,
+            actor,
+            critic,
+            log_std,
+            rng,
+            n_envs,
+            n_obs,
+            n_critic,
+            n_act,
+            storage,
+            batch,
+        }
+    }
+
+    /// Deterministic action (the mean) for `obs` (`[n][num_obs]`), into `out`.
+    pub fn act_mean(&mut self, obs: &[f32], n: usize, out: &mut [f32]) {
+        self.actor.forward(obs, n, &mut self.actor_cache);
+        out[..n * self.n_act].copy_from_slice(self.actor.output(&self.actor_cache, n));
+    }
+
+    /// Samples actions for the current observations and stores the transition's first half.
+    pub fn act(&mut self, obs: &[f32], critic_obs: &[f32], actions: &mut [f32]) {
+        let (n, na) = (self.n_envs, self.n_act);
+        let t = self.storage.step;
+        assert!(
+            t < self.cfg.num_steps,
+            "rollout storage full: call returns() and update()"
+        );
+        self.actor.forward(obs, n, &mut self.actor_cache);
+        self.critic.forward(critic_obs, n, &mut self.critic_cache);
+        let mu = self.actor.output(&self.actor_cache, n);
+        let v = self.critic.output(&self.critic_cache, n);
+        if t == 0 {
+            self.rollout_log_std.copy_from_slice(&self.log_std);
+        }
+        let s = &mut self.storage;
+        let std: Vec<f32> = self.log_std.iter().map(|l| l.exp()).collect();
+        let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
+        for e in 0..n {
+            let mut lp = 0.0;
+            for j in 0..na {
+                let eps: f32 = StandardNormal.sample(&mut self.rng);
+                let a = mu[e * na + j] + std[j] * eps;
+                actions[e * na + j] = a;
+                lp -= 0.5 * eps * eps;
+            }
+            let i = t * n + e;
+            s.log_prob[i] = lp - log_norm;
+            s.values[i] = v[e];
+        }
+        s.obs[t * n * self.n_obs..(t + 1) * n * self.n_obs].copy_from_slice(obs);
+        s.critic_obs[t * n * self.n_critic..(t + 1) * n * self.n_critic]
+            .copy_from_slice(critic_obs);
+        s.actions[t * n * na..(t + 1) * n * na].copy_from_slice(&actions[..n * na]);
+        s.mu[t * n * na..(t + 1) * n * na].copy_from_slice(mu);
+    }
+
+    /// Stores the step's rewards and episode ends. Every end here is a timeout, so its
+    /// reward gets `gamma V(s)` added (rsl_rl's bootstrap with the value of the state the
+    /// action was taken in).
+    pub fn record(&mut self, rewards: &[f32], dones: &[bool]) {
+        let n = self.n_envs;
+        let t = self.storage.step;
+        let s = &mut self.storage;
+        for e in 0..n {
+            let i = t * n + e;
+            let timeout = if dones[e] { 1.0 } else { 0.0 };
+            s.rewards[i] = rewards[e] + self.cfg.gamma * s.values[i] * timeout;
+            s.dones[i] = timeout;
+        }
+        s.step += 1;
+    }
+
+    /// GAE over the full rollout, bootstrapped with `V(last critic obs)`; advantages are
+    /// normalised over the batch.
+    pub fn returns(&mut self, last_critic_obs: &[f32]) {
+        let n = self.n_envs;
+        self.critic
+            .forward(last_critic_obs, n, &mut self.critic_cache);
+        let last = self.critic.output(&self.critic_cache, n).to_vec();
+        let (g, lam) = (self.cfg.gamma, self.cfg.lambda);
+        let s = &mut self.storage;
+        let steps = s.step;
+        for e in 0..n {
+            let mut adv = 0.0;
+            for t in (0..steps).rev() {
+                let i = t * n + e;
+                let next_v = if t + 1 == steps {
+                    last[e]
+                } else {
+                    s.values[i + n]
+                };
+                let live = 1.0 - s.dones[i];
+                // delta_t = r_t + gamma V(s_t+1) (1 - done_t) - V(s_t)
+                let delta = s.rewards[i] + g * next_v * live - s.values[i];
+                // A_t = delta_t + gamma lambda (1 - done_t) A_t+1
+                adv = delta + g * lam * live * adv;
+                s.advantages[i] = adv;
+                s.returns[i] = adv + s.values[i];
+            }
+        }
+        let total = steps * n;
+        let mean = s.advantages[..total].iter().sum::<f32>() / total as f32;
+        let var = s.advantages[..total]
+            .iter()
+            .map(|a| (a - mean) * (a - mean))
+            .sum::<f32>()
+            / total as f32;
+        let inv = 1.0 / (var.sqrt() + 1e-8);
+        s.advantages[..total]
+            .iter_mut()
+            .for_each(|a| *a = (*a - mean) * inv);
+    }
+
+    /// `epochs` passes of `minibatches` clipped-PPO steps over the stored rollout; empties the
+    /// storage.
+    pub fn update(&mut self) -> UpdateStats {
+        let (n_obs, n_critic, na) = (self.n_obs, self.n_critic, self.n_act);
+        let total = self.storage.step * self.n_envs;
+        let mb = total / self.cfg.minibatches.max(1);
+        let mut stats = UpdateStats::default();
+        let mut count = 0.0f32;
+        for _ in 0..self.cfg.epochs {
+            let index = &mut self.batch.index[..total];
+            index.iter_mut().enumerate().for_each(|(k, i)| *i = k);
+            index.shuffle(&mut self.rng);
+            for m in 0..self.cfg.minibatches {
+                let ids = &self.batch.index[m * mb..(m + 1) * mb];
+                let s = &self.storage;
+                for (r, &i) in ids.iter().enumerate() {
+                    self.batch.obs[r * n_obs..(r + 1) * n_obs]
+                        .copy_from_slice(&s.obs[i * n_obs..(i + 1) * n_obs]);
+                    self.batch.critic_obs[r * n_critic..(r + 1) * n_critic]
+                        .copy_from_slice(&s.critic_obs[i * n_critic..(i + 1) * n_critic]);
+                }
+                self.actor.forward(&self.batch.obs, mb, &mut self.mb_actor);
+                self.critic
+                    .forward(&self.batch.critic_obs, mb, &mut self.mb_critic);
+                let mu = self.actor.output(&self.mb_actor, mb);
+                let v = self.critic.output(&self.mb_critic, mb);
+                let std: Vec<f32> = self.log_std.iter().map(|l| l.exp()).collect();
+                let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
+                self.grads
+                    .iter_mut()
+                    .for_each(|g| g.iter_mut().for_each(|x| *x = 0.0));
+                let (clip, inv_b) = (self.cfg.clip, 1.0 / mb as f32);
+                let (mut surr_sum, mut vl_sum, mut kl_sum, mut clipped) =
+                    (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+                let old_std: Vec<f32> = self.rollout_log_std.iter().map(|l| l.exp()).collect();
+                for (r, &i) in ids.iter().enumerate() {
+                    // log pi(a|s) under the current parameters.
+                    let mut quad = 0.0;
+                    for j in 0..na {
+                        let z = (s.actions[i * na + j] - mu[r * na + j]) / std[j];
+                        quad += z * z;
+                    }
+                    let lp = -0.5 * quad - log_norm;
+                    let ratio = (lp - s.log_prob[i]).exp();
+                    let adv = s.advantages[i];
+                    // L = -min(r A, clip(r) A); the gradient flows only where r A is the min.
+                    let unclipped = ratio * adv;
+                    let clipped_r = ratio.clamp(1.0 - clip, 1.0 + clip) * adv;
+                    surr_sum += -unclipped.min(clipped_r);
+                    let active = unclipped <= clipped_r;
+                    if (ratio - 1.0).abs() > clip {
+                        clipped += 1.0;
+                    }
+                    // dL/d lp = -A r (active) ; d lp / d mu_j = (a - mu) / s^2 ; d lp / d log s_j = z^2 - 1.
+                    let dlp = if active { -adv * ratio * inv_b } else { 0.0 };
+                    for j in 0..na {
+                        let diff = s.actions[i * na + j] - mu[r * na + j];
+                        self.batch.d_mu[r * na + j] = dlp * diff / (std[j] * std[j]);
+                        self.grads[2][j] += dlp * (diff * diff / (std[j] * std[j]) - 1.0);
+                    }
+                    // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2).
+                    let (vo, ret) = (s.values[i], s.returns[i]);
+                    let dv = (v[r] - vo).clamp(-clip, clip);
+                    let vc = vo + dv;
+                    let (l1, l2) = ((v[r] - ret).powi(2), (vc - ret).powi(2));
+                    vl_sum += l1.max(l2);
+                    let dloss = if l1 >= l2 {
+                        2.0 * (v[r] - ret)
+                    } else if (v[r] - vo).abs() < clip {
+                        2.0 * (vc - ret)
+                    } else {
+                        0.0
+                    };
+                    self.batch.d_v[r] = self.cfg.value_coef * dloss * inv_b;
+                    // KL(old || new) of diagonal Gaussians with the rollout's means.
+                    for j in 0..na {
+                        let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
+                        kl_sum += (std[j] / old_std[j]).ln()
+                            + (old_std[j] * old_std[j] + (mo - mn) * (mo - mn))
+                                / (2.0 * std[j] * std[j])
+                            - 0.5;
+                    }
+                }
+                // Entropy bonus: H = sum log s + const, so d(-c H)/d log s = -c.
+                for g in self.grads[2].iter_mut() {
+                    *g -= self.cfg.entropy_coef;
+                }
+                let d_mu = &self.batch.d_mu[..mb * na];
+                self.actor.backward(
+                    &self.batch.obs,
+                    mb,
+                    &mut self.mb_actor,
+                    d_mu,
+                    &mut self.grads[0],
+                );
+                let d_v = &self.batch.d_v[..mb];
+                self.critic.backward(
+                    &self.batch.critic_obs,
+                    mb,
+                    &mut self.mb_critic,
+                    d_v,
+                    &mut self.grads[1],
+                );
+                // Global gradient-norm clip.
+                let norm = self
+                    .grads
+                    .iter()
+                    .flat_map(|g| g.iter())
+                    .map(|x| x * x)
+                    .sum::<f32>()
+                    .sqrt();
+                if norm > self.cfg.max_grad_norm {
+                    let s = self.cfg.max_grad_norm / norm;
+                    self.grads
+                        .iter_mut()
+                        .for_each(|g| g.iter_mut().for_each(|x| *x *= s));
+                }
+                // Adaptive learning rate (rsl_rl): /1.5 above 2x the KL target, x1.5 below half.
+                let kl = kl_sum / mb as f32;
+                if self.cfg.adaptive_lr {
+                    if kl > 2.0 * self.cfg.desired_kl {
+                        self.lr = (self.lr / 1.5).max(1e-5);
+                    } else if kl < 0.5 * self.cfg.desired_kl && kl > 0.0 {
+                        self.lr = (self.lr * 1.5).min(1e-2);
+                    }
+                }
+                let lr = self.lr;
+                self.opt[0].step(&mut self.actor.params, &self.grads[0], lr);
+                self.opt[1].step(&mut self.critic.params, &self.grads[1], lr);
+                self.opt[2].step(&mut self.log_std, &self.grads[2], lr);
+                stats.surrogate += surr_sum * inv_b;
+                stats.value_loss += vl_sum * inv_b;
+                stats.clip_fraction += clipped * inv_b;
+                stats.kl = kl;
+                count += 1.0;
+            }
+        }
+        stats.surrogate /= count;
+        stats.value_loss /= count;
+        stats.clip_fraction /= count;
+        stats.lr = self.lr;
+        stats.entropy = self.log_std.iter().map(|l| l + 0.5 + 0.5 * LOG_2PI).sum();
+        stats.action_std = self.log_std.iter().map(|l| l.exp()).sum::<f32>() / na as f32;
+        self.storage.step = 0;
+        stats
+    }
+
+    /// One iteration: `num_steps` environment steps with sampled actions, then the update.
+    /// Returns the update's statistics and the mean reward per step.
+    pub fn iteration(
+        &mut self,
+        env: &mut impl VecEnv,
+        actions: &mut Vec<f32>,
+    ) -> (UpdateStats, f32) {
+        actions.resize(self.n_envs * self.n_act, 0.0);
+        let mut reward_sum = 0.0f64;
+        for _ in 0..self.cfg.num_steps {
+            let (obs, critic) = (env.obs().to_vec(), env.critic_obs().to_vec());
+            self.act(&obs, &critic, actions);
+            let (r, d) = env.step(actions);
+            reward_sum += r.iter().map(|x| *x as f64).sum::<f64>();
+            let (r, d) = (r.to_vec(), d.to_vec());
+            self.record(&r, &d);
+        }
+        let last = env.critic_obs().to_vec();
+        self.returns(&last);
+        let stats = self.update();
+        (
+            stats,
+            (reward_sum / (self.cfg.num_steps * self.n_envs) as f64) as f32,
+        )
+    }
+}

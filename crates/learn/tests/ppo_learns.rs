@@ -1,0 +1,220 @@
+//! PPO on a small control task in our simulator: a torque-limited pendulum that must hold
+#![allow(clippy::needless_range_loop)]
+//! itself horizontal from random starts.
+
+use glam::{DMat3, DVec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uprise_learn::ppo::{Ppo, PpoConfig};
+use uprise_learn::VecEnv;
+use uprise_sim::model::{Actuator, BodySpec, DofProps, JointKind, Model, Options, WORLD};
+use uprise_sim::spatial::RigidInertia;
+use uprise_sim::{step, Data, Plane};
+
+const TARGET: f64 = std::f64::consts::FRAC_PI_2;
+const EPISODE: usize = 100;
+
+struct Pendulum {
+    model: Model,
+    data: Vec<Data>,
+    steps: Vec<usize>,
+    rng: ChaCha8Rng,
+    obs: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+}
+
+impl Pendulum {
+    fn new(n: usize, seed: u64) -> Pendulum {
+        let base = BodySpec {
+            name: "base".into(),
+            parent: WORLD,
+            joint: JointKind::Fixed,
+            joint_name: "base".into(),
+            pos: DVec3::ZERO,
+            rot: DMat3::IDENTITY,
+            inertia: RigidInertia::default(),
+            dof: DofProps::default(),
+        };
+        let i = DMat3::from_diagonal(DVec3::splat(1e-3));
+        let bob = BodySpec {
+            name: "bob".into(),
+            parent: 0,
+            joint: JointKind::Revolute { axis: DVec3::Y },
+            joint_name: "hinge".into(),
+            pos: DVec3::ZERO,
+            rot: DMat3::IDENTITY,
+            inertia: RigidInertia::from_com(1.0, DVec3::new(0.0, 0.0, -0.5), i),
+            dof: DofProps {
+                effort: 6.0,
+                damping: 0.05,
+                ..DofProps::default()
+            },
+        };
+        let mut model = Model::new(vec![base, bob], vec![], Options::default());
+        model.dof_actuator[0] = Actuator::Torque;
+        let data = (0..n).map(|_| Data::new(&model)).collect();
+        Pendulum {
+            model,
+            data,
+            steps: vec![0; n],
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            obs: vec![0.0; n * 3],
+            rewards: vec![0.0; n],
+            dones: vec![false; n],
+        }
+    }
+
+    fn start(&mut self, k: usize) {
+        let d = &mut self.data[k];
+        d.qpos[0] = self.rng.random_range(-2.0..2.0);
+        d.qvel[0] = self.rng.random_range(-1.0..1.0);
+        self.steps[k] = 0;
+    }
+
+    fn observe(&mut self, k: usize) {
+        let (q, v) = (self.data[k].qpos[0], self.data[k].qvel[0]);
+        let e = q - TARGET;
+        self.obs[3 * k..3 * k + 3].copy_from_slice(&[
+            e.sin() as f32,
+            e.cos() as f32,
+            (0.1 * v) as f32,
+        ]);
+    }
+}
+
+impl VecEnv for Pendulum {
+    fn num_envs(&self) -> usize {
+        self.data.len()
+    }
+    fn num_obs(&self) -> usize {
+        3
+    }
+    fn num_critic_obs(&self) -> usize {
+        3
+    }
+    fn num_actions(&self) -> usize {
+        1
+    }
+    fn reset(&mut self) {
+        for k in 0..self.data.len() {
+            self.start(k);
+            self.observe(k);
+        }
+    }
+    fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+    fn critic_obs(&self) -> &[f32] {
+        &self.obs
+    }
+    fn step(&mut self, actions: &[f32]) -> (&[f32], &[bool]) {
+        for k in 0..self.data.len() {
+            let tau = (3.0 * actions[k] as f64).clamp(-6.0, 6.0);
+            self.data[k].ctrl[0] = tau;
+            for _ in 0..4 {
+                step(&self.model, &mut self.data[k], &Plane::flat());
+            }
+            let (q, v) = (self.data[k].qpos[0], self.data[k].qvel[0]);
+            let e = (q - TARGET).sin().atan2((q - TARGET).cos());
+            self.rewards[k] = (-(e * e) - 0.05 * v * v - 0.01 * tau * tau) as f32;
+            self.steps[k] += 1;
+            self.dones[k] = self.steps[k] >= EPISODE;
+            if self.dones[k] {
+                self.start(k);
+            }
+            self.observe(k);
+        }
+        (&self.rewards, &self.dones)
+    }
+}
+
+fn small_config() -> PpoConfig {
+    PpoConfig {
+        actor_hidden: vec![32, 32],
+        critic_hidden: vec![32, 32],
+        ..PpoConfig::default()
+    }
+}
+
+/// Mean reward per step of the deterministic policy over one full episode of every env.
+fn evaluate(ppo: &mut Ppo, seed: u64) -> f32 {
+    let mut env = Pendulum::new(64, seed);
+    env.reset();
+    let mut actions = vec![0.0; 64];
+    let mut total = 0.0;
+    for _ in 0..EPISODE {
+        let obs = env.obs.clone();
+        ppo.act_mean(&obs, 64, &mut actions);
+        let (r, _) = env.step(&actions);
+        total += r.iter().sum::<f32>();
+    }
+    total / (64 * EPISODE) as f32
+}
+
+#[test]
+fn ppo_learns_to_hold_a_pendulum_horizontal() {
+    let mut env = Pendulum::new(64, 1);
+    env.reset();
+    let mut ppo = Ppo::new(small_config(), 64, 3, 3, 1, 7);
+    // Before training: the initial policy outputs about zero torque, like doing nothing.
+    let before = evaluate(&mut ppo, 99);
+    let mut random_env = Pendulum::new(64, 99);
+    random_env.reset();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut random = 0.0;
+    for _ in 0..EPISODE {
+        let a: Vec<f32> = (0..64).map(|_| rng.random_range(-1.0..1.0)).collect();
+        random += random_env.step(&a).0.iter().sum::<f32>();
+    }
+    let random = random / (64 * EPISODE) as f32;
+    let mut actions = Vec::new();
+    for it in 0..150 {
+        let (stats, reward) = ppo.iteration(&mut env, &mut actions);
+        if it % 25 == 0 {
+            eprintln!("iteration {it}: reward/step {reward:.3}, value loss {:.3}, kl {:.4}, lr {:.2e}, std {:.3}", stats.value_loss, stats.kl, stats.lr, stats.action_std);
+        }
+    }
+    let after = evaluate(&mut ppo, 99);
+    eprintln!(
+        "mean reward per step: random {random:.3}, untrained {before:.3}, trained {after:.3}"
+    );
+    // Stated margin: training removes at least 60% of the random policy's cost.
+    assert!(after > 0.4 * random, "trained {after} vs random {random}");
+    assert!(after > before, "no improvement over the untrained policy");
+}
+
+fn train_params(threads: usize) -> Vec<f32> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut env = Pendulum::new(64, 2);
+        env.reset();
+        let cfg = PpoConfig {
+            actor_hidden: vec![128, 128],
+            critic_hidden: vec![128, 128],
+            ..PpoConfig::default()
+        };
+        let mut ppo = Ppo::new(cfg, 64, 3, 3, 1, 5);
+        let mut actions = Vec::new();
+        for _ in 0..3 {
+            ppo.iteration(&mut env, &mut actions);
+        }
+        let mut p = ppo.actor.params.clone();
+        p.extend_from_slice(&ppo.critic.params);
+        p.extend_from_slice(&ppo.log_std);
+        p
+    })
+}
+
+#[test]
+fn same_seed_same_training_with_one_or_two_threads() {
+    let a = train_params(1);
+    let b = train_params(2);
+    assert!(
+        a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+        "parameters differ between 1 and 2 threads"
+    );
+}
