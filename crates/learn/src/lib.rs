@@ -7,6 +7,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod adam;
+pub mod checkpoint;
 pub mod mlp;
 pub mod ppo;
 

@@ -1,6 +1,6 @@
 //! PPO on a small control task in our simulator: a torque-limited pendulum that must hold
-#![allow(clippy::needless_range_loop)]
 //! itself horizontal from random starts.
+#![allow(clippy::needless_range_loop)]
 
 use glam::{DMat3, DVec3};
 use rand::{Rng, SeedableRng};
@@ -217,4 +217,45 @@ fn same_seed_same_training_with_one_or_two_threads() {
         a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
         "parameters differ between 1 and 2 threads"
     );
+}
+
+#[test]
+fn checkpoints_round_trip_and_bad_files_name_the_problem() {
+    use uprise_learn::checkpoint::{load, save};
+    let dir = std::env::temp_dir().join(format!("uprise-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut env = Pendulum::new(64, 4);
+    env.reset();
+    let mut ppo = Ppo::new(small_config(), 64, 3, 3, 1, 1);
+    let mut actions = Vec::new();
+    ppo.iteration(&mut env, &mut actions);
+    let path = dir.join("model.safetensors");
+    save(&ppo, 1, &[("robot", "pendulum".into())], &path).unwrap();
+    let mut fresh = Ppo::new(small_config(), 64, 3, 3, 1, 99);
+    let (it, meta) = load(&mut fresh, &path).unwrap();
+    assert_eq!(it, 1);
+    assert_eq!(meta["robot"], "pendulum");
+    assert_eq!(fresh.actor.params, ppo.actor.params);
+    assert_eq!(fresh.critic.params, ppo.critic.params);
+    assert_eq!(fresh.opt[0].m, ppo.opt[0].m);
+    assert_eq!((fresh.lr, fresh.opt[1].t), (ppo.lr, ppo.opt[1].t));
+    // Truncated file.
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let before = fresh.actor.params.clone();
+    let e = load(&mut fresh, &cut).unwrap_err().to_string();
+    assert!(e.contains("cut.safetensors") && e.contains("not a valid safetensors"), "{e}");
+    assert_eq!(fresh.actor.params, before, "a failed load changed the agent");
+    // Wrong shape: a wider network's checkpoint.
+    let wide = Ppo::new(PpoConfig { actor_hidden: vec![48, 32], ..small_config() }, 64, 3, 3, 1, 2);
+    let wide_path = dir.join("wide.safetensors");
+    save(&wide, 0, &[], &wide_path).unwrap();
+    let e = load(&mut fresh, &wide_path).unwrap_err().to_string();
+    assert!(e.contains("wide.safetensors") && e.contains("actor.0.weight") && e.contains("shape"), "{e}");
+    // Missing file.
+    let e = load(&mut fresh, &dir.join("nope.safetensors")).unwrap_err().to_string();
+    assert!(e.contains("nope.safetensors"), "{e}");
+    // No temporary file left behind by the atomic write.
+    assert!(!dir.join("model.safetensors.tmp").exists());
 }

@@ -125,6 +125,9 @@ pub struct RewardConfig {
     pub joint_acc: f64,
     /// Wheel velocity `sum qd_w^2`, unweighted.
     pub wheel_vel: f64,
+    /// Multiply every term by the control period, as Isaac Lab's reward manager does (the
+    /// paper's framework): Table I's scales are then rates per second.
+    pub dt_scaled: bool,
     /// Episode factor on (the paper's ED) or off (its baseline: ed = 1).
     pub episode_factor: bool,
     /// `a` of `ed = (a t / T)^k` (seconds, T/2 of a 5 s episode).
@@ -152,6 +155,7 @@ impl Default for RewardConfig {
             torques: -2.5e-5,
             joint_acc: -2.5e-7,
             wheel_vel: -2e-2,
+            dt_scaled: true,
             episode_factor: true,
             ed_a: 2.5,
             ed_k: 3.0,

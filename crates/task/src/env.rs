@@ -694,7 +694,10 @@ impl Ctx<'_> {
             leg_torque: &tau[..nl],
             wheel_vel: &wheel[..robot.wheel_dofs.len()],
         };
-        let terms: RewardTerms = reward_terms(&cfg.reward, &inputs);
+        let mut terms: RewardTerms = reward_terms(&cfg.reward, &inputs);
+        if cfg.reward.dt_scaled {
+            terms = terms.scaled(cfg.episode.control_dt);
+        }
         let ed = episode_factor(&cfg.reward, t, cfg.episode.episode_s);
         let cw = curriculum_weight(&cfg.reward, e.resets);
         let reward = terms.total(ed, cw);

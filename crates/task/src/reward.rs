@@ -110,6 +110,23 @@ impl RewardTerms {
         ]
     }
 
+    /// Every term times `s`.
+    pub fn scaled(&self, s: f64) -> RewardTerms {
+        let a = self.as_array().map(|x| x * s);
+        RewardTerms {
+            joint_pos: a[0],
+            base_height: a[1],
+            base_orientation: a[2],
+            support_state: a[3],
+            collision: a[4],
+            action_rate: a[5],
+            joint_vel: a[6],
+            torques: a[7],
+            joint_acc: a[8],
+            wheel_vel: a[9],
+        }
+    }
+
     /// Eq. 4: `ed (task) + cw (behaviour) + wheel velocity`.
     pub fn total(&self, ed: f64, cw: f64) -> f64 {
         ed * (self.joint_pos + self.base_height + self.base_orientation + self.support_state)

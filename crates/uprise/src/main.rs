@@ -2,6 +2,7 @@
 
 mod bench;
 mod terrain_cmd;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -18,8 +19,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train a recovery policy (not built yet: see the issue tracker).
-    Train,
+    /// Train a recovery policy with asymmetric PPO (defaults: Go2-W, the paper's settings).
+    Train(train::TrainArgs),
     /// Generate a terrain tile and write a shaded image of it.
     Terrain(terrain_cmd::TerrainArgs),
     /// Measure throughput.
@@ -32,11 +33,7 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Train => {
-            println!("uprise train: the recovery task and PPO trainer are not built yet.");
-            println!("What works today: `uprise bench sim` (the simulator against MuJoCo).");
-            Ok(())
-        }
+        Command::Train(args) => train::run(args),
         Command::Bench { what } => bench::run(what),
         Command::Terrain(args) => terrain_cmd::run(args),
     };

@@ -1,0 +1,347 @@
+//! `uprise train`: asymmetric PPO on the recovery task, with a run folder people can read:
+//! the resolved config, the git commit, a CSV log per iteration and atomic checkpoints.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::Args;
+use serde::{Deserialize, Serialize};
+use uprise_learn::checkpoint;
+use uprise_learn::ppo::{Ppo, PpoConfig};
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::model::Options;
+use uprise_sim::Plane;
+use uprise_task::reward::TERM_NAMES;
+use uprise_task::{RecoveryEnv, TaskConfig, World};
+
+/// Everything a run needs, saved as `config.toml` in the run folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Robot: a built-in name or a settings file.
+    pub robot: String,
+    /// Wheels driven or fixed.
+    pub wheels: WheelMode,
+    /// Parallel environments.
+    pub envs: usize,
+    /// PPO iterations.
+    pub iterations: usize,
+    /// Seed of everything.
+    pub seed: u64,
+    /// Checkpoint every this many iterations (and at the end).
+    pub checkpoint_every: usize,
+    /// The recovery task.
+    pub task: TaskConfig,
+    /// The learner.
+    pub ppo: PpoConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            robot: "go2w".into(),
+            wheels: WheelMode::Active,
+            envs: 4096,
+            iterations: 1500,
+            seed: 1,
+            checkpoint_every: 50,
+            task: TaskConfig::default(),
+            ppo: PpoConfig::default(),
+        }
+    }
+}
+
+/// Arguments of `uprise train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Robot (built-in name or settings file).
+    #[arg(long)]
+    robot: Option<String>,
+    /// A TOML file of `TrainConfig` (any subset of its keys).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one key, e.g. `--set task.reward.episode_factor=false`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Parallel environments.
+    #[arg(long)]
+    envs: Option<usize>,
+    /// PPO iterations.
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Run folder (default runs/ROBOT-SECONDS).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its last checkpoint.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+}
+
+/// Sets `key` (dotted) to `value` (parsed as TOML, else as a string) in `table`.
+fn set_key(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
+    let parsed: toml::Value = format!("v = {value}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|t| t.get("v").cloned())
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts.pop().ok_or("empty key")?;
+    let mut t = table;
+    for p in parts {
+        t = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| format!("--set {key}: '{p}' is not a table"))?;
+    }
+    t.insert(last.to_string(), parsed);
+    Ok(())
+}
+
+/// The resolved configuration: defaults, then the file, then `--set`, then the flags.
+fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig, String> {
+    let base = resumed.unwrap_or_default();
+    let mut table: toml::Table = toml::Table::try_from(&base).map_err(|e| e.to_string())?;
+    let mut source = "defaults".to_string();
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let file: toml::Table = text.parse().map_err(|e: toml::de::Error| format!("{}: {}", path.display(), e.message()))?;
+        merge(&mut table, file);
+        source = path.display().to_string();
+    }
+    for s in &args.set {
+        let (k, v) = s.split_once('=').ok_or_else(|| format!("--set {s}: expected KEY=VALUE"))?;
+        set_key(&mut table, k.trim(), v.trim())?;
+        source = format!("{source} + --set");
+    }
+    let mut cfg: TrainConfig =
+        TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| format!("{source}: {}", e.message()))?;
+    if let Some(r) = &args.robot {
+        cfg.robot = r.clone();
+    }
+    if let Some(n) = args.envs {
+        cfg.envs = n;
+    }
+    if let Some(n) = args.iterations {
+        cfg.iterations = n;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if cfg.envs == 0 || cfg.ppo.minibatches == 0 || (cfg.envs * cfg.ppo.num_steps) % cfg.ppo.minibatches != 0 {
+        return Err(format!(
+            "envs x ppo.num_steps ({} x {}) must be a positive multiple of ppo.minibatches ({})",
+            cfg.envs, cfg.ppo.num_steps, cfg.ppo.minibatches
+        ));
+    }
+    Ok(cfg)
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn git_commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn hms(s: f64) -> String {
+    let s = s.max(0.0) as u64;
+    format!("{}h{:02}m{:02}s", s / 3600, (s / 60) % 60, s % 60)
+}
+
+/// Runs `uprise train`.
+pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
+    // --- configuration and run folder ------------------------------------------------------
+    let resumed_cfg = match &args.resume {
+        Some(dir) => {
+            let path = dir.join("config.toml");
+            let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            Some(toml::from_str::<TrainConfig>(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?)
+        }
+        None => None,
+    };
+    let cfg = resolve(&args, resumed_cfg)?;
+    let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default())?);
+    let dir = match (&args.resume, &args.out) {
+        (Some(d), _) => d.clone(),
+        (None, Some(d)) => d.clone(),
+        (None, None) => {
+            let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+            PathBuf::from(format!("runs/{}-{secs}", robot.name))
+        }
+    };
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    write_atomic(&dir.join("config.toml"), &toml::to_string(&cfg)?)?;
+    write_atomic(&dir.join("git_commit.txt"), &format!("{}\n", git_commit()))?;
+
+    // --- environment and agent ----------------------------------------------------------------
+    println!("uprise train: {} ({:?} wheels), {} envs, {} iterations -> {}", robot.name, cfg.wheels, cfg.envs, cfg.iterations, dir.display());
+    let t_setup = Instant::now();
+    let world = Arc::new(World::Flat(Plane::flat()));
+    let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
+    env.reset();
+    println!("fall pool of {} drops ready in {:.1} s", cfg.envs, t_setup.elapsed().as_secs_f64());
+    let mut ppo = Ppo::new(cfg.ppo.clone(), cfg.envs, env.num_obs, env.num_critic_obs, env.num_actions, cfg.seed);
+    let ckpt = dir.join("checkpoint.safetensors");
+    let mut start = 0;
+    if args.resume.is_some() {
+        let (it, _) = checkpoint::load(&mut ppo, &ckpt)?;
+        start = it;
+        println!("resumed from {} at iteration {it}", ckpt.display());
+    }
+    let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
+    let meta = |it: usize| -> Vec<(&'static str, String)> {
+        vec![
+            ("robot", robot.name.clone()),
+            ("wheels", format!("{:?}", cfg.wheels)),
+            ("num_obs", num_obs.to_string()),
+            ("num_critic_obs", num_critic_obs.to_string()),
+            ("num_actions", num_actions.to_string()),
+            ("iteration_done", it.to_string()),
+        ]
+    };
+
+    // --- log ----------------------------------------------------------------------------------
+    let log_path = dir.join("metrics.csv");
+    let new_log = !log_path.exists();
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
+    if new_log {
+        let mut header = String::from(
+            "iteration,samples,wall_s,samples_per_s,mean_reward,episodes,success_rate,mean_return,cw,lr,kl,entropy,value_loss,surrogate,action_std,clip_fraction",
+        );
+        for t in TERM_NAMES {
+            header.push_str(&format!(",term_{t}"));
+        }
+        writeln!(log, "{header}")?;
+    }
+
+    // --- the loop ------------------------------------------------------------------------------
+    let n = cfg.envs;
+    let na = env.num_actions;
+    let mut actions = vec![0.0f32; n * na];
+    let t0 = Instant::now();
+    let mut samples = 0usize;
+    for it in start..cfg.iterations {
+        let t_it = Instant::now();
+        let (mut reward_sum, mut episodes, mut successes, mut returns) = (0.0f64, 0usize, 0usize, 0.0f64);
+        let mut terms = [0.0f64; TERM_NAMES.len()];
+        for _ in 0..cfg.ppo.num_steps {
+            ppo.act(&env.obs, &env.critic_obs, &mut actions);
+            env.step(&actions);
+            reward_sum += env.rewards.iter().map(|r| *r as f64).sum::<f64>();
+            for (t, m) in terms.iter_mut().zip(env.term_means) {
+                *t += m / cfg.ppo.num_steps as f64;
+            }
+            for (_, r) in env.finished() {
+                episodes += 1;
+                successes += r.success as usize;
+                returns += r.ret;
+            }
+            let rewards = env.rewards.clone();
+            let dones = env.dones.clone();
+            ppo.record(&rewards, &dones);
+        }
+        ppo.returns(&env.critic_obs);
+        let stats = ppo.update();
+        let step_samples = n * cfg.ppo.num_steps;
+        samples += step_samples;
+        let wall = t0.elapsed().as_secs_f64();
+        let sps = step_samples as f64 / t_it.elapsed().as_secs_f64();
+        let mean_reward = reward_sum / step_samples as f64;
+        let success = if episodes > 0 { successes as f64 / episodes as f64 } else { f64::NAN };
+        let mean_return = if episodes > 0 { returns / episodes as f64 } else { f64::NAN };
+        let cw = env.curriculum_weight(0);
+        let mut row = format!(
+            "{},{samples},{wall:.1},{sps:.0},{mean_reward:.4},{episodes},{success:.4},{mean_return:.2},{cw:.4},{:.3e},{:.5},{:.4},{:.4},{:.5},{:.4},{:.4}",
+            it + 1,
+            stats.lr,
+            stats.kl,
+            stats.entropy,
+            stats.value_loss,
+            stats.surrogate,
+            stats.action_std,
+            stats.clip_fraction
+        );
+        for t in terms {
+            row.push_str(&format!(",{t:.4}"));
+        }
+        writeln!(log, "{row}")?;
+        log.flush()?;
+        let done_its = it + 1 - start;
+        let eta = wall / done_its as f64 * (cfg.iterations - it - 1) as f64;
+        println!(
+            "it {:>5}/{} | {:>7.0} samples/s | reward/step {:>9.3} | success {:>5.1}% of {:>4} | std {:.3} | lr {:.1e} | {} elapsed, ETA {}",
+            it + 1,
+            cfg.iterations,
+            sps,
+            mean_reward,
+            success * 100.0,
+            episodes,
+            stats.action_std,
+            stats.lr,
+            hms(wall),
+            hms(eta)
+        );
+        if (it + 1) % cfg.checkpoint_every.max(1) == 0 || it + 1 == cfg.iterations {
+            checkpoint::save(&ppo, it + 1, &meta(it + 1), &ckpt)?;
+        }
+    }
+    std::fs::copy(&ckpt, dir.join("policy.safetensors")).map_err(|e| format!("{}: {e}", ckpt.display()))?;
+    println!("done: {} and policy.safetensors in {}", ckpt.display(), dir.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(set: &[&str]) -> TrainArgs {
+        TrainArgs {
+            robot: None,
+            config: None,
+            set: set.iter().map(|s| s.to_string()).collect(),
+            envs: None,
+            iterations: None,
+            seed: None,
+            out: None,
+            resume: None,
+        }
+    }
+
+    #[test]
+    fn set_overrides_keys_and_rejects_unknown_ones() {
+        let cfg = resolve(&args(&["task.reward.episode_factor=false", "ppo.learning_rate=3e-4", "envs=64"]), None).unwrap();
+        assert!(!cfg.task.reward.episode_factor);
+        assert_eq!(cfg.ppo.learning_rate, 3e-4);
+        assert_eq!(cfg.envs, 64);
+        let e = resolve(&args(&["task.reward.episode_factr=false"]), None).unwrap_err();
+        assert!(e.contains("episode_factr"), "{e}");
+        let e = resolve(&args(&["envs=7"]), None).unwrap_err();
+        assert!(e.contains("multiple"), "{e}");
+    }
+}
