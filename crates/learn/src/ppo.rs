@@ -1,7 +1,7 @@
 //! Asymmetric PPO (Schulman et al. 2017) as rsl_rl runs it: a Gaussian actor with a learned,
 //! state-independent log-std, a critic reading privileged observations, GAE, the clipped
-//! surrogate with value clipping, an entropy bonus, global gradient-norm clipping and the
-//! adaptive-KL learning rate. Read top to bottom: `act` -> `record` -> `returns` -> `update`.
+//! surrogate with value clipping, an entropy bonus, gradient-norm clipping (policy and critic
+//! apart) and the adaptive-KL learning rate. Read top to bottom: `act` -> `record` -> `returns` -> `update`.
 
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -39,7 +39,7 @@ pub struct PpoConfig {
     pub adaptive_lr: bool,
     /// KL target of the adaptive schedule.
     pub desired_kl: f32,
-    /// Global gradient-norm clip.
+    /// Gradient-norm clip, applied to the policy and to the critic separately.
     pub max_grad_norm: f32,
     /// Initial action std.
     pub init_std: f32,
@@ -439,19 +439,24 @@ impl Ppo {
                     d_v,
                     &mut self.grads[1],
                 );
-                // Global gradient-norm clip.
-                let norm = self
-                    .grads
+                // Gradient-norm clip, the policy (actor and log-std) and the critic apart: with
+                // returns in the hundreds the value loss's gradient would otherwise set the
+                // common scale and starve the policy (rsl_rl clips both together).
+                let [ga, gc, gs] = &mut self.grads;
+                let policy_norm = ga
                     .iter()
-                    .flat_map(|g| g.iter())
+                    .chain(gs.iter())
                     .map(|x| x * x)
                     .sum::<f32>()
                     .sqrt();
-                if norm > self.cfg.max_grad_norm {
-                    let s = self.cfg.max_grad_norm / norm;
-                    self.grads
-                        .iter_mut()
-                        .for_each(|g| g.iter_mut().for_each(|x| *x *= s));
+                if policy_norm > self.cfg.max_grad_norm {
+                    let s = self.cfg.max_grad_norm / policy_norm;
+                    ga.iter_mut().chain(gs.iter_mut()).for_each(|x| *x *= s);
+                }
+                let critic_norm = gc.iter().map(|x| x * x).sum::<f32>().sqrt();
+                if critic_norm > self.cfg.max_grad_norm {
+                    let s = self.cfg.max_grad_norm / critic_norm;
+                    gc.iter_mut().for_each(|x| *x *= s);
                 }
                 // Adaptive learning rate (rsl_rl): /1.5 above 2x the KL target, x1.5 below half.
                 let kl = kl_sum / mb as f32;

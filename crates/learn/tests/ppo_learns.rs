@@ -245,16 +245,37 @@ fn checkpoints_round_trip_and_bad_files_name_the_problem() {
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let before = fresh.actor.params.clone();
     let e = load(&mut fresh, &cut).unwrap_err().to_string();
-    assert!(e.contains("cut.safetensors") && e.contains("not a valid safetensors"), "{e}");
-    assert_eq!(fresh.actor.params, before, "a failed load changed the agent");
+    assert!(
+        e.contains("cut.safetensors") && e.contains("not a valid safetensors"),
+        "{e}"
+    );
+    assert_eq!(
+        fresh.actor.params, before,
+        "a failed load changed the agent"
+    );
     // Wrong shape: a wider network's checkpoint.
-    let wide = Ppo::new(PpoConfig { actor_hidden: vec![48, 32], ..small_config() }, 64, 3, 3, 1, 2);
+    let wide = Ppo::new(
+        PpoConfig {
+            actor_hidden: vec![48, 32],
+            ..small_config()
+        },
+        64,
+        3,
+        3,
+        1,
+        2,
+    );
     let wide_path = dir.join("wide.safetensors");
     save(&wide, 0, &[], &wide_path).unwrap();
     let e = load(&mut fresh, &wide_path).unwrap_err().to_string();
-    assert!(e.contains("wide.safetensors") && e.contains("actor.0.weight") && e.contains("shape"), "{e}");
+    assert!(
+        e.contains("wide.safetensors") && e.contains("actor.0.weight") && e.contains("shape"),
+        "{e}"
+    );
     // Missing file.
-    let e = load(&mut fresh, &dir.join("nope.safetensors")).unwrap_err().to_string();
+    let e = load(&mut fresh, &dir.join("nope.safetensors"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("nope.safetensors"), "{e}");
     // No temporary file left behind by the atomic write.
     assert!(!dir.join("model.safetensors.tmp").exists());

@@ -110,17 +110,21 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     let mut source = "defaults".to_string();
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let file: toml::Table = text.parse().map_err(|e: toml::de::Error| format!("{}: {}", path.display(), e.message()))?;
+        let file: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| format!("{}: {}", path.display(), e.message()))?;
         merge(&mut table, file);
         source = path.display().to_string();
     }
     for s in &args.set {
-        let (k, v) = s.split_once('=').ok_or_else(|| format!("--set {s}: expected KEY=VALUE"))?;
+        let (k, v) = s
+            .split_once('=')
+            .ok_or_else(|| format!("--set {s}: expected KEY=VALUE"))?;
         set_key(&mut table, k.trim(), v.trim())?;
         source = format!("{source} + --set");
     }
-    let mut cfg: TrainConfig =
-        TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| format!("{source}: {}", e.message()))?;
+    let mut cfg: TrainConfig = TrainConfig::deserialize(toml::Value::Table(table))
+        .map_err(|e| format!("{source}: {}", e.message()))?;
     if let Some(r) = &args.robot {
         cfg.robot = r.clone();
     }
@@ -133,7 +137,10 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    if cfg.envs == 0 || cfg.ppo.minibatches == 0 || (cfg.envs * cfg.ppo.num_steps) % cfg.ppo.minibatches != 0 {
+    if cfg.envs == 0
+        || cfg.ppo.minibatches == 0
+        || (cfg.envs * cfg.ppo.num_steps) % cfg.ppo.minibatches != 0
+    {
         return Err(format!(
             "envs x ppo.num_steps ({} x {}) must be a positive multiple of ppo.minibatches ({})",
             cfg.envs, cfg.ppo.num_steps, cfg.ppo.minibatches
@@ -180,8 +187,12 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let resumed_cfg = match &args.resume {
         Some(dir) => {
             let path = dir.join("config.toml");
-            let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-            Some(toml::from_str::<TrainConfig>(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?)
+            let text =
+                std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            Some(
+                toml::from_str::<TrainConfig>(&text)
+                    .map_err(|e| format!("{}: {}", path.display(), e.message()))?,
+            )
         }
         None => None,
     };
@@ -191,7 +202,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         (Some(d), _) => d.clone(),
         (None, Some(d)) => d.clone(),
         (None, None) => {
-            let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
             PathBuf::from(format!("runs/{}-{secs}", robot.name))
         }
     };
@@ -200,13 +214,31 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     write_atomic(&dir.join("git_commit.txt"), &format!("{}\n", git_commit()))?;
 
     // --- environment and agent ----------------------------------------------------------------
-    println!("uprise train: {} ({:?} wheels), {} envs, {} iterations -> {}", robot.name, cfg.wheels, cfg.envs, cfg.iterations, dir.display());
+    println!(
+        "uprise train: {} ({:?} wheels), {} envs, {} iterations -> {}",
+        robot.name,
+        cfg.wheels,
+        cfg.envs,
+        cfg.iterations,
+        dir.display()
+    );
     let t_setup = Instant::now();
     let world = Arc::new(World::Flat(Plane::flat()));
     let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
     env.reset();
-    println!("fall pool of {} drops ready in {:.1} s", cfg.envs, t_setup.elapsed().as_secs_f64());
-    let mut ppo = Ppo::new(cfg.ppo.clone(), cfg.envs, env.num_obs, env.num_critic_obs, env.num_actions, cfg.seed);
+    println!(
+        "fall pool of {} drops ready in {:.1} s",
+        cfg.envs,
+        t_setup.elapsed().as_secs_f64()
+    );
+    let mut ppo = Ppo::new(
+        cfg.ppo.clone(),
+        cfg.envs,
+        env.num_obs,
+        env.num_critic_obs,
+        env.num_actions,
+        cfg.seed,
+    );
     let ckpt = dir.join("checkpoint.safetensors");
     let mut start = 0;
     if args.resume.is_some() {
@@ -229,7 +261,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     // --- log ----------------------------------------------------------------------------------
     let log_path = dir.join("metrics.csv");
     let new_log = !log_path.exists();
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)?;
     if new_log {
         let mut header = String::from(
             "iteration,samples,wall_s,samples_per_s,mean_reward,episodes,success_rate,mean_return,cw,lr,kl,entropy,value_loss,surrogate,action_std,clip_fraction",
@@ -248,7 +283,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut samples = 0usize;
     for it in start..cfg.iterations {
         let t_it = Instant::now();
-        let (mut reward_sum, mut episodes, mut successes, mut returns) = (0.0f64, 0usize, 0usize, 0.0f64);
+        let (mut reward_sum, mut episodes, mut successes, mut returns) =
+            (0.0f64, 0usize, 0usize, 0.0f64);
         let mut terms = [0.0f64; TERM_NAMES.len()];
         for _ in 0..cfg.ppo.num_steps {
             ppo.act(&env.obs, &env.critic_obs, &mut actions);
@@ -273,8 +309,16 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         let wall = t0.elapsed().as_secs_f64();
         let sps = step_samples as f64 / t_it.elapsed().as_secs_f64();
         let mean_reward = reward_sum / step_samples as f64;
-        let success = if episodes > 0 { successes as f64 / episodes as f64 } else { f64::NAN };
-        let mean_return = if episodes > 0 { returns / episodes as f64 } else { f64::NAN };
+        let success = if episodes > 0 {
+            successes as f64 / episodes as f64
+        } else {
+            f64::NAN
+        };
+        let mean_return = if episodes > 0 {
+            returns / episodes as f64
+        } else {
+            f64::NAN
+        };
         let cw = env.curriculum_weight(0);
         let mut row = format!(
             "{},{samples},{wall:.1},{sps:.0},{mean_reward:.4},{episodes},{success:.4},{mean_return:.2},{cw:.4},{:.3e},{:.5},{:.4},{:.4},{:.5},{:.4},{:.4}",
@@ -311,8 +355,13 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             checkpoint::save(&ppo, it + 1, &meta(it + 1), &ckpt)?;
         }
     }
-    std::fs::copy(&ckpt, dir.join("policy.safetensors")).map_err(|e| format!("{}: {e}", ckpt.display()))?;
-    println!("done: {} and policy.safetensors in {}", ckpt.display(), dir.display());
+    std::fs::copy(&ckpt, dir.join("policy.safetensors"))
+        .map_err(|e| format!("{}: {e}", ckpt.display()))?;
+    println!(
+        "done: {} and policy.safetensors in {}",
+        ckpt.display(),
+        dir.display()
+    );
     Ok(())
 }
 
@@ -335,7 +384,15 @@ mod tests {
 
     #[test]
     fn set_overrides_keys_and_rejects_unknown_ones() {
-        let cfg = resolve(&args(&["task.reward.episode_factor=false", "ppo.learning_rate=3e-4", "envs=64"]), None).unwrap();
+        let cfg = resolve(
+            &args(&[
+                "task.reward.episode_factor=false",
+                "ppo.learning_rate=3e-4",
+                "envs=64",
+            ]),
+            None,
+        )
+        .unwrap();
         assert!(!cfg.task.reward.episode_factor);
         assert_eq!(cfg.ppo.learning_rate, 3e-4);
         assert_eq!(cfg.envs, 64);
