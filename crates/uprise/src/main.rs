@@ -2,6 +2,7 @@
 
 mod bench;
 mod terrain_cmd;
+mod tfevents;
 mod train;
 
 use clap::{Parser, Subcommand};

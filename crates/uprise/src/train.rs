@@ -275,6 +275,9 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         writeln!(log, "{header}")?;
     }
 
+    let mut tb = crate::tfevents::EventWriter::create(&dir)
+        .map_err(|e| format!("{}: {e}", dir.display()))?;
+
     // --- the loop ------------------------------------------------------------------------------
     let n = cfg.envs;
     let na = env.num_actions;
@@ -336,6 +339,24 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         writeln!(log, "{row}")?;
         log.flush()?;
+        let mut scalars: Vec<(&str, f64)> = vec![
+            ("train/mean_reward", mean_reward),
+            ("train/success_rate", success),
+            ("train/mean_return", mean_return),
+            ("train/samples_per_s", sps),
+            ("curriculum/cw", cw),
+            ("ppo/lr", stats.lr as f64),
+            ("ppo/kl", stats.kl as f64),
+            ("ppo/entropy", stats.entropy as f64),
+            ("ppo/value_loss", stats.value_loss as f64),
+            ("ppo/surrogate", stats.surrogate as f64),
+            ("ppo/action_std", stats.action_std as f64),
+        ];
+        let term_tags: Vec<String> = TERM_NAMES.iter().map(|t| format!("reward/{t}")).collect();
+        for (tag, t) in term_tags.iter().zip(terms) {
+            scalars.push((tag.as_str(), t));
+        }
+        tb.scalars((it + 1) as u64, &scalars)?;
         let done_its = it + 1 - start;
         let eta = wall / done_its as f64 * (cfg.iterations - it - 1) as f64;
         println!(
