@@ -22,11 +22,6 @@ pub struct EpisodeConfig {
     /// The fall goes on past `drop_s` until the base is at rest (speed below 0.05 m/s), up to
     /// this long (s): a few limp robots are still folding at 2 s.
     pub drop_max_s: f64,
-    /// Pre-dropped fallen states kept per environment (at least 1); each reset draws one
-    /// and the slot is re-dropped in the background of later steps.
-    pub pool_per_env: usize,
-    /// Pool slots re-dropped per control step (spread over the batch).
-    pub pool_refresh_per_step: usize,
 }
 
 impl Default for EpisodeConfig {
@@ -38,8 +33,6 @@ impl Default for EpisodeConfig {
             drop_height: 1.1,
             drop_s: 2.0,
             drop_max_s: 6.0,
-            pool_per_env: 1,
-            pool_refresh_per_step: 16,
         }
     }
 }

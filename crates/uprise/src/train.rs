@@ -139,7 +139,7 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     }
     if cfg.envs == 0
         || cfg.ppo.minibatches == 0
-        || (cfg.envs * cfg.ppo.num_steps) % cfg.ppo.minibatches != 0
+        || !(cfg.envs * cfg.ppo.num_steps).is_multiple_of(cfg.ppo.minibatches)
     {
         return Err(format!(
             "envs x ppo.num_steps ({} x {}) must be a positive multiple of ppo.minibatches ({})",
@@ -419,7 +419,7 @@ mod tests {
         assert_eq!(cfg.envs, 64);
         let e = resolve(&args(&["task.reward.episode_factr=false"]), None).unwrap_err();
         assert!(e.contains("episode_factr"), "{e}");
-        let e = resolve(&args(&["envs=7"]), None).unwrap_err();
+        let e = resolve(&args(&["envs=7", "ppo.minibatches=5"]), None).unwrap_err();
         assert!(e.contains("multiple"), "{e}");
     }
 }
