@@ -31,6 +31,9 @@ pub struct PpoConfig {
     pub clip: f32,
     /// Value loss coefficient.
     pub value_coef: f32,
+    /// Clip the value loss as rsl_rl does (the value may move by at most `clip` from its
+    /// rollout estimate per update; with returns in the thousands that stalls the critic).
+    pub clip_value_loss: bool,
     /// Entropy bonus coefficient.
     pub entropy_coef: f32,
     /// Initial learning rate.
@@ -61,6 +64,7 @@ impl Default for PpoConfig {
             lambda: 0.95,
             clip: 0.2,
             value_coef: 1.0,
+            clip_value_loss: true,
             entropy_coef: 0.01,
             learning_rate: 1e-3,
             adaptive_lr: true,
@@ -396,11 +400,16 @@ impl Ppo {
                         self.batch.d_mu[r * na + j] = dlp * diff / (std[j] * std[j]);
                         self.grads[2][j] += dlp * (diff * diff / (std[j] * std[j]) - 1.0);
                     }
-                    // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2).
+                    // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2), or plain (v - R)^2.
                     let (vo, ret) = (s.values[i], s.returns[i]);
                     let dv = (v[r] - vo).clamp(-clip, clip);
                     let vc = vo + dv;
-                    let (l1, l2) = ((v[r] - ret).powi(2), (vc - ret).powi(2));
+                    let l1 = (v[r] - ret).powi(2);
+                    let l2 = if self.cfg.clip_value_loss {
+                        (vc - ret).powi(2)
+                    } else {
+                        0.0
+                    };
                     vl_sum += l1.max(l2);
                     let dloss = if l1 >= l2 {
                         2.0 * (v[r] - ret)
