@@ -43,12 +43,19 @@ impl Default for TrainConfig {
         TrainConfig {
             robot: "go2w".into(),
             wheels: WheelMode::Active,
-            envs: 4096,
-            iterations: 1500,
+            // About an hour on two cores (~6.8k samples/s end to end, 24.5k per iteration).
+            envs: 1024,
+            iterations: 1000,
             seed: 1,
             checkpoint_every: 50,
             task: TaskConfig::default(),
-            ppo: PpoConfig::default(),
+            // The task's returns run into the thousands, where rsl_rl's value-loss clipping
+            // (0.2 per update) stalls the critic: measured, the reward did not rise in 67
+            // iterations with it and rose by 40% without it.
+            ppo: PpoConfig {
+                clip_value_loss: false,
+                ..PpoConfig::default()
+            },
         }
     }
 }
