@@ -50,8 +50,8 @@ impl Default for TrainConfig {
             checkpoint_every: 50,
             task: TaskConfig::default(),
             // The task's returns run into the thousands, where rsl_rl's value-loss clipping
-            // (0.2 per update) stalls the critic: measured, the reward did not rise in 67
-            // iterations with it and rose by 40% without it.
+            // (0.2 per update) stalls the critic: measured on Go2-W with 1024 envs, the mean
+            // reward per step rose from iteration 11 to 67 by 18% with it, 41% without.
             ppo: PpoConfig {
                 clip_value_loss: false,
                 ..PpoConfig::default()
