@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Train a recovery policy with asymmetric PPO (defaults: Go2-W, the paper's settings).
     Train(train::TrainArgs),
+    /// Success rate of a trained run's policy on fresh falls (first version).
+    Eval(train::EvalArgs),
     /// Generate a terrain tile and write a shaded image of it.
     Terrain(terrain_cmd::TerrainArgs),
     /// Measure throughput.
@@ -35,6 +37,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(args) => train::run(args),
+        Command::Eval(args) => train::eval(args),
         Command::Bench { what } => bench::run(what),
         Command::Terrain(args) => terrain_cmd::run(args),
     };

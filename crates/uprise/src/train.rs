@@ -430,3 +430,64 @@ mod tests {
         assert!(e.contains("multiple"), "{e}");
     }
 }
+
+/// Arguments of `uprise eval` (first version: success rate of a run's policy).
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Run folder (its config.toml and checkpoint.safetensors).
+    #[arg(long)]
+    run: PathBuf,
+    /// Episodes (one per environment, all in parallel).
+    #[arg(long, default_value_t = 256)]
+    episodes: usize,
+    /// Seed of the falls.
+    #[arg(long, default_value_t = 12345)]
+    seed: u64,
+    /// Keep the training's observation noise, action noise and randomisation.
+    #[arg(long)]
+    stochastic: bool,
+}
+
+/// Runs the run's policy on `episodes` fresh falls and prints the paper's success rate.
+pub fn eval(args: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let path = args.run.join("config.toml");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let cfg: TrainConfig =
+        toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?;
+    let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default())?);
+    let world = Arc::new(World::Flat(Plane::flat()));
+    let n = args.episodes;
+    let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, n, args.seed);
+    env.training = args.stochastic;
+    env.reset();
+    let mut ppo = Ppo::new(
+        cfg.ppo.clone(),
+        n,
+        env.num_obs,
+        env.num_critic_obs,
+        env.num_actions,
+        cfg.seed,
+    );
+    let ckpt = args.run.join("checkpoint.safetensors");
+    let (it, _) = checkpoint::load(&mut ppo, &ckpt)?;
+    let mut actions = vec![0.0f32; n * env.num_actions];
+    let (mut done, mut success, mut ret) = (0usize, 0usize, 0.0f64);
+    for _ in 0..cfg.task.episode_steps() {
+        let obs = env.obs.clone();
+        ppo.act_mean(&obs, n, &mut actions);
+        env.step(&actions);
+        for (_, r) in env.finished() {
+            done += 1;
+            success += r.success as usize;
+            ret += r.ret;
+        }
+    }
+    println!(
+        "{} after {it} iterations, {done} falls (deterministic policy{}): success {:.1}%, mean return {:.1}",
+        ckpt.display(),
+        if args.stochastic { ", training noise and randomisation" } else { "" },
+        100.0 * success as f64 / done.max(1) as f64,
+        ret / done.max(1) as f64
+    );
+    Ok(())
+}
