@@ -498,24 +498,24 @@ impl Ppo {
     }
 
     /// One iteration: `num_steps` environment steps with sampled actions, then the update.
-    /// Returns the update's statistics and the mean reward per step.
-    pub fn iteration(
+    /// `after_step` sees the environment after each step (for logging). Returns the update's
+    /// statistics and the mean reward per step.
+    pub fn iteration<E: VecEnv>(
         &mut self,
-        env: &mut impl VecEnv,
+        env: &mut E,
         actions: &mut Vec<f32>,
+        mut after_step: impl FnMut(&E),
     ) -> (UpdateStats, f32) {
         actions.resize(self.n_envs * self.n_act, 0.0);
         let mut reward_sum = 0.0f64;
         for _ in 0..self.cfg.num_steps {
-            let (obs, critic) = (env.obs().to_vec(), env.critic_obs().to_vec());
-            self.act(&obs, &critic, actions);
+            self.act(env.obs(), env.critic_obs(), actions);
             let (r, d) = env.step(actions);
             reward_sum += r.iter().map(|x| *x as f64).sum::<f64>();
-            let (r, d) = (r.to_vec(), d.to_vec());
-            self.record(&r, &d);
+            self.record(r, d);
+            after_step(env);
         }
-        let last = env.critic_obs().to_vec();
-        self.returns(&last);
+        self.returns(env.critic_obs());
         let stats = self.update();
         (
             stats,

@@ -170,7 +170,7 @@ fn ppo_learns_to_hold_a_pendulum_horizontal() {
     let random = random / (64 * EPISODE) as f32;
     let mut actions = Vec::new();
     for it in 0..150 {
-        let (stats, reward) = ppo.iteration(&mut env, &mut actions);
+        let (stats, reward) = ppo.iteration(&mut env, &mut actions, |_| {});
         if it % 25 == 0 {
             eprintln!("iteration {it}: reward/step {reward:.3}, value loss {:.3}, kl {:.4}, lr {:.2e}, std {:.3}", stats.value_loss, stats.kl, stats.lr, stats.action_std);
         }
@@ -200,7 +200,7 @@ fn train_params(threads: usize) -> Vec<f32> {
         let mut ppo = Ppo::new(cfg, 64, 3, 3, 1, 5);
         let mut actions = Vec::new();
         for _ in 0..3 {
-            ppo.iteration(&mut env, &mut actions);
+            ppo.iteration(&mut env, &mut actions, |_| {});
         }
         let mut p = ppo.actor.params.clone();
         p.extend_from_slice(&ppo.critic.params);
@@ -228,7 +228,7 @@ fn checkpoints_round_trip_and_bad_files_name_the_problem() {
     env.reset();
     let mut ppo = Ppo::new(small_config(), 64, 3, 3, 1, 1);
     let mut actions = Vec::new();
-    ppo.iteration(&mut env, &mut actions);
+    ppo.iteration(&mut env, &mut actions, |_| {});
     let path = dir.join("model.safetensors");
     save(&ppo, 1, &[("robot", "pendulum".into())], &path).unwrap();
     let mut fresh = Ppo::new(small_config(), 64, 3, 3, 1, 99);

@@ -293,32 +293,24 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut samples = 0usize;
     for it in start..cfg.iterations {
         let t_it = Instant::now();
-        let (mut reward_sum, mut episodes, mut successes, mut returns) =
-            (0.0f64, 0usize, 0usize, 0.0f64);
+        let (mut episodes, mut successes, mut returns) = (0usize, 0usize, 0.0f64);
         let mut terms = [0.0f64; TERM_NAMES.len()];
-        for _ in 0..cfg.ppo.num_steps {
-            ppo.act(&env.obs, &env.critic_obs, &mut actions);
-            env.step(&actions);
-            reward_sum += env.rewards.iter().map(|r| *r as f64).sum::<f64>();
+        let steps = cfg.ppo.num_steps as f64;
+        let (stats, mean_reward) = ppo.iteration(&mut env, &mut actions, |env| {
             for (t, m) in terms.iter_mut().zip(env.term_means) {
-                *t += m / cfg.ppo.num_steps as f64;
+                *t += m / steps;
             }
             for (_, r) in env.finished() {
                 episodes += 1;
                 successes += r.success as usize;
                 returns += r.ret;
             }
-            let rewards = env.rewards.clone();
-            let dones = env.dones.clone();
-            ppo.record(&rewards, &dones);
-        }
-        ppo.returns(&env.critic_obs);
-        let stats = ppo.update();
+        });
+        let mean_reward = mean_reward as f64;
         let step_samples = n * cfg.ppo.num_steps;
         samples += step_samples;
         let wall = t0.elapsed().as_secs_f64();
         let sps = step_samples as f64 / t_it.elapsed().as_secs_f64();
-        let mean_reward = reward_sum / step_samples as f64;
         let success = if episodes > 0 {
             successes as f64 / episodes as f64
         } else {
