@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
+use crate::mlp::Mlp;
 use crate::ppo::Ppo;
 
 /// A checkpoint that could not be written or read.
@@ -21,7 +22,7 @@ pub struct CheckpointError {
     pub message: String,
 }
 
-fn err(file: &Path, message: impl Into<String>) -> CheckpointError {
+pub(crate) fn err(file: &Path, message: impl Into<String>) -> CheckpointError {
     CheckpointError {
         file: file.to_path_buf(),
         message: message.into(),
@@ -32,95 +33,116 @@ fn bytes(x: &[f32]) -> Vec<u8> {
     x.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
-/// The tensors of `ppo` by name.
-fn tensors(ppo: &Ppo) -> Vec<(String, Vec<usize>, Vec<u8>)> {
-    let mut out = Vec::new();
-    for (net_name, net) in [("actor", &ppo.actor), ("critic", &ppo.critic)] {
-        for l in 0..net.layers() {
-            let (i, o) = (net.sizes[l], net.sizes[l + 1]);
-            let off = net.offset(l);
-            out.push((
-                format!("{net_name}.{l}.weight"),
-                vec![i, o],
-                bytes(&net.params[off..off + i * o]),
-            ));
-            out.push((
-                format!("{net_name}.{l}.bias"),
-                vec![o],
-                bytes(&net.params[off + i * o..off + i * o + o]),
-            ));
-        }
+fn bytes64(x: &[f64]) -> Vec<u8> {
+    x.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// One named tensor: dtype (F32 or F64), shape, little-endian bytes.
+pub(crate) type Tensor = (String, Dtype, Vec<usize>, Vec<u8>);
+
+/// The weights of `net` as `{prefix}.{layer}.weight` `[in][out]` and `.bias` `[out]`.
+pub(crate) fn mlp_tensors(prefix: &str, net: &Mlp, out: &mut Vec<Tensor>) {
+    for l in 0..net.layers() {
+        let (i, o) = (net.sizes[l], net.sizes[l + 1]);
+        let off = net.offset(l);
+        out.push((
+            format!("{prefix}.{l}.weight"),
+            Dtype::F32,
+            vec![i, o],
+            bytes(&net.params[off..off + i * o]),
+        ));
+        out.push((
+            format!("{prefix}.{l}.bias"),
+            Dtype::F32,
+            vec![o],
+            bytes(&net.params[off + i * o..off + i * o + o]),
+        ));
     }
+}
+
+/// The tensors of `ppo` by name.
+fn tensors(ppo: &Ppo) -> Vec<Tensor> {
+    let mut out = Vec::new();
+    mlp_tensors("actor", &ppo.actor, &mut out);
+    mlp_tensors("critic", &ppo.critic, &mut out);
     out.push((
         "log_std".into(),
+        Dtype::F32,
         vec![ppo.log_std.len()],
         bytes(&ppo.log_std),
     ));
     for (k, name) in ["actor", "critic", "log_std"].iter().enumerate() {
         let n = ppo.opt[k].m.len();
-        out.push((format!("adam.{name}.m"), vec![n], bytes(&ppo.opt[k].m)));
-        out.push((format!("adam.{name}.v"), vec![n], bytes(&ppo.opt[k].v)));
+        out.push((
+            format!("adam.{name}.m"),
+            Dtype::F32,
+            vec![n],
+            bytes(&ppo.opt[k].m),
+        ));
+        out.push((
+            format!("adam.{name}.v"),
+            Dtype::F32,
+            vec![n],
+            bytes(&ppo.opt[k].v),
+        ));
+    }
+    for (name, norm) in [("obs_norm", &ppo.obs_norm), ("critic_norm", &ppo.critic_norm)] {
+        if let Some(nm) = norm {
+            let d = nm.dim();
+            out.push((format!("{name}.mean"), Dtype::F64, vec![d], bytes64(&nm.mean)));
+            out.push((format!("{name}.var"), Dtype::F64, vec![d], bytes64(&nm.var)));
+            out.push((
+                format!("{name}.count"),
+                Dtype::F64,
+                vec![1],
+                bytes64(&[nm.count]),
+            ));
+        }
     }
     out
 }
 
-/// Writes `ppo` at `iteration` to `path` atomically; `extra` goes into the metadata.
-pub fn save(
-    ppo: &Ppo,
-    iteration: usize,
-    extra: &[(&str, String)],
+/// Serialises `tensors` with `meta` and writes them to `path` atomically.
+pub(crate) fn write_tensors(
+    tensors: &[Tensor],
+    meta: HashMap<String, String>,
     path: &Path,
 ) -> Result<(), CheckpointError> {
-    let t = tensors(ppo);
-    let views: Vec<(String, TensorView)> = t
+    let views: Vec<(String, TensorView)> = tensors
         .iter()
-        .map(|(n, shape, b)| {
+        .map(|(n, dtype, shape, b)| {
             (
                 n.clone(),
-                TensorView::new(Dtype::F32, shape.clone(), b).expect("shape matches data"),
+                TensorView::new(*dtype, shape.clone(), b).expect("shape matches data"),
             )
         })
         .collect();
-    let mut meta: HashMap<String, String> = HashMap::new();
-    meta.insert("iteration".into(), iteration.to_string());
-    meta.insert("lr".into(), ppo.lr.to_string());
-    meta.insert(
-        "adam_steps".into(),
-        format!("{},{},{}", ppo.opt[0].t, ppo.opt[1].t, ppo.opt[2].t),
-    );
-    meta.insert("actor_sizes".into(), format!("{:?}", ppo.actor.sizes));
-    meta.insert("critic_sizes".into(), format!("{:?}", ppo.critic.sizes));
-    for (k, v) in extra {
-        meta.insert((*k).into(), v.clone());
-    }
     let data = safetensors::serialize(views, Some(meta)).map_err(|e| err(path, e.to_string()))?;
     let tmp = path.with_extension("safetensors.tmp");
     std::fs::write(&tmp, data).map_err(|e| err(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| err(path, e.to_string()))
 }
 
-/// Loads a checkpoint into `ppo` (whose sizes must match); returns the iteration and the
-/// metadata. Nothing in `ppo` changes unless every tensor is present and of the right shape.
-pub fn load(
-    ppo: &mut Ppo,
+/// Reads `path` and checks that every tensor of `want` is present with its dtype and shape;
+/// returns the tensors' bytes by name and the metadata.
+pub(crate) fn read_tensors(
     path: &Path,
-) -> Result<(usize, HashMap<String, String>), CheckpointError> {
+    want: &[Tensor],
+) -> Result<(HashMap<String, Vec<u8>>, HashMap<String, String>), CheckpointError> {
     let data = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
     let st = SafeTensors::deserialize(&data)
         .map_err(|e| err(path, format!("not a valid safetensors file ({e})")))?;
     let (_, meta) = SafeTensors::read_metadata(&data).map_err(|e| err(path, e.to_string()))?;
     let meta: HashMap<String, String> = meta.metadata().clone().unwrap_or_default();
-    let mut staged = ppo.clone();
-    let want = tensors(ppo);
-    let mut values: HashMap<String, Vec<f32>> = HashMap::new();
-    for (name, shape, _) in &want {
+    let mut values = HashMap::new();
+    for (name, dtype, shape, _) in want {
         let t = st
             .tensor(name)
             .map_err(|_| err(path, format!("tensor '{name}' is missing")))?;
-        if t.dtype() != Dtype::F32 {
+        if t.dtype() != *dtype {
             return Err(err(
                 path,
-                format!("tensor '{name}' is {:?}, expected F32", t.dtype()),
+                format!("tensor '{name}' is {:?}, expected {dtype:?}", t.dtype()),
             ));
         }
         if t.shape() != shape.as_slice() {
@@ -133,37 +155,100 @@ pub fn load(
                 ),
             ));
         }
-        let v: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        values.insert(name.clone(), v);
+        values.insert(name.clone(), t.data().to_vec());
     }
-    for (net_name, net) in [("actor", &mut staged.actor), ("critic", &mut staged.critic)] {
-        for l in 0..net.layers() {
-            let (i, o) = (net.sizes[l], net.sizes[l + 1]);
-            let off = net.offset(l);
-            net.params[off..off + i * o]
-                .copy_from_slice(&values[&format!("{net_name}.{l}.weight")]);
-            net.params[off + i * o..off + i * o + o]
-                .copy_from_slice(&values[&format!("{net_name}.{l}.bias")]);
-        }
+    Ok((values, meta))
+}
+
+pub(crate) fn f32s(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+pub(crate) fn f64s(b: &[u8]) -> Vec<f64> {
+    b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect()
+}
+
+/// Copies the `{prefix}.*` weights in `values` into `net`.
+pub(crate) fn load_mlp(prefix: &str, net: &mut Mlp, values: &HashMap<String, Vec<u8>>) {
+    for l in 0..net.layers() {
+        let (i, o) = (net.sizes[l], net.sizes[l + 1]);
+        let off = net.offset(l);
+        net.params[off..off + i * o]
+            .copy_from_slice(&f32s(&values[&format!("{prefix}.{l}.weight")]));
+        net.params[off + i * o..off + i * o + o]
+            .copy_from_slice(&f32s(&values[&format!("{prefix}.{l}.bias")]));
     }
-    staged.log_std.copy_from_slice(&values["log_std"]);
+}
+
+/// A metadata entry, or an error naming it.
+pub(crate) fn meta_field<'a>(
+    meta: &'a HashMap<String, String>,
+    path: &Path,
+    k: &str,
+) -> Result<&'a str, CheckpointError> {
+    meta.get(k)
+        .map(|s| s.as_str())
+        .ok_or_else(|| err(path, format!("metadata '{k}' is missing")))
+}
+
+/// Writes `ppo` at `iteration` to `path` atomically; `extra` goes into the metadata.
+pub fn save(
+    ppo: &Ppo,
+    iteration: usize,
+    extra: &[(&str, String)],
+    path: &Path,
+) -> Result<(), CheckpointError> {
+    let t = tensors(ppo);
+    let mut meta: HashMap<String, String> = HashMap::new();
+    meta.insert("iteration".into(), iteration.to_string());
+    meta.insert("lr".into(), ppo.lr.to_string());
+    meta.insert(
+        "adam_steps".into(),
+        format!("{},{},{}", ppo.opt[0].t, ppo.opt[1].t, ppo.opt[2].t),
+    );
+    meta.insert("actor_sizes".into(), format!("{:?}", ppo.actor.sizes));
+    meta.insert("critic_sizes".into(), format!("{:?}", ppo.critic.sizes));
+    for (k, v) in extra {
+        meta.insert((*k).into(), v.clone());
+    }
+    write_tensors(&t, meta, path)
+}
+
+/// Loads a checkpoint into `ppo` (whose sizes must match); returns the iteration and the
+/// metadata. Nothing in `ppo` changes unless every tensor is present and of the right shape.
+pub fn load(
+    ppo: &mut Ppo,
+    path: &Path,
+) -> Result<(usize, HashMap<String, String>), CheckpointError> {
+    let want = tensors(ppo);
+    let (values, meta) = read_tensors(path, &want)?;
+    let mut staged = ppo.clone();
+    load_mlp("actor", &mut staged.actor, &values);
+    load_mlp("critic", &mut staged.critic, &values);
+    staged.log_std.copy_from_slice(&f32s(&values["log_std"]));
     for (k, name) in ["actor", "critic", "log_std"].iter().enumerate() {
         staged.opt[k]
             .m
-            .copy_from_slice(&values[&format!("adam.{name}.m")]);
+            .copy_from_slice(&f32s(&values[&format!("adam.{name}.m")]));
         staged.opt[k]
             .v
-            .copy_from_slice(&values[&format!("adam.{name}.v")]);
+            .copy_from_slice(&f32s(&values[&format!("adam.{name}.v")]));
     }
-    let field = |k: &str| {
-        meta.get(k)
-            .cloned()
-            .ok_or_else(|| err(path, format!("metadata '{k}' is missing")))
-    };
+    for (name, norm) in [
+        ("obs_norm", &mut staged.obs_norm),
+        ("critic_norm", &mut staged.critic_norm),
+    ] {
+        if let Some(nm) = norm {
+            nm.mean = f64s(&values[&format!("{name}.mean")]);
+            nm.var = f64s(&values[&format!("{name}.var")]);
+            nm.count = f64s(&values[&format!("{name}.count")])[0];
+        }
+    }
+    let field = |k: &str| meta_field(&meta, path, k);
     let iteration: usize = field("iteration")?
         .parse()
         .map_err(|_| err(path, "metadata 'iteration' is not a number"))?;

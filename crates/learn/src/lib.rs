@@ -9,6 +9,8 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod mlp;
+pub mod normalizer;
+pub mod policy;
 pub mod ppo;
 
 /// A batch of environments as the trainer sees it. Every episode ends by timeout, which the

@@ -132,6 +132,13 @@ pub struct MlpCache {
     g: [Vec<f32>; 2],
 }
 
+impl MlpCache {
+    /// Largest batch this cache holds.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+}
+
 impl Mlp {
     /// A network with orthogonal-like scaled Gaussian weights (std `gain / sqrt(in)`) and
     /// zero biases; the last layer uses `out_gain`.

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
 use crate::mlp::{Activation, Mlp, MlpCache};
+use crate::normalizer::Normalizer;
 use crate::VecEnv;
 
 /// PPO hyperparameters; defaults are rsl_rl's and the paper's lineage.
@@ -52,6 +53,9 @@ pub struct PpoConfig {
     pub critic_hidden: Vec<usize>,
     /// Hidden activation.
     pub activation: Activation,
+    /// Normalise actor and critic observations by their running mean and std (rsl_rl's
+    /// `empirical_normalization`); the statistics are saved with the policy.
+    pub obs_normalization: bool,
 }
 
 impl Default for PpoConfig {
@@ -74,6 +78,7 @@ impl Default for PpoConfig {
             actor_hidden: vec![128, 128, 128],
             critic_hidden: vec![128, 128, 128],
             activation: Activation::Elu,
+            obs_normalization: false,
         }
     }
 }
@@ -140,6 +145,10 @@ pub struct Ppo {
     pub lr: f32,
     /// Log std the stored rollout was sampled with.
     rollout_log_std: Vec<f32>,
+    /// Running statistics of the actor's observations (when normalising).
+    pub obs_norm: Option<Normalizer>,
+    /// Running statistics of the critic's observations (when normalising).
+    pub critic_norm: Option<Normalizer>,
     /// Sampling and shuffling.
     pub rng: ChaCha8Rng,
     n_envs: usize,
@@ -153,6 +162,28 @@ pub struct Ppo {
     mb_actor: MlpCache,
     mb_critic: MlpCache,
     grads: [Vec<f32>; 3],
+    norm_obs: Vec<f32>,
+    norm_critic: Vec<f32>,
+}
+
+/// `x` normalised into `buf` when `norm` is set, else `x` itself.
+fn normalized<'a>(
+    norm: &Option<Normalizer>,
+    x: &'a [f32],
+    n: usize,
+    buf: &'a mut Vec<f32>,
+) -> &'a [f32] {
+    match norm {
+        Some(nm) => {
+            let len = n * nm.dim();
+            if buf.len() < len {
+                buf.resize(len, 0.0);
+            }
+            nm.apply(&x[..len], n, &mut buf[..len]);
+            &buf[..len]
+        }
+        None => x,
+    }
 }
 
 const LOG_2PI: f32 = 1.837_877;
@@ -225,6 +256,10 @@ impl Ppo {
             mb_actor: actor.cache(mb),
             mb_critic: critic.cache(mb),
             lr: cfg.learning_rate,
+            obs_norm: cfg.obs_normalization.then(|| Normalizer::new(n_obs)),
+            critic_norm: cfg.obs_normalization.then(|| Normalizer::new(n_critic)),
+            norm_obs: vec![0.0; n_envs * n_obs],
+            norm_critic: vec![0.0; n_envs * n_critic],
             rollout_log_std: log_std.clone(),
             cfg,
             actor,
@@ -242,6 +277,10 @@ impl Ppo {
 
     /// Deterministic action (the mean) for `obs` (`[n][num_obs]`), into `out`.
     pub fn act_mean(&mut self, obs: &[f32], n: usize, out: &mut [f32]) {
+        let obs = normalized(&self.obs_norm, obs, n, &mut self.norm_obs);
+        if self.actor_cache.batch() < n {
+            self.actor_cache = self.actor.cache(n);
+        }
         self.actor.forward(obs, n, &mut self.actor_cache);
         out[..n * self.n_act].copy_from_slice(self.actor.output(&self.actor_cache, n));
     }
@@ -254,6 +293,12 @@ impl Ppo {
             t < self.cfg.num_steps,
             "rollout storage full: call returns() and update()"
         );
+        if let (Some(a), Some(c)) = (&mut self.obs_norm, &mut self.critic_norm) {
+            a.update(obs, n);
+            c.update(critic_obs, n);
+        }
+        let obs = normalized(&self.obs_norm, obs, n, &mut self.norm_obs);
+        let critic_obs = normalized(&self.critic_norm, critic_obs, n, &mut self.norm_critic);
         self.actor.forward(obs, n, &mut self.actor_cache);
         self.critic.forward(critic_obs, n, &mut self.critic_cache);
         let mu = self.actor.output(&self.actor_cache, n);
@@ -303,6 +348,8 @@ impl Ppo {
     /// normalised over the batch.
     pub fn returns(&mut self, last_critic_obs: &[f32]) {
         let n = self.n_envs;
+        let last_critic_obs =
+            normalized(&self.critic_norm, last_critic_obs, n, &mut self.norm_critic);
         self.critic
             .forward(last_critic_obs, n, &mut self.critic_cache);
         let last = self.critic.output(&self.critic_cache, n).to_vec();

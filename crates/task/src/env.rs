@@ -165,8 +165,9 @@ impl RecoveryEnv {
         let num_obs = reading_len * hist + num_actions;
         let nb = robot.collision_bodies.len();
         // Clean readings (always with linear velocity), contacts, vector-to-go, height,
-        // randomisation.
-        let num_critic_obs = (3 + 3 + 3 + 2 * nl + nw) * hist + num_actions + 4 * nb + nl + 1 + 5;
+        // randomisation, episode phase and curriculum weight.
+        let num_critic_obs =
+            (3 + 3 + 3 + 2 * nl + nw) * hist + num_actions + 4 * nb + nl + 1 + 5 + 2;
         let mut root = ChaCha8Rng::seed_from_u64(seed);
         let envs: Vec<EnvState> = (0..n)
             .map(|k| {
@@ -841,6 +842,11 @@ impl Ctx<'_> {
             critic[c] = x as f32;
             c += 1;
         }
+        // The reward depends on time through `ed` and on the curriculum through `cw`, so the
+        // value does too: without them the critic cannot tell an episode's start from its end.
+        critic[c] = e.step as f32 / self.cfg.episode_steps() as f32;
+        critic[c + 1] = curriculum_weight(&self.cfg.reward, e.resets) as f32;
+        c += 2;
         debug_assert_eq!(c, self.num_critic_obs);
     }
 }

@@ -306,10 +306,10 @@ fn config_defaults_are_the_papers_and_unknown_keys_fail() {
 fn observation_sizes_for_go2w() {
     let env = RecoveryEnv::new(TaskConfig::default(), go2w(), flat(), 1, 0);
     // Reading 37 (3 + 3 + 3 + 12 + 12 + 4) x 2 + 16 actions; critic adds 9 bodies x 4,
-    // the vector to go 12, the base height and 5 randomisation values.
+    // the vector to go 12, the base height, 5 randomisation values, the episode phase and cw.
     assert_eq!(
         (env.num_obs, env.num_critic_obs, env.num_actions),
-        (90, 144, 16)
+        (90, 146, 16)
     );
 }
 

@@ -9,6 +9,7 @@ use std::time::Instant;
 use clap::Args;
 use serde::{Deserialize, Serialize};
 use uprise_learn::checkpoint;
+use uprise_learn::policy::{Policy, PolicyMeta};
 use uprise_learn::ppo::{Ppo, PpoConfig};
 use uprise_robot::{Robot, WheelMode};
 use uprise_sim::model::Options;
@@ -373,10 +374,15 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         );
         if (it + 1) % cfg.checkpoint_every.max(1) == 0 || it + 1 == cfg.iterations {
             checkpoint::save(&ppo, it + 1, &meta(it + 1), &ckpt)?;
+            let policy_meta = PolicyMeta {
+                robot: cfg.robot.clone(),
+                wheels: cfg.wheels,
+                task: cfg.task.clone(),
+                iteration: it + 1,
+            };
+            Policy::from_ppo(&ppo, policy_meta).save(&dir.join("policy.safetensors"))?;
         }
     }
-    std::fs::copy(&ckpt, dir.join("policy.safetensors"))
-        .map_err(|e| format!("{}: {e}", ckpt.display()))?;
     println!(
         "done: {} and policy.safetensors in {}",
         ckpt.display(),
