@@ -86,7 +86,11 @@ fn tensors(ppo: &Ppo) -> Vec<Tensor> {
             bytes(&ppo.opt[k].v),
         ));
     }
-    for (name, norm) in [("obs_norm", &ppo.obs_norm), ("critic_norm", &ppo.critic_norm)] {
+    for (name, norm) in [
+        ("obs_norm", &ppo.obs_norm),
+        ("critic_norm", &ppo.critic_norm),
+        ("value_norm", &ppo.value_norm),
+    ] {
         if let Some(nm) = norm {
             let d = nm.dim();
             out.push((format!("{name}.mean"), Dtype::F64, vec![d], bytes64(&nm.mean)));
@@ -241,6 +245,7 @@ pub fn load(
     for (name, norm) in [
         ("obs_norm", &mut staged.obs_norm),
         ("critic_norm", &mut staged.critic_norm),
+        ("value_norm", &mut staged.value_norm),
     ] {
         if let Some(nm) = norm {
             nm.mean = f64s(&values[&format!("{name}.mean")]);

@@ -70,6 +70,16 @@ impl Normalizer {
         }
     }
 
+    /// Entry `j` of one vector, normalised.
+    pub fn normalize(&self, j: usize, x: f64) -> f64 {
+        (x - self.mean[j]) / (self.var[j].sqrt() + EPS)
+    }
+
+    /// Inverse of [`Normalizer::normalize`].
+    pub fn denormalize(&self, j: usize, y: f64) -> f64 {
+        y * (self.var[j].sqrt() + EPS) + self.mean[j]
+    }
+
     /// The affine map as f32 `(mean, 1 / (std + eps))`, for exporting.
     pub fn affine(&self) -> (Vec<f32>, Vec<f32>) {
         let mean = self.mean.iter().map(|m| *m as f32).collect();

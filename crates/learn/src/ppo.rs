@@ -56,6 +56,10 @@ pub struct PpoConfig {
     /// Normalise actor and critic observations by their running mean and std (rsl_rl's
     /// `empirical_normalization`); the statistics are saved with the policy.
     pub obs_normalization: bool,
+    /// Let the critic predict returns standardised by their running mean and std (rl_games'
+    /// `normalize_value`): Eq. 4's returns run into the thousands, which an Adam-trained
+    /// output layer takes thousands of steps to reach.
+    pub value_normalization: bool,
 }
 
 impl Default for PpoConfig {
@@ -79,6 +83,7 @@ impl Default for PpoConfig {
             critic_hidden: vec![128, 128, 128],
             activation: Activation::Elu,
             obs_normalization: false,
+            value_normalization: false,
         }
     }
 }
@@ -149,6 +154,8 @@ pub struct Ppo {
     pub obs_norm: Option<Normalizer>,
     /// Running statistics of the critic's observations (when normalising).
     pub critic_norm: Option<Normalizer>,
+    /// Running statistics of the returns (when normalising values).
+    pub value_norm: Option<Normalizer>,
     /// Sampling and shuffling.
     pub rng: ChaCha8Rng,
     n_envs: usize,
@@ -164,6 +171,22 @@ pub struct Ppo {
     grads: [Vec<f32>; 3],
     norm_obs: Vec<f32>,
     norm_critic: Vec<f32>,
+}
+
+/// A value in return units from the critic's output.
+fn denormalize(norm: &Option<Normalizer>, v: f32) -> f32 {
+    match norm {
+        Some(nm) => nm.denormalize(0, v as f64) as f32,
+        None => v,
+    }
+}
+
+/// A return in the critic's output units.
+fn normalize(norm: &Option<Normalizer>, v: f32) -> f32 {
+    match norm {
+        Some(nm) => nm.normalize(0, v as f64) as f32,
+        None => v,
+    }
 }
 
 /// `x` normalised into `buf` when `norm` is set, else `x` itself.
@@ -258,6 +281,7 @@ impl Ppo {
             lr: cfg.learning_rate,
             obs_norm: cfg.obs_normalization.then(|| Normalizer::new(n_obs)),
             critic_norm: cfg.obs_normalization.then(|| Normalizer::new(n_critic)),
+            value_norm: cfg.value_normalization.then(|| Normalizer::new(1)),
             norm_obs: vec![0.0; n_envs * n_obs],
             norm_critic: vec![0.0; n_envs * n_critic],
             rollout_log_std: log_std.clone(),
@@ -319,7 +343,7 @@ impl Ppo {
             }
             let i = t * n + e;
             s.log_prob[i] = lp - log_norm;
-            s.values[i] = v[e];
+            s.values[i] = denormalize(&self.value_norm, v[e]);
         }
         s.obs[t * n * self.n_obs..(t + 1) * n * self.n_obs].copy_from_slice(obs);
         s.critic_obs[t * n * self.n_critic..(t + 1) * n * self.n_critic]
@@ -352,7 +376,12 @@ impl Ppo {
             normalized(&self.critic_norm, last_critic_obs, n, &mut self.norm_critic);
         self.critic
             .forward(last_critic_obs, n, &mut self.critic_cache);
-        let last = self.critic.output(&self.critic_cache, n).to_vec();
+        let last: Vec<f32> = self
+            .critic
+            .output(&self.critic_cache, n)
+            .iter()
+            .map(|v| denormalize(&self.value_norm, *v))
+            .collect();
         let (g, lam) = (self.cfg.gamma, self.cfg.lambda);
         let s = &mut self.storage;
         let steps = s.step;
@@ -375,6 +404,9 @@ impl Ppo {
             }
         }
         let total = steps * n;
+        if let Some(nm) = &mut self.value_norm {
+            nm.update(&s.returns[..total], total);
+        }
         let mean = s.advantages[..total].iter().sum::<f32>() / total as f32;
         let var = s.advantages[..total]
             .iter()
@@ -448,7 +480,10 @@ impl Ppo {
                         self.grads[2][j] += dlp * (diff * diff / (std[j] * std[j]) - 1.0);
                     }
                     // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2), or plain (v - R)^2.
-                    let (vo, ret) = (s.values[i], s.returns[i]);
+                    let (vo, ret) = (
+                        normalize(&self.value_norm, s.values[i]),
+                        normalize(&self.value_norm, s.returns[i]),
+                    );
                     let dv = (v[r] - vo).clamp(-clip, clip);
                     let vc = vo + dv;
                     let l1 = (v[r] - ret).powi(2);

@@ -154,9 +154,22 @@ fn evaluate(ppo: &mut Ppo, seed: u64) -> f32 {
 
 #[test]
 fn ppo_learns_to_hold_a_pendulum_horizontal() {
+    learns(small_config());
+}
+
+#[test]
+fn ppo_learns_with_observation_and_value_normalisation() {
+    learns(PpoConfig {
+        obs_normalization: true,
+        value_normalization: true,
+        ..small_config()
+    });
+}
+
+fn learns(cfg: PpoConfig) {
     let mut env = Pendulum::new(64, 1);
     env.reset();
-    let mut ppo = Ppo::new(small_config(), 64, 3, 3, 1, 7);
+    let mut ppo = Ppo::new(cfg, 64, 3, 3, 1, 7);
     // Before training: the initial policy outputs about zero torque, like doing nothing.
     let before = evaluate(&mut ppo, 99);
     let mut random_env = Pendulum::new(64, 99);
