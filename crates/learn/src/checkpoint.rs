@@ -6,6 +6,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
@@ -93,7 +95,12 @@ fn tensors(ppo: &Ppo) -> Vec<Tensor> {
     ] {
         if let Some(nm) = norm {
             let d = nm.dim();
-            out.push((format!("{name}.mean"), Dtype::F64, vec![d], bytes64(&nm.mean)));
+            out.push((
+                format!("{name}.mean"),
+                Dtype::F64,
+                vec![d],
+                bytes64(&nm.mean),
+            ));
             out.push((format!("{name}.var"), Dtype::F64, vec![d], bytes64(&nm.var)));
             out.push((
                 format!("{name}.count"),
@@ -127,12 +134,15 @@ pub(crate) fn write_tensors(
     std::fs::rename(&tmp, path).map_err(|e| err(path, e.to_string()))
 }
 
+/// Tensor bytes by name.
+pub(crate) type TensorBytes = HashMap<String, Vec<u8>>;
+
 /// Reads `path` and checks that every tensor of `want` is present with its dtype and shape;
 /// returns the tensors' bytes by name and the metadata.
 pub(crate) fn read_tensors(
     path: &Path,
     want: &[Tensor],
-) -> Result<(HashMap<String, Vec<u8>>, HashMap<String, String>), CheckpointError> {
+) -> Result<(TensorBytes, HashMap<String, String>), CheckpointError> {
     let data = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
     let st = SafeTensors::deserialize(&data)
         .map_err(|e| err(path, format!("not a valid safetensors file ({e})")))?;
@@ -188,6 +198,23 @@ pub(crate) fn load_mlp(prefix: &str, net: &mut Mlp, values: &HashMap<String, Vec
     }
 }
 
+/// A ChaCha generator from `seed_hex,stream,word_pos`.
+fn parse_rng(text: &str) -> Option<ChaCha8Rng> {
+    let mut parts = text.split(',');
+    let hex = parts.next()?;
+    if hex.len() != 64 {
+        return None;
+    }
+    let mut seed = [0u8; 32];
+    for (i, b) in seed.iter_mut().enumerate() {
+        *b = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok()?;
+    }
+    let mut rng = ChaCha8Rng::from_seed(seed);
+    rng.set_stream(parts.next()?.parse().ok()?);
+    rng.set_word_pos(parts.next()?.parse().ok()?);
+    parts.next().is_none().then_some(rng)
+}
+
 /// A metadata entry, or an error naming it.
 pub(crate) fn meta_field<'a>(
     meta: &'a HashMap<String, String>,
@@ -213,6 +240,16 @@ pub fn save(
     meta.insert(
         "adam_steps".into(),
         format!("{},{},{}", ppo.opt[0].t, ppo.opt[1].t, ppo.opt[2].t),
+    );
+    let seed: String = ppo
+        .rng
+        .get_seed()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    meta.insert(
+        "rng".into(),
+        format!("{seed},{},{}", ppo.rng.get_stream(), ppo.rng.get_word_pos()),
     );
     meta.insert("actor_sizes".into(), format!("{:?}", ppo.actor.sizes));
     meta.insert("critic_sizes".into(), format!("{:?}", ppo.critic.sizes));
@@ -270,6 +307,8 @@ pub fn load(
     for k in 0..3 {
         staged.opt[k].t = steps[k];
     }
+    staged.rng =
+        parse_rng(field("rng")?).ok_or_else(|| err(path, "metadata 'rng' is malformed"))?;
     *ppo = staged;
     Ok((iteration, meta))
 }

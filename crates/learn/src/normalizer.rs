@@ -99,7 +99,9 @@ mod tests {
     #[test]
     fn batched_updates_equal_the_statistics_of_all_samples() {
         // 3 batches of a 2-entry stream; compare with a one-shot mean/variance.
-        let data: Vec<f32> = (0..60).map(|i| ((i * 37) % 11) as f32 * 0.5 - 1.0).collect();
+        let data: Vec<f32> = (0..60)
+            .map(|i| ((i * 37) % 11) as f32 * 0.5 - 1.0)
+            .collect();
         let mut norm = Normalizer::new(2);
         norm.update(&data[..20], 10);
         norm.update(&data[20..34], 7);

@@ -121,7 +121,12 @@ impl Policy {
             let b = |x: &[f32]| x.iter().flat_map(|v| v.to_le_bytes()).collect();
             let d = self.obs_mean.len();
             t.push(("obs.mean".into(), Dtype::F32, vec![d], b(&self.obs_mean)));
-            t.push(("obs.inv_std".into(), Dtype::F32, vec![d], b(&self.obs_inv_std)));
+            t.push((
+                "obs.inv_std".into(),
+                Dtype::F32,
+                vec![d],
+                b(&self.obs_inv_std),
+            ));
         }
         t
     }
@@ -169,7 +174,12 @@ impl Policy {
             "Elu" => Activation::Elu,
             "Relu" => Activation::Relu,
             "Tanh" => Activation::Tanh,
-            other => return Err(err(path, format!("metadata 'activation': unknown '{other}'"))),
+            other => {
+                return Err(err(
+                    path,
+                    format!("metadata 'activation': unknown '{other}'"),
+                ))
+            }
         };
         let wheels = match field("wheels")? {
             "active" => WheelMode::Active,
@@ -245,7 +255,9 @@ mod tests {
             ..PpoConfig::default()
         };
         let mut ppo = Ppo::new(cfg, 4, 5, 6, 3, 1);
-        let obs: Vec<f32> = (0..20).map(|i| (i as f32 * 0.37).sin() * 3.0 + 1.0).collect();
+        let obs: Vec<f32> = (0..20)
+            .map(|i| (i as f32 * 0.37).sin() * 3.0 + 1.0)
+            .collect();
         let critic: Vec<f32> = (0..24).map(|i| (i as f32 * 0.11).cos()).collect();
         let mut a = vec![0.0; 12];
         ppo.act(&obs, &critic, &mut a); // updates the normaliser
@@ -270,7 +282,10 @@ mod tests {
         let cut = dir.join("cut.safetensors");
         std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
         let e = Policy::load(&cut).unwrap_err().to_string();
-        assert!(e.contains("cut.safetensors") && e.contains("safetensors"), "{e}");
+        assert!(
+            e.contains("cut.safetensors") && e.contains("safetensors"),
+            "{e}"
+        );
         let e = Policy::load(&dir.join("nope.safetensors"))
             .unwrap_err()
             .to_string();

@@ -35,6 +35,7 @@ pub mod kinematics;
 pub mod model;
 pub mod rnea;
 pub mod spatial;
+pub mod state;
 pub mod terrain;
 
 pub use batch::Batch;

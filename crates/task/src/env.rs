@@ -13,6 +13,7 @@ use uprise_robot::robot::lowest_point;
 use uprise_robot::Robot;
 use uprise_sim::kinematics::fwd_position;
 use uprise_sim::model::{set_free_pose, Actuator};
+use uprise_sim::state::{StateError, StateReader, StateWriter};
 use uprise_sim::{step, Data, Ground, Plane, Terrain};
 
 use crate::config::TaskConfig;
@@ -89,6 +90,7 @@ macro_rules! ctx {
 }
 
 /// Per-environment state besides the simulator's.
+#[derive(Clone)]
 struct EnvState {
     data: Data,
     rng: ChaCha8Rng,
@@ -848,5 +850,146 @@ impl Ctx<'_> {
         critic[c + 1] = curriculum_weight(&self.cfg.reward, e.resets) as f32;
         c += 2;
         debug_assert_eq!(c, self.num_critic_obs);
+    }
+}
+
+/// Appends a ChaCha generator's full state (key, stream, position in the stream).
+pub fn write_rng(w: &mut StateWriter, rng: &ChaCha8Rng) {
+    w.raw(&rng.get_seed());
+    w.u64(rng.get_stream());
+    let pos = rng.get_word_pos();
+    w.u64(pos as u64);
+    w.u64((pos >> 64) as u64);
+}
+
+/// Reads a generator written by [`write_rng`].
+pub fn read_rng(r: &mut StateReader, what: &str) -> Result<ChaCha8Rng, StateError> {
+    let seed: [u8; 32] = r.raw(32, what)?.try_into().expect("32 bytes");
+    let mut rng = ChaCha8Rng::from_seed(seed);
+    rng.set_stream(r.u64(what)?);
+    let lo = r.u64(what)? as u128;
+    let hi = r.u64(what)? as u128;
+    rng.set_word_pos(lo | hi << 64);
+    Ok(rng)
+}
+
+/// First bytes of an environment snapshot.
+const SNAPSHOT_MAGIC: &[u8] = b"uprise-env-1";
+
+impl RecoveryEnv {
+    /// Everything that carries this batch from one step to the next (simulator states, RNGs,
+    /// histories, curriculum counters, the fall pool, the current observations), so that
+    /// [`RecoveryEnv::load_state`] continues bit for bit.
+    pub fn save_state(&self) -> Vec<u8> {
+        let mut w = StateWriter::default();
+        w.raw(SNAPSHOT_MAGIC);
+        w.u64(self.envs.len() as u64);
+        for e in &self.envs {
+            e.data.save_state(&mut w);
+            write_rng(&mut w, &e.rng);
+            w.u64(e.step as u64);
+            w.u64(e.resets as u64);
+            w.f32s(&e.action);
+            w.f32s(&e.prev_action);
+            w.f64s(&e.prev_leg_vel);
+            w.f64s(&e.readings);
+            let dr = e.dr;
+            w.f64s(&[dr.base_mass, dr.link_mass, dr.friction, dr.kp, dr.kd]);
+            w.f64s(&[e.origin.0, e.origin.1, e.ret]);
+            w.f64s(&e.terms);
+            let fin = e.finished.map(|r| [1.0, r.success as u8 as f64, r.ret]);
+            w.f64s(&fin.unwrap_or([0.0; 3]));
+        }
+        for (k, (qpos, qvel)) in self.pool.iter().enumerate() {
+            w.f64s(qpos);
+            w.f64s(qvel);
+            write_rng(&mut w, &self.pool_rng[k]);
+            w.u64(self.stale[k] as u64);
+        }
+        w.f32s(&self.obs);
+        w.f32s(&self.critic_obs);
+        w.f32s(&self.rewards);
+        let dones: Vec<f32> = self.dones.iter().map(|d| *d as u8 as f32).collect();
+        w.f32s(&dones);
+        w.f64s(&self.term_means);
+        w.bytes
+    }
+
+    /// Restores a [`RecoveryEnv::save_state`] snapshot into a batch built with the same
+    /// robot, configuration and size. Nothing changes unless the whole snapshot reads.
+    pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), StateError> {
+        let mut r = StateReader::new(bytes);
+        if r.raw(SNAPSHOT_MAGIC.len(), "header").ok() != Some(SNAPSHOT_MAGIC) {
+            return Err(StateError("not an uprise environment snapshot".into()));
+        }
+        let n = r.u64("environment count")? as usize;
+        if n != self.envs.len() {
+            return Err(StateError(format!(
+                "snapshot of {n} environments, this batch has {}",
+                self.envs.len()
+            )));
+        }
+        let mut envs = self.envs.clone();
+        for e in envs.iter_mut() {
+            e.data.load_state(&mut r)?;
+            e.rng = read_rng(&mut r, "env rng")?;
+            e.step = r.u64("episode step")? as usize;
+            e.resets = r.u64("resets")? as u32;
+            r.f32s(&mut e.action, "action")?;
+            r.f32s(&mut e.prev_action, "previous action")?;
+            r.f64s(&mut e.prev_leg_vel, "previous leg velocity")?;
+            r.f64s(&mut e.readings, "readings")?;
+            let mut dr = [0.0; 5];
+            r.f64s(&mut dr, "randomisation")?;
+            e.dr = Randomization {
+                base_mass: dr[0],
+                link_mass: dr[1],
+                friction: dr[2],
+                kp: dr[3],
+                kd: dr[4],
+            };
+            let mut x = [0.0; 3];
+            r.f64s(&mut x, "origin and return")?;
+            e.origin = (x[0], x[1]);
+            e.ret = x[2];
+            r.f64s(&mut e.terms, "reward terms")?;
+            r.f64s(&mut x, "finished episode")?;
+            e.finished = (x[0] != 0.0).then_some(EpisodeResult {
+                success: x[1] != 0.0,
+                ret: x[2],
+            });
+        }
+        let mut pool = self.pool.clone();
+        let mut pool_rng = self.pool_rng.clone();
+        let mut stale = self.stale.clone();
+        for k in 0..n {
+            r.f64s(&mut pool[k].0, "pool qpos")?;
+            r.f64s(&mut pool[k].1, "pool qvel")?;
+            pool_rng[k] = read_rng(&mut r, "pool rng")?;
+            stale[k] = r.u64("pool flag")? != 0;
+        }
+        let mut obs = self.obs.clone();
+        let mut critic_obs = self.critic_obs.clone();
+        let mut rewards = self.rewards.clone();
+        let mut dones = vec![0.0f32; n];
+        let mut term_means = self.term_means;
+        r.f32s(&mut obs, "observations")?;
+        r.f32s(&mut critic_obs, "critic observations")?;
+        r.f32s(&mut rewards, "rewards")?;
+        r.f32s(&mut dones, "dones")?;
+        r.f64s(&mut term_means, "term means")?;
+        if !r.at_end() {
+            return Err(StateError("trailing bytes after the snapshot".into()));
+        }
+        self.envs = envs;
+        self.pool = pool;
+        self.pool_rng = pool_rng;
+        self.stale = stale;
+        self.obs = obs;
+        self.critic_obs = critic_obs;
+        self.rewards = rewards;
+        self.dones = dones.iter().map(|d| *d != 0.0).collect();
+        self.term_means = term_means;
+        Ok(())
     }
 }

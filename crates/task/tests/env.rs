@@ -349,3 +349,52 @@ fn runs_on_terrain_and_with_fixed_wheels() {
     // No wheel-velocity term without wheels.
     assert_eq!(env.term_means[9], 0.0);
 }
+
+/// Steps `env` with actions that depend on its observations (so any state difference shows),
+/// returning every observation, reward and done bit-cast.
+fn roll(env: &mut RecoveryEnv, steps: usize) -> Vec<u64> {
+    let mut out = Vec::new();
+    let na = env.num_actions;
+    let n = env.len();
+    for _ in 0..steps {
+        let a: Vec<f32> = (0..n * na)
+            .map(|i| (env.obs[(i * 7) % env.obs.len()] * 0.5).sin())
+            .collect();
+        env.step(&a);
+        out.extend(env.obs.iter().map(|x| x.to_bits() as u64));
+        out.extend(env.critic_obs.iter().map(|x| x.to_bits() as u64));
+        out.extend(env.rewards.iter().map(|x| x.to_bits() as u64));
+        out.extend(env.dones.iter().map(|d| *d as u64));
+    }
+    out
+}
+
+#[test]
+fn a_restored_snapshot_continues_bit_for_bit() {
+    // Short episodes so the continuation crosses resets (pool draws, curriculum updates).
+    let mut cfg = TaskConfig::default();
+    cfg.episode.episode_s = 0.3;
+    cfg.episode.drop_s = 0.4;
+    let mut a = RecoveryEnv::new(cfg.clone(), go2w(), flat(), 3, 11);
+    a.reset();
+    roll(&mut a, 20);
+    let snap = a.save_state();
+    let want = roll(&mut a, 40);
+    // A batch in another state (other seed, not stepped) takes the snapshot.
+    let mut b = RecoveryEnv::new(cfg.clone(), go2w(), flat(), 3, 99);
+    b.reset();
+    b.load_state(&snap).unwrap();
+    let got = roll(&mut b, 40);
+    assert_eq!(want.len(), got.len());
+    let first = want.iter().zip(&got).position(|(x, y)| x != y);
+    assert_eq!(first, None, "diverged at entry {first:?}");
+    // Truncated, or for another batch size: an error, and the batch is left as it was.
+    let before = b.save_state();
+    let e = b.load_state(&snap[..snap.len() - 9]).unwrap_err();
+    assert!(e.to_string().contains("truncated"), "{e}");
+    let mut c = RecoveryEnv::new(cfg, go2w(), flat(), 2, 11);
+    c.reset();
+    let e = c.load_state(&snap).unwrap_err();
+    assert!(e.to_string().contains("3 environments"), "{e}");
+    assert_eq!(b.save_state(), before);
+}

@@ -184,6 +184,16 @@ fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
     std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// The iteration and environment snapshot in `path` (written by the checkpoint step).
+fn read_env_state(path: &Path) -> Result<(usize, Vec<u8>), String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if bytes.len() < 8 {
+        return Err(format!("{}: truncated", path.display()));
+    }
+    let it = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    Ok((it, bytes[8..].to_vec()))
+}
+
 fn hms(s: f64) -> String {
     let s = s.max(0.0) as u64;
     format!("{}h{:02}m{:02}s", s / 3600, (s / 60) % 60, s % 60)
@@ -249,10 +259,28 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     );
     let ckpt = dir.join("checkpoint.safetensors");
     let mut start = 0;
+    let env_path = dir.join("env_state.bin");
     if args.resume.is_some() {
         let (it, _) = checkpoint::load(&mut ppo, &ckpt)?;
         start = it;
-        println!("resumed from {} at iteration {it}", ckpt.display());
+        // The environments' snapshot is written just before the checkpoint; a kill between
+        // the two leaves one from a later iteration, which is refused.
+        match read_env_state(&env_path) {
+            Ok((snap_it, bytes)) if snap_it == it => {
+                env.load_state(&bytes)
+                    .map_err(|e| format!("{}: {e}", env_path.display()))?;
+                println!("resumed from {} at iteration {it}", ckpt.display());
+            }
+            Ok((snap_it, _)) => println!(
+                "resumed from {} at iteration {it} with fresh environments: {} is from iteration {snap_it}, so the run will not repeat an unstopped one bit for bit",
+                ckpt.display(),
+                env_path.display()
+            ),
+            Err(e) => println!(
+                "resumed from {} at iteration {it} with fresh environments ({e}), so the run will not repeat an unstopped one bit for bit",
+                ckpt.display()
+            ),
+        }
     }
     let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
     let meta = |it: usize| -> Vec<(&'static str, String)> {
@@ -268,6 +296,25 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
 
     // --- log ----------------------------------------------------------------------------------
     let log_path = dir.join("metrics.csv");
+    if args.resume.is_some() && log_path.exists() {
+        // Rows past the checkpoint were logged by iterations that are about to be redone.
+        let text = std::fs::read_to_string(&log_path)
+            .map_err(|e| format!("{}: {e}", log_path.display()))?;
+        let kept: Vec<&str> = text
+            .lines()
+            .enumerate()
+            .filter(|(i, line)| {
+                *i == 0
+                    || line
+                        .split(',')
+                        .next()
+                        .and_then(|x| x.parse::<usize>().ok())
+                        .is_some_and(|row_it| row_it <= start)
+            })
+            .map(|(_, line)| line)
+            .collect();
+        write_atomic(&log_path, &(kept.join("\n") + "\n"))?;
+    }
     let new_log = !log_path.exists();
     let mut log = std::fs::OpenOptions::new()
         .create(true)
@@ -291,7 +338,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let na = env.num_actions;
     let mut actions = vec![0.0f32; n * na];
     let t0 = Instant::now();
-    let mut samples = 0usize;
+    let mut samples = start * n * cfg.ppo.num_steps;
     for it in start..cfg.iterations {
         let t_it = Instant::now();
         let (mut episodes, mut successes, mut returns) = (0usize, 0usize, 0.0f64);
@@ -373,6 +420,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             hms(eta)
         );
         if (it + 1) % cfg.checkpoint_every.max(1) == 0 || it + 1 == cfg.iterations {
+            let mut bytes = ((it + 1) as u64).to_le_bytes().to_vec();
+            bytes.extend(env.save_state());
+            let tmp = env_path.with_extension("bin.tmp");
+            std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+            std::fs::rename(&tmp, &env_path).map_err(|e| format!("{}: {e}", env_path.display()))?;
             checkpoint::save(&ppo, it + 1, &meta(it + 1), &ckpt)?;
             let policy_meta = PolicyMeta {
                 robot: cfg.robot.clone(),
@@ -408,6 +460,98 @@ mod tests {
         }
     }
 
+    /// A tiny run's settings: 4 envs, short episodes (so resets and the curriculum happen),
+    /// every stateful option on.
+    fn tiny(out: &Path, iterations: usize, resume: bool) -> TrainArgs {
+        let mut a = args(&[
+            "envs=4",
+            "checkpoint_every=2",
+            "ppo.num_steps=8",
+            "ppo.minibatches=2",
+            "ppo.actor_hidden=[16]",
+            "ppo.critic_hidden=[16]",
+            "ppo.obs_normalization=true",
+            "ppo.value_normalization=true",
+            "task.episode.episode_s=0.3",
+            "task.episode.drop_s=0.4",
+        ]);
+        a.iterations = Some(iterations);
+        if resume {
+            a.set.clear();
+            a.resume = Some(out.to_path_buf());
+        } else {
+            a.out = Some(out.to_path_buf());
+        }
+        a
+    }
+
+    /// Everything a run leaves that must not depend on having been stopped: the agent's
+    /// tensors, the environments' snapshot, and the log without its timing columns.
+    fn outcome(dir: &Path) -> (Vec<u32>, Vec<u8>, Vec<String>) {
+        let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        let cfg: TrainConfig = toml::from_str(&text).unwrap();
+        let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default()).unwrap());
+        let world = Arc::new(World::Flat(Plane::flat()));
+        let env = RecoveryEnv::new(cfg.task.clone(), robot, world, 1, 0);
+        let mut ppo = Ppo::new(
+            cfg.ppo.clone(),
+            cfg.envs,
+            env.num_obs,
+            env.num_critic_obs,
+            env.num_actions,
+            0,
+        );
+        checkpoint::load(&mut ppo, &dir.join("checkpoint.safetensors")).unwrap();
+        let mut bits: Vec<u32> = ppo
+            .actor
+            .params
+            .iter()
+            .chain(&ppo.critic.params)
+            .chain(&ppo.log_std)
+            .chain(&ppo.opt[1].v)
+            .map(|x| x.to_bits())
+            .collect();
+        bits.push(ppo.lr.to_bits());
+        let norm = ppo.value_norm.as_ref().unwrap();
+        bits.push(norm.mean[0].to_bits() as u32);
+        let rows = std::fs::read_to_string(dir.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let mut c: Vec<&str> = l.split(',').collect();
+                c.drain(2..4); // wall_s, samples_per_s
+                c.join(",")
+            })
+            .collect();
+        (
+            bits,
+            std::fs::read(dir.join("env_state.bin")).unwrap(),
+            rows,
+        )
+    }
+
+    #[test]
+    fn a_stopped_and_resumed_run_ends_bitwise_equal_to_an_unstopped_one() {
+        let base = std::env::temp_dir().join(format!("uprise-resume-{}", std::process::id()));
+        let (whole, split) = (base.join("whole"), base.join("split"));
+        run(tiny(&whole, 4, false)).unwrap();
+        // Stopped after the checkpoint at iteration 2 (what a kill anywhere in iterations 3-4
+        // leaves, as every file is replaced atomically), with a stray log row of iteration 3.
+        run(tiny(&split, 2, false)).unwrap();
+        let log = split.join("metrics.csv");
+        let mut text = std::fs::read_to_string(&log).unwrap();
+        let stray = text.lines().last().unwrap().replacen("2,", "3,", 1);
+        text.push_str(&(stray + "\n"));
+        std::fs::write(&log, text).unwrap();
+        run(tiny(&split, 4, true)).unwrap();
+        let (a, b) = (outcome(&whole), outcome(&split));
+        assert_eq!(a.2.len(), 5, "header and 4 iterations: {:?}", a.2);
+        assert_eq!(a.2, b.2, "logs differ");
+        assert!(a.1 == b.1, "environment states differ");
+        assert!(a.0 == b.0, "agent tensors differ");
+        std::fs::remove_dir_all(&base).ok();
+    }
+
     #[test]
     fn set_overrides_keys_and_rejects_unknown_ones() {
         let cfg = resolve(
@@ -427,65 +571,4 @@ mod tests {
         let e = resolve(&args(&["envs=7", "ppo.minibatches=5"]), None).unwrap_err();
         assert!(e.contains("multiple"), "{e}");
     }
-}
-
-/// Arguments of `uprise eval` (first version: success rate of a run's policy).
-#[derive(Args)]
-pub struct EvalArgs {
-    /// Run folder (its config.toml and checkpoint.safetensors).
-    #[arg(long)]
-    run: PathBuf,
-    /// Episodes (one per environment, all in parallel).
-    #[arg(long, default_value_t = 256)]
-    episodes: usize,
-    /// Seed of the falls.
-    #[arg(long, default_value_t = 12345)]
-    seed: u64,
-    /// Keep the training's observation noise, action noise and randomisation.
-    #[arg(long)]
-    stochastic: bool,
-}
-
-/// Runs the run's policy on `episodes` fresh falls and prints the paper's success rate.
-pub fn eval(args: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let path = args.run.join("config.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let cfg: TrainConfig =
-        toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?;
-    let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default())?);
-    let world = Arc::new(World::Flat(Plane::flat()));
-    let n = args.episodes;
-    let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, n, args.seed);
-    env.training = args.stochastic;
-    env.reset();
-    let mut ppo = Ppo::new(
-        cfg.ppo.clone(),
-        n,
-        env.num_obs,
-        env.num_critic_obs,
-        env.num_actions,
-        cfg.seed,
-    );
-    let ckpt = args.run.join("checkpoint.safetensors");
-    let (it, _) = checkpoint::load(&mut ppo, &ckpt)?;
-    let mut actions = vec![0.0f32; n * env.num_actions];
-    let (mut done, mut success, mut ret) = (0usize, 0usize, 0.0f64);
-    for _ in 0..cfg.task.episode_steps() {
-        let obs = env.obs.clone();
-        ppo.act_mean(&obs, n, &mut actions);
-        env.step(&actions);
-        for (_, r) in env.finished() {
-            done += 1;
-            success += r.success as usize;
-            ret += r.ret;
-        }
-    }
-    println!(
-        "{} after {it} iterations, {done} falls (deterministic policy{}): success {:.1}%, mean return {:.1}",
-        ckpt.display(),
-        if args.stochastic { ", training noise and randomisation" } else { "" },
-        100.0 * success as f64 / done.max(1) as f64,
-        ret / done.max(1) as f64
-    );
-    Ok(())
 }
