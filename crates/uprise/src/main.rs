@@ -1,9 +1,12 @@
 //! `uprise`: teach wheeled-legged robots to get up after a fall.
 
 mod bench;
+mod play;
+mod render;
 mod terrain_cmd;
 mod tfevents;
 mod train;
+mod trajectory;
 
 use clap::{Parser, Subcommand};
 
@@ -24,6 +27,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Success rate of a trained run's policy on fresh falls (first version).
     Eval(train::EvalArgs),
+    /// Watch recoveries: GIF, filmstrip and trajectory per episode (or --replay one).
+    Play(Box<play::PlayArgs>),
     /// Generate a terrain tile and write a shaded image of it.
     Terrain(terrain_cmd::TerrainArgs),
     /// Measure throughput.
@@ -40,6 +45,7 @@ fn main() {
         Command::Eval(args) => train::eval(args),
         Command::Bench { what } => bench::run(what),
         Command::Terrain(args) => terrain_cmd::run(args),
+        Command::Play(args) => play::run(*args),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

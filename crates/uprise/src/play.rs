@@ -1,0 +1,1101 @@
+//! `uprise play`: watch recoveries. Each episode (a zero-torque drop from a random pose, then
+//! the policy's 5 s) is recorded as a trajectory file, then rendered on the CPU to an
+//! animated GIF and a filmstrip PNG of six key frames; `--replay FILE` renders a saved
+//! trajectory again without simulating. Images are made from the trajectory in both cases,
+//! so a replay gives the same bytes. With the `rerun` feature, `--rerun FILE.rrd` also writes
+//! an interactive 3D recording for the Rerun viewer. See docs/play.md.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::Args;
+use glam::DVec3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use uprise_learn::policy::Policy;
+use uprise_robot::robot::lowest_point;
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::kinematics::{fwd_position, fwd_velocity};
+use uprise_sim::model::{free_pose, set_free_pose, Actuator, Options};
+use uprise_sim::{step, Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
+use uprise_task::env::sample_fall_pose;
+use uprise_task::reward::TERM_NAMES;
+use uprise_task::{RecoveryEnv, TaskConfig, World};
+
+use crate::render::{self, Camera, Renderer};
+use crate::trajectory::{model_fingerprint, wheel_name, ContactRecord, Frame, Header, Trajectory};
+
+/// Arguments of `uprise play`.
+#[derive(Args, Clone, Debug)]
+pub struct PlayArgs {
+    /// Policy file (`policy.safetensors`) or a run folder holding one. Without it every
+    /// action is zero (legs hold the default pose, wheels still), or random with --random.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Uniform random actions in [-1, 1] instead of a policy.
+    #[arg(long, conflicts_with = "policy")]
+    pub random: bool,
+    /// Robot: a built-in name or a settings file (default: the policy's robot, else go2w).
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// Wheels: active or fixed (default: the policy's, else active).
+    #[arg(long)]
+    pub wheels: Option<String>,
+    /// Ground: flat, boxes, rough, slopes, stairs or stairs-inv.
+    #[arg(long, default_value = "flat")]
+    pub terrain: String,
+    /// Terrain difficulty in [0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    pub difficulty: f64,
+    /// Seed of the falls and of the terrain.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Episodes to play.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: usize,
+    /// Output folder.
+    #[arg(long, default_value = "play")]
+    pub out: PathBuf,
+    /// Render this trajectory file again instead of simulating.
+    #[arg(long)]
+    pub replay: Option<PathBuf>,
+    /// Rendered frame width (pixels; the GIF and filmstrip frames are half of it).
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Rendered frame height (pixels).
+    #[arg(long, default_value_t = 480)]
+    pub height: usize,
+    /// Also write a Rerun recording (.rrd) of the first episode (needs the `rerun` feature).
+    #[arg(long)]
+    pub rerun: Option<PathBuf>,
+}
+
+/// Who picks the actions.
+pub enum Controller {
+    /// Every action zero.
+    Zero,
+    /// Uniform in [-1, 1].
+    Random(ChaCha8Rng),
+    /// A trained policy's mean action; the string is its file.
+    Policy(Box<Policy>, String),
+}
+
+impl Controller {
+    /// What the trajectory header records.
+    fn name(&self) -> String {
+        match self {
+            Controller::Zero => "zero".into(),
+            Controller::Random(_) => "random".into(),
+            Controller::Policy(p, file) => format!("{file} (iteration {})", p.meta.iteration),
+        }
+    }
+
+    fn act(&mut self, obs: &[f32], out: &mut [f32]) {
+        match self {
+            Controller::Zero => out.iter_mut().for_each(|a| *a = 0.0),
+            Controller::Random(rng) => out
+                .iter_mut()
+                .for_each(|a| *a = rng.random_range(-1.0f32..=1.0)),
+            Controller::Policy(p, _) => p.act(obs, 1, out),
+        }
+    }
+}
+
+/// The ground `play` runs on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WorldSpec {
+    /// Kind.
+    pub kind: TerrainKind,
+    /// Difficulty in [0, 1].
+    pub difficulty: f64,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl WorldSpec {
+    /// Flat ground, or one terrain tile centred on the origin.
+    pub fn build(&self) -> World {
+        match self.kind {
+            TerrainKind::Flat => World::Flat(Plane::flat()),
+            kind => World::Terrain(Terrain::generate(
+                &[kind],
+                self.difficulty,
+                1,
+                1,
+                self.seed,
+                &TerrainConfig::default(),
+            )),
+        }
+    }
+}
+
+/// Sets the control targets of `action` as the environment does without training noise
+/// (legs: `s_p a + q_default`, wheels: `s_v a`) and runs one control step of physics.
+fn control_step(robot: &Robot, cfg: &TaskConfig, world: &World, data: &mut Data, action: &[f32]) {
+    let nl = robot.leg_dofs.len();
+    let a = |k: usize| (action[k] as f64).clamp(-100.0, 100.0) as f32 as f64;
+    for (k, &d) in robot.leg_dofs.iter().enumerate() {
+        data.ctrl[d] = robot.leg_action_scale[k] * a(k) + robot.default_leg_pos[k];
+    }
+    for (k, &d) in robot.wheel_dofs.iter().enumerate() {
+        data.ctrl[d] = robot.settings.wheels.action_scale * a(nl + k);
+    }
+    for _ in 0..cfg.episode.substeps {
+        step(&robot.model, data, world);
+    }
+}
+
+/// A frame of `data` at `time`.
+fn frame_of(data: &Data, dt: f64, time: f64, reward: f32, terms: &[f64]) -> Frame {
+    let contacts = data
+        .contacts
+        .iter()
+        .filter(|c| c.impulse[0] > 0.0)
+        .map(|c| {
+            let f = (c.normal * c.impulse[0] + c.t1 * c.impulse[1] + c.t2 * c.impulse[2]) / dt;
+            ContactRecord {
+                point: c.point.as_vec3().to_array(),
+                force: f.as_vec3().to_array(),
+            }
+        })
+        .collect();
+    Frame {
+        time,
+        qpos: data.qpos.iter().map(|&x| x as f32).collect(),
+        reward,
+        terms: terms.iter().map(|&x| x as f32).collect(),
+        contacts,
+    }
+}
+
+/// Simulates and records one episode: the drop as the environment's fall pool makes it
+/// (zero torque, uniform random orientation and leg angles, from the drop height, until at
+/// rest), recorded at the control rate, then the environment from the fallen state with
+/// `ctrl` acting, without noise or randomisation.
+pub fn record_episode(
+    robot: &Arc<Robot>,
+    world: &Arc<World>,
+    spec: &WorldSpec,
+    cfg: &TaskConfig,
+    ctrl: &mut Controller,
+    seed: u64,
+    episode: usize,
+) -> Result<Trajectory, String> {
+    let model = &robot.model;
+    let dt = model.opt.dt;
+    let every = cfg.episode.substeps.max(1);
+    let no_terms = [0.0; TERM_NAMES.len()];
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(seed ^ (episode as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let origin = match &**world {
+        World::Flat(_) => (0.0, 0.0),
+        World::Terrain(t) => {
+            let (cx, cy) = t.tile_center(0);
+            let s = 0.3 * t.tile_size;
+            (cx + rng.random_range(-s..s), cy + rng.random_range(-s..s))
+        }
+    };
+
+    // --- the drop (the logic of the environment's private `drop_robot`) --------------------
+    let (data, drop) = loop {
+        let mut data = Data::new(model);
+        for a in data.dof_actuator.iter_mut() {
+            *a = Actuator::None;
+        }
+        let (quat, joints) = sample_fall_pose(robot, &mut rng);
+        for (&d, q) in robot.leg_dofs.iter().zip(joints) {
+            data.qpos[model.dof_qposadr(d)] = q;
+        }
+        set_free_pose(&mut data.qpos, DVec3::new(origin.0, origin.1, 0.0), quat);
+        fwd_position(model, &mut data);
+        let (h, _) = world.height_normal(origin.0, origin.1);
+        let clearance = lowest_point(model, &data);
+        data.qpos[2] = (h + cfg.episode.drop_height).max(h + 0.02 - clearance);
+        let steps = (cfg.episode.drop_s / dt).round() as usize;
+        let max_steps = (cfg.episode.drop_max_s / dt).round() as usize;
+        let mut drop = vec![(0usize, frame_of(&data, dt, 0.0, 0.0, &no_terms))];
+        let mut taken = 0;
+        for k in 0..max_steps.max(steps) {
+            step(model, &mut data, &**world);
+            taken = k + 1;
+            if taken % every == 0 {
+                drop.push((taken, frame_of(&data, dt, 0.0, 0.0, &no_terms)));
+            }
+            if k + 1 >= steps && DVec3::from_slice(&data.qvel[..3]).length() < 0.05 {
+                break;
+            }
+        }
+        if data.is_finite() {
+            // The final state is the episode's first frame.
+            drop.retain(|(s, _)| *s < taken);
+            for (s, f) in drop.iter_mut() {
+                f.time = (*s as f64 - taken as f64) * dt;
+            }
+            break (data, drop);
+        }
+    };
+
+    // --- the episode ------------------------------------------------------------------------
+    let mut env = RecoveryEnv::new(cfg.clone(), robot.clone(), world.clone(), 1, seed ^ 0x5EED);
+    env.training = false;
+    env.reset();
+    {
+        // Start from our fall instead of the environment's own.
+        let d = env.data_mut(0);
+        d.qpos.copy_from_slice(&data.qpos);
+        d.qvel.copy_from_slice(&data.qvel);
+        d.contacts.clear();
+        d.contacts_prev.clear();
+        fwd_position(model, d);
+        fwd_velocity(model, d);
+    }
+    env.sync_readings(0);
+    env.observe();
+    if let Controller::Policy(p, file) = ctrl {
+        if p.num_obs() != env.num_obs || p.num_actions() != env.num_actions {
+            return Err(format!(
+                "{file}: the policy takes {} observations and gives {} actions; this robot \
+                 and task have {} and {}",
+                p.num_obs(),
+                p.num_actions(),
+                env.num_obs,
+                env.num_actions
+            ));
+        }
+    }
+    let mut frames: Vec<Frame> = drop.into_iter().map(|(_, f)| f).collect();
+    let drop_frames = frames.len();
+    frames.push(frame_of(env.data(0), dt, 0.0, 0.0, &no_terms));
+    let steps = cfg.episode_steps();
+    let mut actions = vec![0.0f32; env.num_actions];
+    let mut result = None;
+    for i in 1..=steps {
+        ctrl.act(&env.obs, &mut actions);
+        // The environment starts its next episode in the step that ends this one, so the
+        // final state is that step run again here, on a copy.
+        let before = (i == steps).then(|| env.data(0).clone());
+        env.step(&actions);
+        let t = i as f64 * cfg.episode.control_dt;
+        let (reward, terms) = (env.rewards[0], env.term_means);
+        match before {
+            None => frames.push(frame_of(env.data(0), dt, t, reward, &terms)),
+            Some(mut d) => {
+                control_step(robot, cfg, world, &mut d, &actions);
+                frames.push(frame_of(&d, dt, t, reward, &terms));
+            }
+        }
+        if let Some((_, r)) = env.finished().next() {
+            result = Some(r);
+        }
+    }
+    let result = result.ok_or("the episode did not finish")?;
+    Ok(Trajectory {
+        header: Header {
+            robot: robot.name.clone(),
+            robot_source: String::new(),
+            wheels: robot.wheels,
+            model_fingerprint: format!("{:016x}", model_fingerprint(model)),
+            nq: model.nq,
+            terrain: spec.kind,
+            difficulty: spec.difficulty,
+            terrain_seed: spec.seed,
+            dt: cfg.episode.control_dt,
+            drop_frames,
+            term_names: TERM_NAMES.iter().map(|s| s.to_string()).collect(),
+            controller: ctrl.name(),
+            seed,
+            episode,
+            success: result.success,
+            episode_return: result.ret,
+        },
+        frames,
+    })
+}
+
+// --- key frames -----------------------------------------------------------------------------
+
+/// The six stages of the filmstrip.
+pub const STAGES: [&str; 6] = [
+    "drop",
+    "first contact",
+    "turning over",
+    "rising",
+    "standing",
+    "final",
+];
+
+/// Uprightness above which (with the height) a frame counts as standing: the base's z axis
+/// within about 25 degrees of vertical.
+const UPRIGHT: f64 = 0.9;
+
+/// One filmstrip frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeyFrame {
+    /// Stage name (of [`STAGES`]).
+    pub stage: &'static str,
+    /// Frame index.
+    pub frame: usize,
+    /// Whether the stage's rule was met (otherwise the frame is the rule's fallback).
+    pub reached: bool,
+}
+
+/// Base height above the ground and uprightness (world z of the base's z axis, 1 upright,
+/// -1 upside down) of a frame.
+fn base_state(f: &Frame, world: &World) -> (f64, f64) {
+    let q: Vec<f64> = f.qpos[..7].iter().map(|&x| x as f64).collect();
+    let (p, rot) = free_pose(&q);
+    let (g, _) = world.height_normal(p.x, p.y);
+    (p.z - g, (rot.normalize() * DVec3::Z).z)
+}
+
+/// Picks the filmstrip's frames by these rules (each at or after the one before):
+/// 1. drop: the first frame (the release, in the air);
+/// 2. first contact: the first frame with a contact carrying force;
+/// 3. turning over: the first frame of the policy's part where the uprightness has covered
+///    half of its way from the episode's start to its highest value;
+/// 4. rising: the first frame from there where the base height has covered half of its way
+///    to its highest value after it;
+/// 5. standing: the first frame from which the robot stands (base above the success
+///    height, uprightness at least 0.9) to the end; if it never does, the frame closest to
+///    standing (largest height x uprightness) after rising, marked not reached;
+/// 6. final: the last frame.
+pub fn key_frames(traj: &Trajectory, world: &World, success_height: f64) -> [KeyFrame; 6] {
+    let n = traj.frames.len();
+    let last = n - 1;
+    let s: Vec<(f64, f64)> = traj.frames.iter().map(|f| base_state(f, world)).collect();
+    let e0 = traj.header.drop_frames.min(last);
+    let contact = traj.frames.iter().position(|f| !f.contacts.is_empty());
+    let first_contact = contact.unwrap_or(e0);
+    let u_start = s[e0].1;
+    let u_max = s[e0..].iter().map(|x| x.1).fold(f64::MIN, f64::max);
+    let turn = (e0..n)
+        .find(|&i| s[i].1 >= 0.5 * (u_start + u_max))
+        .unwrap_or(e0)
+        .max(first_contact);
+    let h_turn = s[turn].0;
+    let h_max = s[turn..].iter().map(|x| x.0).fold(f64::MIN, f64::max);
+    let rise = (turn..n)
+        .find(|&i| s[i].0 >= 0.5 * (h_turn + h_max))
+        .unwrap_or(turn);
+    let standing = |i: usize| s[i].0 > success_height && s[i].1 >= UPRIGHT;
+    let mut stand_from = None;
+    for i in (rise..n).rev() {
+        if !standing(i) {
+            break;
+        }
+        stand_from = Some(i);
+    }
+    let (stand, stood) = match stand_from {
+        Some(i) => (i, true),
+        None => {
+            let best = (rise..n)
+                .max_by(|&a, &b| {
+                    let k = |i: usize| s[i].0 * s[i].1.max(0.0);
+                    k(a).total_cmp(&k(b))
+                })
+                .unwrap_or(rise);
+            (best, false)
+        }
+    };
+    let u_turned = u_max - u_start > 0.3;
+    [
+        (0, true),
+        (first_contact, contact.is_some()),
+        (turn, u_turned),
+        (rise, h_max - h_turn > 0.05),
+        (stand, stood),
+        (last, true),
+    ]
+    .iter()
+    .zip(STAGES)
+    .map(|(&(frame, reached), stage)| KeyFrame {
+        stage,
+        frame,
+        reached,
+    })
+    .collect::<Vec<_>>()
+    .try_into()
+    .expect("six stages")
+}
+
+// --- images ---------------------------------------------------------------------------------
+
+/// An RGB image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    /// Width (pixels).
+    pub width: usize,
+    /// Height (pixels).
+    pub height: usize,
+    /// RGB rows, top to bottom.
+    pub rgb: Vec<u8>,
+}
+
+/// Everything `play` draws of one trajectory.
+pub struct Rendered {
+    /// The animated GIF file's bytes.
+    pub gif: Vec<u8>,
+    /// The filmstrip.
+    pub filmstrip: Image,
+    /// Its frames.
+    pub keys: [KeyFrame; 6],
+    /// Frames rendered, and mean time per frame (ms) at full size.
+    pub frames_rendered: usize,
+    /// See `frames_rendered`.
+    pub ms_per_frame: f64,
+}
+
+/// Renders frames of a trajectory, reusing one renderer and one `Data`.
+struct FrameRenderer<'a> {
+    robot: &'a Robot,
+    world: &'a World,
+    renderer: Renderer,
+    data: Data,
+    extent: f64,
+    small: Vec<u8>,
+    count: usize,
+    seconds: f64,
+}
+
+impl<'a> FrameRenderer<'a> {
+    fn new(robot: &'a Robot, world: &'a World, width: usize, height: usize) -> Self {
+        FrameRenderer {
+            robot,
+            world,
+            renderer: Renderer::for_robot(robot, width, height),
+            data: Data::new(&robot.model),
+            extent: render::robot_extent(robot),
+            small: Vec::new(),
+            count: 0,
+            seconds: 0.0,
+        }
+    }
+
+    /// Renders frame `f` and returns it at half size.
+    fn half(&mut self, f: &Frame) -> Image {
+        for (d, &s) in self.data.qpos.iter_mut().zip(&f.qpos) {
+            *d = s as f64;
+        }
+        let t = Instant::now();
+        fwd_position(&self.robot.model, &mut self.data);
+        let base = self.data.xpos[self.robot.base_body];
+        let (g, _) = self.world.height_normal(base.x, base.y);
+        let cam = Camera::follow(base, g, self.robot.settings.standing_height, self.extent);
+        self.renderer
+            .render(&self.data.xpos, &self.data.xrot, self.world, &cam);
+        self.seconds += t.elapsed().as_secs_f64();
+        self.count += 1;
+        let (w, h) = (self.renderer.width, self.renderer.height);
+        render::downsample2(&self.renderer.rgb, w, h, &mut self.small);
+        Image {
+            width: w / 2,
+            height: h / 2,
+            rgb: self.small.clone(),
+        }
+    }
+}
+
+/// `"-1.24 s"`.
+fn time_label(t: f64) -> String {
+    // Avoid "-0.00".
+    let t = if t.abs() < 0.005 { 0.0 } else { t };
+    format!("{t:.2} s")
+}
+
+/// Renders the GIF and the filmstrip of `traj` at `width x height` (halved in the outputs).
+pub fn render_trajectory(
+    traj: &Trajectory,
+    robot: &Robot,
+    world: &World,
+    width: usize,
+    height: usize,
+) -> Result<Rendered, String> {
+    if width % 2 != 0 || height % 2 != 0 || width < 64 || height < 64 {
+        return Err(format!("frame size {width}x{height}: use even sizes of at least 64"));
+    }
+    if traj.frames.is_empty() {
+        return Err("the trajectory has no frames".into());
+    }
+    let mut fr = FrameRenderer::new(robot, world, width, height);
+    let keys = key_frames(traj, world, robot.settings.success_height);
+
+    // --- GIF: every frame 40 ms apart or the nearest spacing the frames allow ---------------
+    let stride = ((0.04 / traj.header.dt).round() as usize).max(1);
+    let delay = ((stride as f64 * traj.header.dt * 100.0).round() as u16).max(2);
+    let (gw, gh) = (width / 2, height / 2);
+    let palette = gif_palette();
+    let mut gif_bytes = Vec::new();
+    {
+        let mut enc = gif::Encoder::new(&mut gif_bytes, gw as u16, gh as u16, &palette)
+            .map_err(|e| e.to_string())?;
+        enc.set_repeat(gif::Repeat::Infinite)
+            .map_err(|e| e.to_string())?;
+        let mut indices = vec![0u8; gw * gh];
+        let mut prev: Option<Vec<u8>> = None;
+        let mut k = 0;
+        while k < traj.frames.len() {
+            let f = &traj.frames[k];
+            let mut img = fr.half(f);
+            let phase = if k < traj.header.drop_frames { "drop" } else { "policy" };
+            caption(&mut img, 6, 6, &format!("t {}  {phase}", time_label(f.time)));
+            quantize(&img, &mut indices);
+            let frame = match &prev {
+                None => gif::Frame {
+                    width: gw as u16,
+                    height: gh as u16,
+                    delay,
+                    buffer: std::borrow::Cow::Borrowed(&indices),
+                    ..gif::Frame::default()
+                },
+                Some(p) => changed_rect(p, &indices, gw, gh, delay),
+            };
+            enc.write_frame(&frame).map_err(|e| e.to_string())?;
+            match &mut prev {
+                Some(p) => p.copy_from_slice(&indices),
+                None => prev = Some(indices.clone()),
+            }
+            // Always end on the last frame.
+            k = if k + 1 < traj.frames.len() && k + stride >= traj.frames.len() {
+                traj.frames.len() - 1
+            } else {
+                k + stride
+            };
+        }
+    }
+
+    // --- filmstrip: 3 x 2 tiles under a title line ------------------------------------------
+    let (tw, th) = (gw, gh);
+    let (gap, title_h, cap_h, scale) = (6usize, 30usize, 40usize, 2usize);
+    let sw = 3 * tw + 4 * gap;
+    let sh = title_h + 2 * (th + cap_h) + 2 * gap;
+    let mut strip = Image {
+        width: sw,
+        height: sh,
+        rgb: [34u8, 36, 40].repeat(sw * sh),
+    };
+    let h = &traj.header;
+    let terrain = if h.terrain == TerrainKind::Flat {
+        "flat".to_string()
+    } else {
+        format!("{} {:.2}", h.terrain.name(), h.difficulty)
+    };
+    let controller = h.controller.rsplit('/').next().unwrap_or(&h.controller);
+    let title = format!(
+        "{}  {terrain}  seed {}  ep {}  {}  {}",
+        h.robot,
+        h.seed,
+        h.episode,
+        controller,
+        if h.success { "recovered" } else { "not recovered" }
+    );
+    render::draw_text(&mut strip.rgb, sw, sh, gap, 8, &title, scale, [235, 235, 235]);
+    for (k, key) in keys.iter().enumerate() {
+        let (col, row) = (k % 3, k / 3);
+        let x0 = gap + col * (tw + gap);
+        let y0 = title_h + row * (th + cap_h + gap);
+        let img = fr.half(&traj.frames[key.frame]);
+        for y in 0..th {
+            let dst = 3 * ((y0 + y) * sw + x0);
+            strip.rgb[dst..dst + 3 * tw].copy_from_slice(&img.rgb[3 * y * tw..3 * (y + 1) * tw]);
+        }
+        let name = format!("{} {}", k + 1, key.stage);
+        render::draw_text(&mut strip.rgb, sw, sh, x0, y0 + th + 5, &name, scale, [235, 235, 235]);
+        let t = format!("t = {}", time_label(traj.frames[key.frame].time));
+        render::draw_text(&mut strip.rgb, sw, sh, x0, y0 + th + 22, &t, scale, [235, 235, 235]);
+        if !key.reached {
+            let x = x0 + render::text_width(&t, scale) + 4 * scale;
+            let grey = [150, 150, 150];
+            render::draw_text(&mut strip.rgb, sw, sh, x, y0 + th + 22, "not reached", scale, grey);
+        }
+    }
+    Ok(Rendered {
+        gif: gif_bytes,
+        filmstrip: strip,
+        keys,
+        frames_rendered: fr.count,
+        ms_per_frame: 1e3 * fr.seconds / fr.count.max(1) as f64,
+    })
+}
+
+/// Palette index the GIF frames use for "unchanged": outside the colour cube.
+const TRANSPARENT: u8 = 255;
+
+/// A GIF frame drawn over the previous one: the bounding box of the pixels that changed,
+/// unchanged pixels inside it transparent (static backgrounds then cost almost nothing).
+fn changed_rect(prev: &[u8], cur: &[u8], w: usize, h: usize, delay: u16) -> gif::Frame<'static> {
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+    for y in 0..h {
+        for x in 0..w {
+            if prev[y * w + x] != cur[y * w + x] {
+                x0 = x0.min(x);
+                y0 = y0.min(y);
+                x1 = x1.max(x);
+                y1 = y1.max(y);
+            }
+        }
+    }
+    if x0 > x1 {
+        // Nothing changed: one transparent pixel.
+        (x0, y0, x1, y1) = (0, 0, 0, 0);
+    }
+    let mut buf = Vec::with_capacity((x1 - x0 + 1) * (y1 - y0 + 1));
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let i = y * w + x;
+            buf.push(if prev[i] == cur[i] { TRANSPARENT } else { cur[i] });
+        }
+    }
+    gif::Frame {
+        left: x0 as u16,
+        top: y0 as u16,
+        width: (x1 - x0 + 1) as u16,
+        height: (y1 - y0 + 1) as u16,
+        delay,
+        dispose: gif::DisposalMethod::Keep,
+        transparent: Some(TRANSPARENT),
+        buffer: std::borrow::Cow::Owned(buf),
+        ..gif::Frame::default()
+    }
+}
+
+/// White text with a dark outline at `(x, y)`.
+fn caption(img: &mut Image, x: usize, y: usize, text: &str) {
+    for (dx, dy) in [(0, 1), (2, 1), (1, 0), (1, 2)] {
+        render::draw_text(&mut img.rgb, img.width, img.height, x + dx, y + dy, text, 1, [20, 20, 20]);
+    }
+    render::draw_text(&mut img.rgb, img.width, img.height, x + 1, y + 1, text, 1, [255, 255, 255]);
+}
+
+/// Levels of the GIF palette per channel (6 x 7 x 6 = 252 colours).
+const LEVELS: [usize; 3] = [6, 7, 6];
+
+/// The GIF's global palette: an RGB cube of [`LEVELS`], padded to 256 entries.
+fn gif_palette() -> Vec<u8> {
+    let mut p = Vec::with_capacity(256 * 3);
+    for r in 0..LEVELS[0] {
+        for g in 0..LEVELS[1] {
+            for b in 0..LEVELS[2] {
+                for (v, l) in [(r, LEVELS[0]), (g, LEVELS[1]), (b, LEVELS[2])] {
+                    p.push((v * 255 / (l - 1)) as u8);
+                }
+            }
+        }
+    }
+    p.resize(256 * 3, 0);
+    p
+}
+
+/// Palette indices of `img` with 4x4 ordered (Bayer) dithering: smooth shading survives the
+/// 252 colours, and the result depends on nothing but the pixels.
+fn quantize(img: &Image, out: &mut [u8]) {
+    const BAYER: [[u8; 4]; 4] = [[0, 8, 2, 10], [12, 4, 14, 6], [3, 11, 1, 9], [15, 7, 13, 5]];
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let t = (BAYER[y % 4][x % 4] as f32 + 0.5) / 16.0;
+            let i = y * img.width + x;
+            let mut idx = 0;
+            for c in 0..3 {
+                let l = LEVELS[c];
+                let v = img.rgb[3 * i + c] as f32 / 255.0 * (l - 1) as f32;
+                let q = ((v + t - 0.5).round() as usize).min(l - 1);
+                idx = idx * l + q;
+            }
+            out[i] = idx as u8;
+        }
+    }
+}
+
+// --- the command ----------------------------------------------------------------------------
+
+/// Parses `active` / `fixed`.
+fn parse_wheels(s: &str) -> Result<WheelMode, String> {
+    match s {
+        "active" => Ok(WheelMode::Active),
+        "fixed" => Ok(WheelMode::Fixed),
+        _ => Err(format!("--wheels must be active or fixed, not '{s}'")),
+    }
+}
+
+/// Writes the GIF, the filmstrip and (when given) the trajectory of one episode as
+/// `DIR/STEM.gif`, `DIR/STEM-filmstrip.png`, `DIR/STEM.traj`; returns the rendering.
+fn write_outputs(
+    out: &Path,
+    stem: &str,
+    traj: &Trajectory,
+    robot: &Robot,
+    world: &World,
+    args: &PlayArgs,
+    save_traj: bool,
+) -> Result<Rendered, Box<dyn std::error::Error>> {
+    let r = render_trajectory(traj, robot, world, args.width, args.height)?;
+    let gif_path = out.join(format!("{stem}.gif"));
+    std::fs::write(&gif_path, &r.gif).map_err(|e| format!("{}: {e}", gif_path.display()))?;
+    let png_path = out.join(format!("{stem}-filmstrip.png"));
+    let f = &r.filmstrip;
+    crate::terrain_cmd::write_png(&png_path, f.width as u32, f.height as u32, &f.rgb)?;
+    let mut written = vec![gif_path, png_path];
+    if save_traj {
+        let p = out.join(format!("{stem}.traj"));
+        traj.save(&p)?;
+        written.push(p);
+    }
+    let keys: Vec<String> = r
+        .keys
+        .iter()
+        .map(|k| {
+            format!(
+                "{} {}{}",
+                k.stage,
+                time_label(traj.frames[k.frame].time),
+                if k.reached { "" } else { " (not reached)" }
+            )
+        })
+        .collect();
+    println!(
+        "  {} frames rendered at {}x{}, {:.1} ms per frame; key frames: {}",
+        r.frames_rendered,
+        args.width,
+        args.height,
+        r.ms_per_frame,
+        keys.join(", ")
+    );
+    for p in written {
+        println!("  -> {}", p.display());
+    }
+    Ok(r)
+}
+
+/// Runs `uprise play`.
+pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
+    #[cfg(not(feature = "rerun"))]
+    if args.rerun.is_some() {
+        return Err("this uprise was built without Rerun support: build it with \
+                    `cargo build --release -p uprise --features rerun`"
+            .into());
+    }
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    if let Some(file) = &args.replay {
+        return replay(file, &args);
+    }
+    let names: Vec<&str> = TerrainKind::ALL.iter().map(|k| k.name()).collect();
+    let kind = TerrainKind::parse(&args.terrain)
+        .ok_or_else(|| format!("unknown terrain '{}': use one of {names:?}", args.terrain))?;
+    if !(0.0..=1.0).contains(&args.difficulty) {
+        return Err(format!("--difficulty must be in [0, 1], got {}", args.difficulty).into());
+    }
+    let policy = match &args.policy {
+        Some(p) => {
+            let file = if p.is_dir() { p.join("policy.safetensors") } else { p.clone() };
+            Some((Policy::load(&file)?, file.display().to_string()))
+        }
+        None => None,
+    };
+    let (robot_name, wheels, cfg) = match &policy {
+        Some((p, file)) => {
+            if let Some(r) = &args.robot {
+                if *r != p.meta.robot {
+                    return Err(format!(
+                        "{file} was trained for robot '{}', not '{r}'",
+                        p.meta.robot
+                    )
+                    .into());
+                }
+            }
+            if let Some(w) = &args.wheels {
+                if parse_wheels(w)? != p.meta.wheels {
+                    return Err(format!(
+                        "{file} was trained with {} wheels",
+                        wheel_name(p.meta.wheels)
+                    )
+                    .into());
+                }
+            }
+            (p.meta.robot.clone(), p.meta.wheels, p.meta.task.clone())
+        }
+        None => (
+            args.robot.clone().unwrap_or_else(|| "go2w".into()),
+            args.wheels
+                .as_deref()
+                .map(parse_wheels)
+                .transpose()?
+                .unwrap_or_default(),
+            TaskConfig::default(),
+        ),
+    };
+    let robot = Arc::new(Robot::load(&robot_name, wheels, Options::default())?);
+    let spec = WorldSpec {
+        kind,
+        difficulty: args.difficulty,
+        seed: args.seed,
+    };
+    let world = Arc::new(spec.build());
+    let mut ctrl = match policy {
+        Some((p, file)) => Controller::Policy(Box::new(p), file),
+        None if args.random => Controller::Random(ChaCha8Rng::seed_from_u64(args.seed ^ 0xACE)),
+        None => Controller::Zero,
+    };
+    println!(
+        "uprise play: {} ({} wheels) on {}, {} episode(s), actions: {} -> {}",
+        robot.name,
+        wheel_name(wheels),
+        kind.name(),
+        args.episodes,
+        ctrl.name(),
+        args.out.display()
+    );
+    for ep in 0..args.episodes {
+        let t = Instant::now();
+        let mut traj = record_episode(&robot, &world, &spec, &cfg, &mut ctrl, args.seed, ep)?;
+        traj.header.robot_source = robot_name.clone();
+        println!(
+            "episode {ep}: {} (return {:.1}), drop {:.2} s, simulated in {:.1} s",
+            if traj.header.success { "recovered" } else { "not recovered" },
+            traj.header.episode_return,
+            -traj.frames[0].time,
+            t.elapsed().as_secs_f64()
+        );
+        let stem = format!("episode-{ep:03}");
+        write_outputs(&args.out, &stem, &traj, &robot, &world, &args, true)?;
+        #[cfg(feature = "rerun")]
+        if ep == 0 {
+            if let Some(rrd) = &args.rerun {
+                rrd::write(&traj, &robot, &world, rrd)?;
+                println!("  -> {}", rrd.display());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `play --replay FILE`: renders a saved trajectory without simulating.
+fn replay(file: &Path, args: &PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let traj = Trajectory::load(file)?;
+    let h = &traj.header;
+    let source = args.robot.clone().unwrap_or_else(|| {
+        if h.robot_source.is_empty() {
+            h.robot.clone()
+        } else {
+            h.robot_source.clone()
+        }
+    });
+    let wheels = match &args.wheels {
+        Some(w) => parse_wheels(w)?,
+        None => h.wheels,
+    };
+    let robot = Robot::load(&source, wheels, Options::default())
+        .map_err(|e| format!("{}: cannot load its robot: {e}", file.display()))?;
+    traj.check_robot(&robot, file)?;
+    let world = WorldSpec {
+        kind: h.terrain,
+        difficulty: h.difficulty,
+        seed: h.terrain_seed,
+    }
+    .build();
+    let stem = file
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("replay")
+        .to_string();
+    println!(
+        "uprise play --replay {}: {} on {}, {} frames, {}",
+        file.display(),
+        h.robot,
+        h.terrain.name(),
+        traj.frames.len(),
+        if h.success { "recovered" } else { "not recovered" }
+    );
+    write_outputs(&args.out, &stem, &traj, &robot, &world, args, false)?;
+    #[cfg(feature = "rerun")]
+    if let Some(rrd) = &args.rerun {
+        rrd::write(&traj, &robot, &world, rrd)?;
+        println!("  -> {}", rrd.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A short task so that tests run quickly: 1 s drop (at most 2 s), 1.5 s episode.
+    fn short_task() -> TaskConfig {
+        let mut cfg = TaskConfig::default();
+        cfg.episode.drop_s = 1.0;
+        cfg.episode.drop_max_s = 2.0;
+        cfg.episode.episode_s = 1.5;
+        cfg
+    }
+
+    fn setup(kind: TerrainKind) -> (Arc<Robot>, Arc<World>, WorldSpec) {
+        let robot = Arc::new(Robot::load("go2w", WheelMode::Active, Options::default()).unwrap());
+        let spec = WorldSpec {
+            kind,
+            difficulty: 0.4,
+            seed: 2,
+        };
+        (robot, Arc::new(spec.build()), spec)
+    }
+
+    fn args(out: &Path) -> PlayArgs {
+        PlayArgs {
+            policy: None,
+            random: true,
+            robot: None,
+            wheels: None,
+            terrain: "flat".into(),
+            difficulty: 0.5,
+            seed: 4,
+            episodes: 1,
+            out: out.to_path_buf(),
+            replay: None,
+            width: 320,
+            height: 240,
+            rerun: None,
+        }
+    }
+
+    #[test]
+    fn control_step_matches_the_environment() {
+        // The final frame is the environment's last step run again on a copy: check the copy
+        // against the environment itself at an ordinary step.
+        let (robot, world, _) = setup(TerrainKind::Flat);
+        let cfg = short_task();
+        let mut env = RecoveryEnv::new(cfg.clone(), robot.clone(), world.clone(), 1, 9);
+        env.training = false;
+        env.reset();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut a = vec![0.0f32; env.num_actions];
+        for i in 0..10 {
+            a.iter_mut().for_each(|x| *x = rng.random_range(-1.5f32..1.5));
+            let mut copy = env.data(0).clone();
+            env.step(&a);
+            control_step(&robot, &cfg, &world, &mut copy, &a);
+            assert_eq!(copy.qpos, env.data(0).qpos, "step {i}");
+            assert_eq!(copy.qvel, env.data(0).qvel, "step {i}");
+        }
+    }
+
+    #[test]
+    fn filmstrip_has_six_frames_that_differ_from_start_to_end() {
+        let (robot, world, spec) = setup(TerrainKind::Flat);
+        let cfg = short_task();
+        let mut ctrl = Controller::Random(ChaCha8Rng::seed_from_u64(3));
+        let traj = record_episode(&robot, &world, &spec, &cfg, &mut ctrl, 11, 0).unwrap();
+        let h = &traj.header;
+        // The drop, then 1.5 s at 50 Hz plus the start.
+        assert_eq!(traj.frames.len() - h.drop_frames, 76);
+        assert!(traj.frames[0].time < -0.9 && traj.frames[h.drop_frames].time == 0.0);
+        assert!(traj.frames.windows(2).all(|w| w[1].time > w[0].time));
+        let r = render_trajectory(&traj, &robot, &world, 320, 240).unwrap();
+        println!(
+            "key frames: {:?}",
+            r.keys
+                .iter()
+                .map(|k| (k.stage, traj.frames[k.frame].time, k.reached))
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(r.keys.len(), 6);
+        assert!(r.keys.windows(2).all(|w| w[1].frame >= w[0].frame));
+        assert_eq!(r.keys[0].frame, 0);
+        assert_eq!(r.keys[5].frame, traj.frames.len() - 1);
+        // The fall reaches the ground during the drop.
+        assert!(r.keys[1].reached && r.keys[1].frame < h.drop_frames);
+        // Six tiles of 160 x 120 in the layout, the first and last different.
+        let f = &r.filmstrip;
+        let (tw, th, gap, title, cap) = (160, 120, 6, 30, 40);
+        assert_eq!((f.width, f.height), (3 * tw + 4 * gap, title + 2 * (th + cap) + 2 * gap));
+        let tile = |k: usize| -> Vec<u8> {
+            let (x0, y0) = (gap + (k % 3) * (tw + gap), title + (k / 3) * (th + cap + gap));
+            (0..th)
+                .flat_map(|y| {
+                    let s = 3 * ((y0 + y) * f.width + x0);
+                    f.rgb[s..s + 3 * tw].to_vec()
+                })
+                .collect()
+        };
+        let tiles: Vec<Vec<u8>> = (0..6).map(tile).collect();
+        for t in &tiles {
+            // Every tile holds a rendered frame (many colours), not the background.
+            let colours: std::collections::HashSet<&[u8]> = t.chunks(3).collect();
+            assert!(colours.len() > 50, "{} colours", colours.len());
+        }
+        let differ = tiles[0]
+            .chunks(3)
+            .zip(tiles[5].chunks(3))
+            .filter(|(a, b)| a != b)
+            .count();
+        let frac = differ as f64 / (tw * th) as f64;
+        println!("first and last tiles differ in {:.1}% of pixels", 100.0 * frac);
+        assert!(frac > 0.02, "{frac}");
+        // The GIF holds one frame per 40 ms and the last; drawn one over the other, its
+        // frames give the last frame's image.
+        assert_eq!(&r.gif[..6], b"GIF89a");
+        let mut dec = gif::DecodeOptions::new();
+        dec.set_color_output(gif::ColorOutput::Indexed);
+        let mut d = dec.read_info(&r.gif[..]).unwrap();
+        let (mut n, mut canvas) = (0, vec![0u8; tw * th]);
+        while let Some(fr) = d.read_next_frame().unwrap() {
+            assert_eq!(fr.delay, 4);
+            if n == 0 {
+                assert_eq!((fr.width, fr.height), (160, 120));
+            }
+            for y in 0..fr.height as usize {
+                for x in 0..fr.width as usize {
+                    let v = fr.buffer[y * fr.width as usize + x];
+                    if Some(v) != fr.transparent {
+                        canvas[(fr.top as usize + y) * tw + fr.left as usize + x] = v;
+                    }
+                }
+            }
+            n += 1;
+        }
+        // Every second frame, and the last.
+        assert_eq!(n, traj.frames.len() / 2 + 1);
+        let mut fr = FrameRenderer::new(&robot, &world, 320, 240);
+        let last = traj.frames.last().unwrap();
+        let mut img = fr.half(last);
+        caption(&mut img, 6, 6, &format!("t {}  policy", time_label(last.time)));
+        let mut want = vec![0u8; tw * th];
+        quantize(&img, &mut want);
+        assert!(canvas == want, "the composited GIF differs from the last frame");
+    }
+
+    #[test]
+    fn replay_renders_the_same_images_bit_for_bit() {
+        let dir = std::env::temp_dir().join(format!("uprise-play-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut a = args(&dir.join("play"));
+        // Terrain, so the heightfield path is covered too.
+        a.terrain = "stairs".into();
+        // A short episode: run's defaults are the paper's (2 s drop, 5 s); this test uses the
+        // same code on the default task config, so keep it to one episode.
+        run(a.clone()).unwrap();
+        let read = |p: &Path| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let gif0 = read(&dir.join("play/episode-000.gif"));
+        let png0 = read(&dir.join("play/episode-000-filmstrip.png"));
+        let traj = dir.join("play/episode-000.traj");
+        let mut b = args(&dir.join("replay"));
+        b.replay = Some(traj.clone());
+        run(b).unwrap();
+        let gif1 = read(&dir.join("replay/episode-000.gif"));
+        let png1 = read(&dir.join("replay/episode-000-filmstrip.png"));
+        assert!(gif0.len() > 10_000 && png0.len() > 10_000);
+        assert!(gif0 == gif1, "GIF differs after replay");
+        assert!(png0 == png1, "filmstrip differs after replay");
+
+        // The PNG decodes to the filmstrip's size.
+        let dec = png::Decoder::new(std::io::Cursor::new(&png0));
+        let reader = dec.read_info().unwrap();
+        let info = reader.info();
+        assert_eq!((info.width, info.height), (3 * 160 + 24, 30 + 2 * 160 + 12));
+
+        // Replaying a file made for another robot fails, naming the file.
+        let mut c = args(&dir.join("replay"));
+        c.replay = Some(traj.clone());
+        c.robot = Some("kyon".into());
+        let e = run(c).unwrap_err().to_string();
+        assert!(e.contains("episode-000.traj") && e.contains("'go2w'"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
