@@ -1,8 +1,11 @@
 //! `uprise`: teach wheeled-legged robots to get up after a fall.
 
 mod bench;
+mod eval;
+mod pca;
 mod play;
 mod render;
+mod report;
 mod terrain_cmd;
 mod tfevents;
 mod train;
@@ -25,8 +28,10 @@ struct Cli {
 enum Command {
     /// Train a recovery policy with asymmetric PPO (defaults: Go2-W, the paper's settings).
     Train(train::TrainArgs),
-    /// Success rate of a trained run's policy on fresh falls (first version).
-    Eval(train::EvalArgs),
+    /// Evaluate a policy on N random falls: a results folder (metrics, episodes, traces).
+    Eval(Box<eval::EvalArgs>),
+    /// Turn results folders into report.md with the paper's tables and PNG figures.
+    Report(report::ReportArgs),
     /// Watch recoveries: GIF, filmstrip and trajectory per episode (or --replay one).
     Play(Box<play::PlayArgs>),
     /// Generate a terrain tile and write a shaded image of it.
@@ -42,7 +47,8 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(args) => train::run(args),
-        Command::Eval(args) => train::eval(args),
+        Command::Eval(args) => eval::run(*args).map(|_| ()),
+        Command::Report(args) => report::run(args).map(|_| ()),
         Command::Bench { what } => bench::run(what),
         Command::Terrain(args) => terrain_cmd::run(args),
         Command::Play(args) => play::run(*args),

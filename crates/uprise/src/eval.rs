@@ -1,0 +1,2124 @@
+//! `uprise eval`: a policy's deterministic (mean-action) recovery on N random falls, run in
+//! lock-step batches, written as a results folder that `uprise report` turns into the paper's
+//! tables and figures:
+//!
+//! - `metrics.json`: the summary (success rate with its 95% interval, torque, per-joint peak
+//!   speed and torque against the limits, success per terrain, pushes), and what was run;
+//! - `episodes.csv`: one row per episode (success, final height, joint deviation, joint speed,
+//!   torque, time to recover, the initial state: orientation, projected gravity, each leg's
+//!   deviation and ground contact);
+//! - `pushes.csv`: one row per push (with `--pushes N`);
+//! - `traces.safetensors`: per-step base height `[episodes][steps + 1]`, the action sequence
+//!   `[episodes][recovery steps][actions]`, per-joint peak speed, peak and mean |torque|
+//!   `[episodes][leg joints]`;
+//! - `run.txt`: the command, wall time and commit (kept out of `metrics.json`, which is
+//!   identical across runs of the same inputs).
+//!
+//! Everything is written into a temporary folder beside the target and renamed at the end, so
+//! a failure leaves nothing half-written. Episode `i` is environment `i % batch` of batch
+//! `i / batch`; results depend on the seed and the batch size, not on the thread count.
+
+use std::collections::HashMap;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::Args;
+use glam::{DMat3, DQuat, DVec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+use serde::{Deserialize, Serialize};
+use uprise_learn::mlp::Mlp;
+use uprise_learn::policy::{Policy, PolicyMeta};
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::model::{free_pose, Options};
+use uprise_sim::{Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
+use uprise_task::config::SuccessConfig;
+use uprise_task::{RecoveryEnv, TaskConfig, World};
+
+/// The `format` of `metrics.json`.
+pub const RESULTS_FORMAT: &str = "uprise-eval-1";
+
+/// The terrain names `--terrain` takes: the six kinds and `mixed` (the five non-flat ones).
+pub const TERRAINS: [&str; 7] = [
+    "flat",
+    "boxes",
+    "rough",
+    "slopes",
+    "stairs",
+    "stairs-inv",
+    "mixed",
+];
+
+/// Arguments of `uprise eval`.
+#[derive(Args, Clone, Debug)]
+pub struct EvalArgs {
+    /// Policy file (`policy.safetensors` of a run).
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Run folder: shortcut for `--policy DIR/policy.safetensors`.
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Robot (built-in name or settings file); default: the policy's.
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// Random falls to evaluate.
+    #[arg(long, default_value_t = 2048)]
+    pub episodes: usize,
+    /// flat, boxes, rough, slopes, stairs, stairs-inv, or mixed (the five non-flat ones).
+    #[arg(long, default_value = "flat")]
+    pub terrain: String,
+    /// Terrain difficulty in [0, 1] (interpolates the paper's ranges).
+    #[arg(long, default_value_t = 0.5)]
+    pub difficulty: f64,
+    /// active or fixed; default: the policy's.
+    #[arg(long)]
+    pub wheels: Option<String>,
+    /// Seed of the falls, terrain and pushes.
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
+    /// Results folder (must not exist); default runs/eval-ROBOT-TERRAIN-WHEELS-SECONDS.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Environments stepped together (episodes run in batches of this many).
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Episode length in seconds; default: the policy's task (the paper's 5 s).
+    #[arg(long)]
+    pub episode_s: Option<f64>,
+    /// Keep the training's action/observation noise and domain randomisation.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Pushes per episode after the recovery phase (0: none), without reset.
+    #[arg(long, default_value_t = 0)]
+    pub pushes: usize,
+    /// Push: horizontal base velocity change (m/s), random direction.
+    #[arg(long, default_value_t = 1.0)]
+    pub push_speed: f64,
+    /// Push: base angular velocity change (rad/s), random axis.
+    #[arg(long, default_value_t = 0.0)]
+    pub push_spin: f64,
+    /// Seconds from one push to the next (the time it has to recover).
+    #[arg(long, default_value_t = 3.0)]
+    pub push_interval: f64,
+}
+
+impl EvalArgs {
+    /// The defaults with `policy` set (for tests and tools).
+    pub fn for_policy(policy: &Path) -> EvalArgs {
+        EvalArgs {
+            policy: Some(policy.to_path_buf()),
+            run: None,
+            robot: None,
+            episodes: 2048,
+            terrain: "flat".into(),
+            difficulty: 0.5,
+            wheels: None,
+            seed: 12345,
+            out: None,
+            batch: 256,
+            episode_s: None,
+            stochastic: false,
+            pushes: 0,
+            push_speed: 1.0,
+            push_spin: 0.0,
+            push_interval: 3.0,
+        }
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Policy loading
+// ------------------------------------------------------------------------------------------
+
+/// Loads a policy file; a first-generation training checkpoint (no `format` metadata, a
+/// `config.toml` beside it, as `policies/go2w-2026-12-15/`) is read as its actor network,
+/// without observation normalisation (it had none).
+pub fn load_policy(path: &Path) -> Result<Policy, String> {
+    match Policy::load(path) {
+        Ok(p) => Ok(p),
+        Err(e) => {
+            let cfg = path.parent().map(|d| d.join("config.toml"));
+            match cfg {
+                Some(cfg) if cfg.exists() && is_legacy_checkpoint(path) => {
+                    load_legacy_checkpoint(path, &cfg)
+                }
+                _ => Err(e.to_string()),
+            }
+        }
+    }
+}
+
+fn is_legacy_checkpoint(path: &Path) -> bool {
+    let Ok(bytes) = std::fs::read(path) else {
+        return false;
+    };
+    let Ok((_, meta)) = SafeTensors::read_metadata(&bytes) else {
+        return false;
+    };
+    meta.metadata()
+        .as_ref()
+        .is_some_and(|m| !m.contains_key("format") && m.contains_key("adam_steps"))
+}
+
+fn load_legacy_checkpoint(path: &Path, cfg_path: &Path) -> Result<Policy, String> {
+    let fail = |m: String| format!("{}: {m}", path.display());
+    let text =
+        std::fs::read_to_string(cfg_path).map_err(|e| format!("{}: {e}", cfg_path.display()))?;
+    let cfg: crate::train::TrainConfig =
+        toml::from_str(&text).map_err(|e| format!("{}: {}", cfg_path.display(), e.message()))?;
+    let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(e.to_string()))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(e.to_string()))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let sizes: Vec<usize> = meta
+        .get("actor_sizes")
+        .ok_or_else(|| fail("metadata 'actor_sizes' is missing".into()))?
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .map(|s| s.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| fail("metadata 'actor_sizes' is malformed".into()))?;
+    if sizes.len() < 2 {
+        return Err(fail("metadata 'actor_sizes' is malformed".into()));
+    }
+    let iteration = meta
+        .get("iteration")
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| fail("metadata 'iteration' is missing".into()))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut actor = Mlp::new(&sizes, cfg.ppo.activation, 1.0, &mut rng);
+    for l in 0..actor.layers() {
+        let (i, o) = (sizes[l], sizes[l + 1]);
+        let off = actor.offset(l);
+        for (name, shape, at) in [
+            (format!("actor.{l}.weight"), vec![i, o], off),
+            (format!("actor.{l}.bias"), vec![o], off + i * o),
+        ] {
+            let t = st
+                .tensor(&name)
+                .map_err(|_| fail(format!("tensor '{name}' is missing")))?;
+            if t.dtype() != Dtype::F32 || t.shape() != shape.as_slice() {
+                return Err(fail(format!("tensor '{name}' has the wrong type or shape")));
+            }
+            for (p, c) in actor.params[at..at + shape.iter().product::<usize>()]
+                .iter_mut()
+                .zip(t.data().chunks_exact(4))
+            {
+                *p = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
+        }
+    }
+    let meta = PolicyMeta {
+        robot: cfg.robot,
+        wheels: cfg.wheels,
+        task: cfg.task,
+        iteration,
+    };
+    Ok(Policy::new(actor, Vec::new(), Vec::new(), meta))
+}
+
+// ------------------------------------------------------------------------------------------
+// What is evaluated
+// ------------------------------------------------------------------------------------------
+
+/// Pushes after the recovery phase: every `interval_s`, a velocity change of the base.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PushSpec {
+    /// Pushes per episode (0: none).
+    pub count: usize,
+    /// Horizontal linear velocity change (m/s), uniform random direction.
+    pub speed: f64,
+    /// Angular velocity change (rad/s), uniform random axis.
+    pub spin: f64,
+    /// Time from one push to the next (s).
+    pub interval_s: f64,
+}
+
+/// One evaluation's inputs.
+pub struct EvalSpec {
+    /// The robot.
+    pub robot: Arc<Robot>,
+    /// The ground.
+    pub world: Arc<World>,
+    /// The `--terrain` name.
+    pub terrain: String,
+    /// Terrain difficulty.
+    pub difficulty: f64,
+    /// The task (the policy's, with the episode length to evaluate).
+    pub task: TaskConfig,
+    /// Episodes.
+    pub episodes: usize,
+    /// Environments per batch.
+    pub batch: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Training noise and randomisation on.
+    pub stochastic: bool,
+    /// Pushes after recovery.
+    pub pushes: PushSpec,
+}
+
+/// Builds the ground for a `--terrain` name: flat ground, or tiles of the named kind (four
+/// tiles) or of the five non-flat kinds (`mixed`, two tiles each); environment `k` falls onto
+/// tile `k % tiles`.
+pub fn build_world(terrain: &str, difficulty: f64, seed: u64) -> Result<World, String> {
+    if !(0.0..=1.0).contains(&difficulty) {
+        return Err(format!("--difficulty must be in [0, 1], got {difficulty}"));
+    }
+    let (kinds, rows, cols) = match terrain {
+        "flat" => return Ok(World::Flat(Plane::flat())),
+        "mixed" => (TerrainKind::ALL[1..].to_vec(), 2, 5),
+        name => match TerrainKind::parse(name) {
+            Some(k) => (vec![k], 1, 4),
+            None => {
+                return Err(format!(
+                    "unknown terrain '{terrain}': use one of {}",
+                    TERRAINS.join(", ")
+                ))
+            }
+        },
+    };
+    Ok(World::Terrain(Terrain::generate(
+        &kinds,
+        difficulty,
+        rows,
+        cols,
+        seed,
+        &TerrainConfig::default(),
+    )))
+}
+
+/// Name of the terrain under environment `k`.
+fn terrain_of(world: &World, k: usize) -> &'static str {
+    match world {
+        World::Flat(_) => "flat",
+        World::Terrain(t) => t.kinds[k % t.tiles()].name(),
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Per-step measurements
+// ------------------------------------------------------------------------------------------
+
+/// The quantities of the success criterion in one state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EndState {
+    /// Base height above the ground under it (m).
+    pub height: f64,
+    /// Largest |leg joint - default| (rad).
+    pub max_joint_dev: f64,
+    /// Largest |leg joint speed| (rad/s), wheels excluded.
+    pub max_joint_speed: f64,
+    /// Projected-gravity error `sum_i |g_i - (0, 0, -1)_i|`.
+    pub gravity_error: f64,
+    /// The paper's criterion for this ground (flat: height, deviation, speed; terrain:
+    /// deviation and orientation).
+    pub success: bool,
+}
+
+/// Measures `data` against the criterion (the same inputs `RecoveryEnv` judges with).
+pub fn end_state(robot: &Robot, world: &World, cfg: &SuccessConfig, data: &Data) -> EndState {
+    let model = &robot.model;
+    let (pos, quat) = free_pose(&data.qpos);
+    let rot = DMat3::from_quat(quat.normalize());
+    let (gh, _) = world.height_normal(pos.x, pos.y);
+    let dev: Vec<f64> = robot
+        .leg_dofs
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| data.qpos[model.dof_qposadr(d)] - robot.default_leg_pos[i])
+        .collect();
+    let vel: Vec<f64> = robot.leg_dofs.iter().map(|&d| data.qvel[d]).collect();
+    let g = rot.transpose() * DVec3::new(0.0, 0.0, -1.0);
+    let err = g - DVec3::new(0.0, 0.0, -1.0);
+    let success = uprise_task::success::recovered(
+        cfg,
+        robot.settings.success_height,
+        pos.z - gh,
+        &dev,
+        &vel,
+        g,
+        matches!(world, World::Terrain(_)),
+    );
+    EndState {
+        height: pos.z - gh,
+        max_joint_dev: dev.iter().fold(0.0, |a, d| a.max(d.abs())),
+        max_joint_speed: vel.iter().fold(0.0, |a, v| a.max(v.abs())),
+        gravity_error: err.x.abs() + err.y.abs() + err.z.abs(),
+        success,
+    }
+}
+
+/// Tracks the start of the current unbroken run of steps that pass the criterion: the time
+/// to recover is when the final run began.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Streak {
+    since: Option<usize>,
+}
+
+impl Streak {
+    /// Records whether step `step` passed.
+    pub fn update(&mut self, step: usize, ok: bool) {
+        if !ok {
+            self.since = None;
+        } else if self.since.is_none() {
+            self.since = Some(step);
+        }
+    }
+
+    /// First step of the current run of passes, if the last step passed.
+    pub fn since(&self) -> Option<usize> {
+        self.since
+    }
+}
+
+/// The legs of a robot: each leg joint's and each body's leg (the child of the base it hangs
+/// from), and short leg names (the bodies' names without their common prefix and suffix:
+/// `FL_hip` .. `RR_hip` give `FL` .. `RR`).
+#[derive(Clone, Debug)]
+pub struct Legs {
+    /// Leg names.
+    pub names: Vec<String>,
+    /// Leg of each leg dof (index into `names`), in `robot.leg_dofs` order.
+    pub of_dof: Vec<usize>,
+    /// Leg of each body, `None` for the base.
+    pub of_body: Vec<Option<usize>>,
+}
+
+impl Legs {
+    /// The legs of `robot`.
+    pub fn of(robot: &Robot) -> Legs {
+        let model = &robot.model;
+        let base = robot.base_body;
+        let mut roots: Vec<usize> = Vec::new();
+        let mut of_body = vec![None; model.nbody()];
+        for (b, slot) in of_body.iter_mut().enumerate() {
+            if b == base {
+                continue;
+            }
+            let mut r = b;
+            while model.body_parent[r] != base && r != 0 {
+                r = model.body_parent[r];
+            }
+            let leg = match roots.iter().position(|&x| x == r) {
+                Some(i) => i,
+                None => {
+                    roots.push(r);
+                    roots.len() - 1
+                }
+            };
+            *slot = Some(leg);
+        }
+        let full: Vec<String> = roots.iter().map(|&r| model.body_name[r].clone()).collect();
+        let short = short_names(&full);
+        // Legs in name order (FL, FR, RL, RR), whatever the URDF's order.
+        let mut order: Vec<usize> = (0..short.len()).collect();
+        order.sort_by(|&a, &b| short[a].cmp(&short[b]));
+        let mut rank = vec![0; short.len()];
+        for (i, &o) in order.iter().enumerate() {
+            rank[o] = i;
+        }
+        for slot in of_body.iter_mut() {
+            *slot = slot.map(|l| rank[l]);
+        }
+        let of_dof = robot
+            .leg_dofs
+            .iter()
+            .map(|&d| of_body[model.dof_body[d]].unwrap_or(0))
+            .collect();
+        Legs {
+            names: order.iter().map(|&o| short[o].clone()).collect(),
+            of_dof,
+            of_body,
+        }
+    }
+}
+
+fn short_names(full: &[String]) -> Vec<String> {
+    if full.len() < 2 {
+        return full.to_vec();
+    }
+    let first = full[0].as_bytes();
+    let pre = (0..first.len())
+        .take_while(|&i| full.iter().all(|s| s.as_bytes().get(i) == Some(&first[i])))
+        .count();
+    let suf = (0..first.len())
+        .take_while(|&i| {
+            full.iter().all(|s| {
+                let b = s.as_bytes();
+                b.len() > i && b[b.len() - 1 - i] == first[first.len() - 1 - i]
+            })
+        })
+        .count();
+    let short: Vec<String> = full
+        .iter()
+        .map(|s| {
+            let end = s.len().saturating_sub(suf).max(pre);
+            s.get(pre..end).unwrap_or("").trim_matches('_').to_string()
+        })
+        .collect();
+    let unique = short
+        .iter()
+        .enumerate()
+        .all(|(i, a)| !a.is_empty() && short[..i].iter().all(|b| b != a));
+    if unique {
+        short
+    } else {
+        full.to_vec()
+    }
+}
+
+/// How an episode started.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InitialState {
+    /// Base orientation (w, x, y, z).
+    pub quat: [f64; 4],
+    /// Projected gravity in the base frame.
+    pub gravity: [f64; 3],
+    /// Base height above the ground (m).
+    pub height: f64,
+    /// `upright`, `upside-down`, `left-side`, `right-side`, `nose-down` or `tail-down`.
+    pub orientation: &'static str,
+    /// Per leg: norm of its joints' deviation from the default pose (rad).
+    pub leg_dev: Vec<f64>,
+    /// Per leg: whether any of its geoms is within 2 cm of the ground.
+    pub leg_on_ground: Vec<bool>,
+}
+
+/// Orientation class of a projected gravity `g` (base frame: x forward, y left, z up).
+pub fn orientation_class(g: DVec3) -> &'static str {
+    if g.z < -0.7 {
+        "upright"
+    } else if g.z > 0.7 {
+        "upside-down"
+    } else if g.y.abs() >= g.x.abs() {
+        // Gravity along +y: the left side is down.
+        if g.y > 0.0 {
+            "left-side"
+        } else {
+            "right-side"
+        }
+    } else if g.x > 0.0 {
+        "nose-down"
+    } else {
+        "tail-down"
+    }
+}
+
+/// The initial state of `data` (body poses current, as after a reset).
+fn initial_state(robot: &Robot, world: &World, legs: &Legs, data: &Data) -> InitialState {
+    let model = &robot.model;
+    let (pos, quat) = free_pose(&data.qpos);
+    let q = quat.normalize();
+    let g = DMat3::from_quat(q).transpose() * DVec3::new(0.0, 0.0, -1.0);
+    let (gh, _) = world.height_normal(pos.x, pos.y);
+    let mut dev2 = vec![0.0; legs.names.len()];
+    for (i, &d) in robot.leg_dofs.iter().enumerate() {
+        let x = data.qpos[model.dof_qposadr(d)] - robot.default_leg_pos[i];
+        dev2[legs.of_dof[i]] += x * x;
+    }
+    let mut ground = vec![false; legs.names.len()];
+    for geom in &model.geoms {
+        let Some(leg) = legs.of_body[geom.body] else {
+            continue;
+        };
+        let rot = data.xrot[geom.body] * geom.rot;
+        let c = data.xpos[geom.body] + data.xrot[geom.body] * geom.pos;
+        let (h, _) = world.height_normal(c.x, c.y);
+        if geom.shape.lowest_z(rot, c) - h < 0.02 {
+            ground[leg] = true;
+        }
+    }
+    InitialState {
+        quat: [q.w, q.x, q.y, q.z],
+        gravity: g.to_array(),
+        height: pos.z - gh,
+        orientation: orientation_class(g),
+        leg_dev: dev2.into_iter().map(f64::sqrt).collect(),
+        leg_on_ground: ground,
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// The evaluation
+// ------------------------------------------------------------------------------------------
+
+/// One episode's record.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    /// Episode index.
+    pub episode: usize,
+    /// Terrain kind under it.
+    pub terrain: &'static str,
+    /// The criterion at the last recovery step.
+    pub end: EndState,
+    /// Peak |leg joint speed| over the episode (rad/s).
+    pub max_joint_speed: f64,
+    /// Mean |leg joint torque| over the joints and steps (N m).
+    pub mean_abs_torque: f64,
+    /// Peak |leg joint torque| (N m).
+    pub peak_abs_torque: f64,
+    /// Start of the final unbroken run of passing steps (s), when it succeeded.
+    pub time_to_recover: Option<f64>,
+    /// How it started.
+    pub init: InitialState,
+}
+
+/// One push's record.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PushRecord {
+    /// Episode index.
+    pub episode: usize,
+    /// Push index within the episode.
+    pub push: usize,
+    /// Time of the push from the episode start (s).
+    pub time_s: f64,
+    /// Linear velocity change (world frame, m/s).
+    pub dv: [f64; 3],
+    /// Angular velocity change (base frame, rad/s).
+    pub dw: [f64; 3],
+    /// Whether the criterion held just before the push.
+    pub standing_before: bool,
+    /// Whether the criterion holds at the end of its window.
+    pub recovered: bool,
+    /// From the push to the start of the final run of passing steps (s), when recovered.
+    pub time_to_recover: Option<f64>,
+    /// Lowest base height in its window (m).
+    pub min_height: f64,
+}
+
+/// Everything one evaluation measured.
+pub struct Evaluation {
+    /// Leg joint names.
+    pub joints: Vec<String>,
+    /// Leg names.
+    pub legs: Vec<String>,
+    /// Control steps of the recovery phase.
+    pub recovery_steps: usize,
+    /// Control steps in all (recovery plus push windows).
+    pub total_steps: usize,
+    /// Action entries per step.
+    pub num_actions: usize,
+    /// Per episode.
+    pub episodes: Vec<EpisodeRecord>,
+    /// Per push.
+    pub pushes: Vec<PushRecord>,
+    /// Base height `[episodes][total_steps + 1]` (the initial state first).
+    pub base_height: Vec<f32>,
+    /// Mean actions `[episodes][recovery_steps][num_actions]`.
+    pub actions: Vec<f32>,
+    /// Per-joint peak |speed| `[episodes][joints]` over the recovery phase.
+    pub joint_peak_speed: Vec<f32>,
+    /// Per-joint peak |torque| `[episodes][joints]`.
+    pub joint_peak_torque: Vec<f32>,
+    /// Per-joint mean |torque| `[episodes][joints]`.
+    pub joint_mean_abs_torque: Vec<f32>,
+}
+
+/// Runs `policy` on `spec`; `progress(done, total)` is called after every control step.
+pub fn evaluate(
+    spec: &EvalSpec,
+    policy: &mut Policy,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Evaluation, String> {
+    let robot = &*spec.robot;
+    let dt = spec.task.episode.control_dt;
+    let recovery_steps = spec.task.episode_steps();
+    let window = if spec.pushes.count > 0 {
+        ((spec.pushes.interval_s / dt).round() as usize).max(1)
+    } else {
+        0
+    };
+    let total_steps = recovery_steps + spec.pushes.count * window;
+    if spec.episodes == 0 || recovery_steps == 0 {
+        return Err("nothing to evaluate: --episodes and the episode length must be > 0".into());
+    }
+    // The environment is used as a simulator whose episodes never end on their own: episode
+    // boundaries are ours (the recovery phase, then the push windows), so the final state is
+    // read before any reset.
+    let mut task = spec.task.clone();
+    task.episode.episode_s = 1e12;
+    let b = spec.batch.clamp(1, spec.episodes);
+    let mut env = RecoveryEnv::new(task, spec.robot.clone(), spec.world.clone(), b, spec.seed);
+    env.training = spec.stochastic;
+    if env.num_obs != policy.num_obs() || env.num_actions != policy.num_actions() {
+        return Err(format!(
+            "the policy takes {} observations and gives {} actions; {} with {:?} wheels needs {} and {} (the policy was trained for '{}', {:?} wheels)",
+            policy.num_obs(),
+            policy.num_actions(),
+            robot.name,
+            robot.wheels,
+            env.num_obs,
+            env.num_actions,
+            policy.meta.robot,
+            policy.meta.wheels
+        ));
+    }
+    let legs = Legs::of(robot);
+    let nj = robot.leg_dofs.len();
+    let na = env.num_actions;
+    let n = spec.episodes;
+    let mut out = Evaluation {
+        joints: robot.leg_names.clone(),
+        legs: legs.names.clone(),
+        recovery_steps,
+        total_steps,
+        num_actions: na,
+        episodes: Vec::with_capacity(n),
+        pushes: Vec::new(),
+        base_height: vec![0.0; n * (total_steps + 1)],
+        actions: vec![0.0; n * recovery_steps * na],
+        joint_peak_speed: vec![0.0; n * nj],
+        joint_peak_torque: vec![0.0; n * nj],
+        joint_mean_abs_torque: vec![0.0; n * nj],
+    };
+    let batches = n.div_ceil(b);
+    let mut actions = vec![0.0f32; b * na];
+    let success_cfg = spec.task.success.clone();
+    let world = &*spec.world;
+    for batch in 0..batches {
+        env.reset();
+        let take = b.min(n - batch * b);
+        let inits: Vec<InitialState> = (0..take)
+            .map(|k| initial_state(robot, world, &legs, env.data(k)))
+            .collect();
+        let mut streak = vec![Streak::default(); take];
+        let mut peak_speed = vec![0.0f64; take * nj];
+        let mut peak_torque = vec![0.0f64; take * nj];
+        let mut sum_torque = vec![0.0f64; take * nj];
+        let mut ends: Vec<Option<(EndState, Option<f64>)>> = vec![None; take];
+        let mut open_push: Vec<Option<PushRecord>> = vec![None; take];
+        for k in 0..take {
+            let e = batch * b + k;
+            out.base_height[e * (total_steps + 1)] = inits[k].height as f32;
+        }
+        for t in 0..total_steps {
+            // --- pushes at the start of each window ------------------------------------------
+            if t >= recovery_steps && (t - recovery_steps) % window == 0 {
+                let i = (t - recovery_steps) / window;
+                for k in 0..take {
+                    let e = batch * b + k;
+                    let standing = end_state(robot, world, &success_cfg, env.data(k)).success;
+                    let mut rng = ChaCha8Rng::seed_from_u64(
+                        spec.seed
+                            ^ 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(1 + e as u64)
+                            ^ ((i as u64) << 48),
+                    );
+                    let a = rng.random_range(0.0..std::f64::consts::TAU);
+                    let dv = [
+                        spec.pushes.speed * a.cos(),
+                        spec.pushes.speed * a.sin(),
+                        0.0,
+                    ];
+                    let axis = DVec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    )
+                    .normalize_or(DVec3::X);
+                    let dw = (axis * spec.pushes.spin).to_array();
+                    let d = env.data_mut(k);
+                    for j in 0..3 {
+                        d.qvel[j] += dv[j];
+                        d.qvel[3 + j] += dw[j];
+                    }
+                    streak[k] = Streak::default();
+                    open_push[k] = Some(PushRecord {
+                        episode: e,
+                        push: i,
+                        time_s: t as f64 * dt,
+                        dv,
+                        dw,
+                        standing_before: standing,
+                        recovered: false,
+                        time_to_recover: None,
+                        min_height: f64::INFINITY,
+                    });
+                }
+            }
+            // --- act and step ----------------------------------------------------------------
+            policy.act(&env.obs, b, &mut actions);
+            if t < recovery_steps {
+                for k in 0..take {
+                    let e = batch * b + k;
+                    let dst = (e * recovery_steps + t) * na;
+                    out.actions[dst..dst + na].copy_from_slice(&actions[k * na..(k + 1) * na]);
+                }
+            }
+            env.step(&actions);
+            if env.dones.iter().any(|&d| d) {
+                return Err("an environment reset during the evaluation (internal error)".into());
+            }
+            // --- measure ---------------------------------------------------------------------
+            for k in 0..take {
+                let e = batch * b + k;
+                let data = env.data(k);
+                let s = end_state(robot, world, &success_cfg, data);
+                streak[k].update(t + 1, s.success);
+                out.base_height[e * (total_steps + 1) + t + 1] = s.height as f32;
+                if t < recovery_steps {
+                    for (j, &d) in robot.leg_dofs.iter().enumerate() {
+                        let (v, tau) = (data.qvel[d].abs(), data.qfrc_actuator[d].abs());
+                        let i = k * nj + j;
+                        peak_speed[i] = peak_speed[i].max(v);
+                        peak_torque[i] = peak_torque[i].max(tau);
+                        sum_torque[i] += tau;
+                    }
+                }
+                if t + 1 == recovery_steps {
+                    let ttr = if s.success {
+                        streak[k].since().map(|s| s as f64 * dt)
+                    } else {
+                        None
+                    };
+                    ends[k] = Some((s, ttr));
+                }
+                let mut closed = false;
+                if let Some(p) = open_push[k].as_mut() {
+                    p.min_height = p.min_height.min(s.height);
+                    if (t + 1 - recovery_steps) % window == 0 {
+                        // The window ends: judged as the episode's end is.
+                        p.recovered = s.success;
+                        p.time_to_recover = if s.success {
+                            streak[k].since().map(|st| st as f64 * dt - p.time_s)
+                        } else {
+                            None
+                        };
+                        closed = true;
+                    }
+                }
+                if closed {
+                    out.pushes.extend(open_push[k].take());
+                }
+            }
+            progress(batch * total_steps + t + 1, batches * total_steps);
+        }
+        for k in 0..take {
+            let e = batch * b + k;
+            let (end, ttr) = ends[k].ok_or("episode without an end state (internal error)")?;
+            let mut sum = 0.0;
+            for j in 0..nj {
+                let i = k * nj + j;
+                out.joint_peak_speed[e * nj + j] = peak_speed[i] as f32;
+                out.joint_peak_torque[e * nj + j] = peak_torque[i] as f32;
+                let mean = sum_torque[i] / recovery_steps as f64;
+                out.joint_mean_abs_torque[e * nj + j] = mean as f32;
+                sum += mean;
+            }
+            let row = &peak_speed[k * nj..(k + 1) * nj];
+            out.episodes.push(EpisodeRecord {
+                episode: e,
+                terrain: terrain_of(world, k),
+                end,
+                max_joint_speed: row.iter().cloned().fold(0.0, f64::max),
+                mean_abs_torque: sum / nj.max(1) as f64,
+                peak_abs_torque: peak_torque[k * nj..(k + 1) * nj]
+                    .iter()
+                    .cloned()
+                    .fold(0.0, f64::max),
+                time_to_recover: ttr,
+                init: inits[k].clone(),
+            });
+        }
+    }
+    out.pushes.sort_by_key(|p| (p.episode, p.push));
+    Ok(out)
+}
+
+// ------------------------------------------------------------------------------------------
+// Summary
+// ------------------------------------------------------------------------------------------
+
+/// Wilson score interval (95%) of `k` successes in `n` trials.
+pub fn wilson95(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let (nf, p) = (n as f64, k as f64 / n as f64);
+    let denom = 1.0 + z * z / nf;
+    let centre = (p + z * z / (2.0 * nf)) / denom;
+    let half = z * (p * (1.0 - p) / nf + z * z / (4.0 * nf * nf)).sqrt() / denom;
+    [(centre - half).max(0.0), (centre + half).min(1.0)]
+}
+
+fn mean_std(x: impl Iterator<Item = f64>) -> (f64, f64) {
+    let v: Vec<f64> = x.collect();
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    let var = v.iter().map(|a| (a - m) * (a - m)).sum::<f64>() / v.len() as f64;
+    (m, var.sqrt())
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let m = v.len() / 2;
+    Some(if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    })
+}
+
+/// Per-joint statistics over the episodes (mean and std across episodes of each episode's
+/// peak |speed|, peak |torque| and mean |torque|), against the URDF limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JointStats {
+    /// Joint name.
+    pub name: String,
+    /// Velocity limit (rad/s), none when the URDF gives none.
+    pub velocity_limit: Option<f64>,
+    /// Effort limit (N m; torques are clamped to it), none when the URDF gives none.
+    pub effort_limit: Option<f64>,
+    /// Mean of the per-episode peak |speed|.
+    pub peak_speed_mean: f64,
+    /// Std of the per-episode peak |speed|.
+    pub peak_speed_std: f64,
+    /// Mean of the per-episode peak |torque|.
+    pub peak_torque_mean: f64,
+    /// Std of the per-episode peak |torque|.
+    pub peak_torque_std: f64,
+    /// Mean of the per-episode mean |torque|.
+    pub mean_abs_torque_mean: f64,
+    /// Std of the per-episode mean |torque|.
+    pub mean_abs_torque_std: f64,
+    /// Episodes whose peak speed exceeded the velocity limit.
+    pub speed_violations: usize,
+    /// Episodes whose torque reached the effort limit (within 0.1%).
+    pub torque_saturations: usize,
+}
+
+/// Success on one terrain kind.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TerrainStats {
+    /// Terrain kind.
+    pub terrain: String,
+    /// Episodes on it.
+    pub episodes: usize,
+    /// Successes.
+    pub successes: usize,
+    /// Success rate.
+    pub success_rate: f64,
+    /// Wilson 95% interval.
+    pub success_ci95: [f64; 2],
+}
+
+/// Failures by initial orientation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OrientationStats {
+    /// Orientation class.
+    pub orientation: String,
+    /// Episodes that started so.
+    pub episodes: usize,
+    /// Of which failed.
+    pub failures: usize,
+}
+
+/// The pushes' summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PushMetrics {
+    /// What was pushed.
+    pub spec: PushSpec,
+    /// Pushes applied.
+    pub applied: usize,
+    /// Of which while standing (criterion held just before).
+    pub standing_before: usize,
+    /// Of those, recovered by the end of the window.
+    pub recovered: usize,
+    /// `recovered / standing_before` (none when it never stood before a push).
+    pub recovered_fraction: Option<f64>,
+    /// Wilson 95% interval.
+    pub recovered_ci95: [f64; 2],
+    /// Mean time to recover of the recovered ones (s).
+    pub time_to_recover_mean: Option<f64>,
+    /// Median time to recover (s).
+    pub time_to_recover_median: Option<f64>,
+    /// Pushes (any) after which it stood at the end of the window.
+    pub recovered_any: usize,
+}
+
+/// `metrics.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// [`RESULTS_FORMAT`].
+    pub format: String,
+    /// Policy file.
+    pub policy: String,
+    /// Its training iteration.
+    pub policy_iteration: usize,
+    /// `ED` (episode factor on) or `baseline`.
+    pub label: String,
+    /// Robot name.
+    pub robot: String,
+    /// `active` or `fixed`.
+    pub wheels: String,
+    /// The `--terrain` name.
+    pub terrain: String,
+    /// Terrain difficulty.
+    pub difficulty: f64,
+    /// `flat` (height, deviation, speed) or `terrain` (deviation, orientation).
+    pub criterion: String,
+    /// Criterion thresholds.
+    pub success_config: SuccessConfig,
+    /// Robot's success height (m).
+    pub success_height: f64,
+    /// Robot's standing height (m).
+    pub standing_height: f64,
+    /// Seed.
+    pub seed: u64,
+    /// Episodes.
+    pub episodes: usize,
+    /// Environments per batch.
+    pub batch: usize,
+    /// Training noise and randomisation on.
+    pub stochastic: bool,
+    /// Control period (s).
+    pub control_dt: f64,
+    /// Control steps of the recovery phase.
+    pub recovery_steps: usize,
+    /// Control steps in all.
+    pub total_steps: usize,
+    /// Leg names.
+    pub legs: Vec<String>,
+    /// Successes.
+    pub successes: usize,
+    /// Success rate.
+    pub success_rate: f64,
+    /// Wilson 95% interval.
+    pub success_ci95: [f64; 2],
+    /// Mean over episodes of the mean |leg joint torque| (N m): the paper's Table II figure.
+    pub mean_abs_torque: f64,
+    /// Its std over episodes.
+    pub mean_abs_torque_std: f64,
+    /// Mean final base height (m).
+    pub final_height_mean: f64,
+    /// Mean time to recover of the successes (s).
+    pub time_to_recover_mean: Option<f64>,
+    /// Median time to recover (s).
+    pub time_to_recover_median: Option<f64>,
+    /// Per leg joint.
+    pub joints: Vec<JointStats>,
+    /// Sum of the joints' speed violations.
+    pub speed_violations: usize,
+    /// Sum of the joints' torque saturations.
+    pub torque_saturations: usize,
+    /// Per terrain kind.
+    pub by_terrain: Vec<TerrainStats>,
+    /// Per initial orientation.
+    pub by_orientation: Vec<OrientationStats>,
+    /// Pushes, when any.
+    pub pushes: Option<PushMetrics>,
+}
+
+/// The run's identity for `metrics.json`.
+pub struct RunInfo {
+    /// Policy file.
+    pub policy: String,
+    /// Its iteration.
+    pub iteration: usize,
+    /// `ED` or `baseline`.
+    pub label: String,
+}
+
+/// Summarises `ev`.
+pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
+    let robot = &*spec.robot;
+    let n = ev.episodes.len();
+    let nj = ev.joints.len();
+    let successes = ev.episodes.iter().filter(|e| e.end.success).count();
+    let (tq, tq_std) = mean_std(ev.episodes.iter().map(|e| e.mean_abs_torque));
+    let ttr: Vec<f64> = ev
+        .episodes
+        .iter()
+        .filter_map(|e| e.time_to_recover)
+        .collect();
+    let joints: Vec<JointStats> = (0..nj)
+        .map(|j| {
+            let d = robot.leg_dofs[j];
+            let props = robot.model.dof[d];
+            let col = |x: &[f32]| {
+                (0..n)
+                    .map(move |e| x[e * nj + j] as f64)
+                    .collect::<Vec<_>>()
+            };
+            let (speed, torque, mean_t) = (
+                col(&ev.joint_peak_speed),
+                col(&ev.joint_peak_torque),
+                col(&ev.joint_mean_abs_torque),
+            );
+            let (sm, ss) = mean_std(speed.iter().cloned());
+            let (tm, ts) = mean_std(torque.iter().cloned());
+            let (mm, ms) = mean_std(mean_t.iter().cloned());
+            JointStats {
+                name: ev.joints[j].clone(),
+                velocity_limit: props.velocity.is_finite().then_some(props.velocity),
+                effort_limit: props.effort.is_finite().then_some(props.effort),
+                peak_speed_mean: sm,
+                peak_speed_std: ss,
+                peak_torque_mean: tm,
+                peak_torque_std: ts,
+                mean_abs_torque_mean: mm,
+                mean_abs_torque_std: ms,
+                speed_violations: speed
+                    .iter()
+                    .filter(|&&v| props.velocity.is_finite() && v > props.velocity)
+                    .count(),
+                torque_saturations: torque
+                    .iter()
+                    .filter(|&&t| props.effort.is_finite() && t >= 0.999 * props.effort)
+                    .count(),
+            }
+        })
+        .collect();
+    let mut kinds: Vec<&str> = Vec::new();
+    for e in &ev.episodes {
+        if !kinds.contains(&e.terrain) {
+            kinds.push(e.terrain);
+        }
+    }
+    kinds.sort_by_key(|k| TERRAINS.iter().position(|t| t == k));
+    let by_terrain = kinds
+        .iter()
+        .map(|k| {
+            let eps: Vec<&EpisodeRecord> = ev.episodes.iter().filter(|e| e.terrain == *k).collect();
+            let s = eps.iter().filter(|e| e.end.success).count();
+            TerrainStats {
+                terrain: k.to_string(),
+                episodes: eps.len(),
+                successes: s,
+                success_rate: s as f64 / eps.len() as f64,
+                success_ci95: wilson95(s, eps.len()),
+            }
+        })
+        .collect();
+    let by_orientation = [
+        "upright",
+        "upside-down",
+        "left-side",
+        "right-side",
+        "nose-down",
+        "tail-down",
+    ]
+    .iter()
+    .map(|o| {
+        let eps: Vec<&EpisodeRecord> = ev
+            .episodes
+            .iter()
+            .filter(|e| e.init.orientation == *o)
+            .collect();
+        OrientationStats {
+            orientation: o.to_string(),
+            episodes: eps.len(),
+            failures: eps.iter().filter(|e| !e.end.success).count(),
+        }
+    })
+    .collect();
+    let pushes = (spec.pushes.count > 0).then(|| {
+        let standing: Vec<&PushRecord> = ev.pushes.iter().filter(|p| p.standing_before).collect();
+        let rec = standing.iter().filter(|p| p.recovered).count();
+        let times: Vec<f64> = standing.iter().filter_map(|p| p.time_to_recover).collect();
+        PushMetrics {
+            spec: spec.pushes,
+            applied: ev.pushes.len(),
+            standing_before: standing.len(),
+            recovered: rec,
+            recovered_fraction: (!standing.is_empty()).then(|| rec as f64 / standing.len() as f64),
+            recovered_ci95: wilson95(rec, standing.len()),
+            time_to_recover_mean: (!times.is_empty())
+                .then(|| times.iter().sum::<f64>() / times.len() as f64),
+            time_to_recover_median: median(times),
+            recovered_any: ev.pushes.iter().filter(|p| p.recovered).count(),
+        }
+    });
+    Metrics {
+        format: RESULTS_FORMAT.into(),
+        policy: info.policy.clone(),
+        policy_iteration: info.iteration,
+        label: info.label.clone(),
+        robot: robot.name.clone(),
+        wheels: wheel_name(robot.wheels).into(),
+        terrain: spec.terrain.clone(),
+        difficulty: spec.difficulty,
+        criterion: if matches!(&*spec.world, World::Terrain(_)) {
+            "terrain".into()
+        } else {
+            "flat".into()
+        },
+        success_config: spec.task.success.clone(),
+        success_height: robot.settings.success_height,
+        standing_height: robot.settings.standing_height,
+        seed: spec.seed,
+        episodes: n,
+        batch: spec.batch.clamp(1, n.max(1)),
+        stochastic: spec.stochastic,
+        control_dt: spec.task.episode.control_dt,
+        recovery_steps: ev.recovery_steps,
+        total_steps: ev.total_steps,
+        legs: ev.legs.clone(),
+        successes,
+        success_rate: successes as f64 / n.max(1) as f64,
+        success_ci95: wilson95(successes, n),
+        mean_abs_torque: tq,
+        mean_abs_torque_std: tq_std,
+        final_height_mean: mean_std(ev.episodes.iter().map(|e| e.end.height)).0,
+        time_to_recover_mean: (!ttr.is_empty()).then(|| ttr.iter().sum::<f64>() / ttr.len() as f64),
+        time_to_recover_median: median(ttr),
+        speed_violations: joints.iter().map(|j| j.speed_violations).sum(),
+        torque_saturations: joints.iter().map(|j| j.torque_saturations).sum(),
+        joints,
+        by_terrain,
+        by_orientation,
+        pushes,
+    }
+}
+
+fn wheel_name(w: WheelMode) -> &'static str {
+    match w {
+        WheelMode::Active => "active",
+        WheelMode::Fixed => "fixed",
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Files
+// ------------------------------------------------------------------------------------------
+
+fn opt(x: Option<f64>) -> String {
+    x.map(|v| format!("{v:.4}")).unwrap_or_default()
+}
+
+/// `episodes.csv`.
+fn episodes_csv(ev: &Evaluation) -> String {
+    let mut s = String::from(
+        "episode,terrain,success,final_height,max_joint_dev,final_joint_speed,gravity_error,max_joint_speed,mean_abs_torque,peak_abs_torque,time_to_recover,init_qw,init_qx,init_qy,init_qz,init_gx,init_gy,init_gz,init_height,init_orientation",
+    );
+    for l in &ev.legs {
+        s.push_str(&format!(",init_dev_{l}"));
+    }
+    for l in &ev.legs {
+        s.push_str(&format!(",init_ground_{l}"));
+    }
+    s.push('\n');
+    for e in &ev.episodes {
+        let i = &e.init;
+        s.push_str(&format!(
+            "{},{},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{}",
+            e.episode,
+            e.terrain,
+            e.end.success as u8,
+            e.end.height,
+            e.end.max_joint_dev,
+            e.end.max_joint_speed,
+            e.end.gravity_error,
+            e.max_joint_speed,
+            e.mean_abs_torque,
+            e.peak_abs_torque,
+            opt(e.time_to_recover),
+            i.quat[0],
+            i.quat[1],
+            i.quat[2],
+            i.quat[3],
+            i.gravity[0],
+            i.gravity[1],
+            i.gravity[2],
+            i.height,
+            i.orientation
+        ));
+        for d in &i.leg_dev {
+            s.push_str(&format!(",{d:.5}"));
+        }
+        for g in &i.leg_on_ground {
+            s.push_str(&format!(",{}", *g as u8));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// `pushes.csv`.
+fn pushes_csv(ev: &Evaluation) -> String {
+    let mut s = String::from(
+        "episode,push,time_s,dvx,dvy,dvz,dwx,dwy,dwz,standing_before,recovered,time_to_recover,min_height\n",
+    );
+    for p in &ev.pushes {
+        s.push_str(&format!(
+            "{},{},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{},{},{:.5}\n",
+            p.episode,
+            p.push,
+            p.time_s,
+            p.dv[0],
+            p.dv[1],
+            p.dv[2],
+            p.dw[0],
+            p.dw[1],
+            p.dw[2],
+            p.standing_before as u8,
+            p.recovered as u8,
+            opt(p.time_to_recover),
+            p.min_height
+        ));
+    }
+    s
+}
+
+fn f32_bytes(x: &[f32]) -> Vec<u8> {
+    x.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// `traces.safetensors`.
+fn traces_bytes(ev: &Evaluation) -> Result<Vec<u8>, String> {
+    let n = ev.episodes.len();
+    let nj = ev.joints.len();
+    let tensors: Vec<(&str, Vec<usize>, Vec<u8>)> = vec![
+        (
+            "base_height",
+            vec![n, ev.total_steps + 1],
+            f32_bytes(&ev.base_height),
+        ),
+        (
+            "actions",
+            vec![n, ev.recovery_steps, ev.num_actions],
+            f32_bytes(&ev.actions),
+        ),
+        (
+            "joint_peak_speed",
+            vec![n, nj],
+            f32_bytes(&ev.joint_peak_speed),
+        ),
+        (
+            "joint_peak_torque",
+            vec![n, nj],
+            f32_bytes(&ev.joint_peak_torque),
+        ),
+        (
+            "joint_mean_abs_torque",
+            vec![n, nj],
+            f32_bytes(&ev.joint_mean_abs_torque),
+        ),
+    ];
+    let views: Vec<(String, TensorView)> = tensors
+        .iter()
+        .map(|(name, shape, b)| {
+            TensorView::new(Dtype::F32, shape.clone(), b)
+                .map(|v| (name.to_string(), v))
+                .map_err(|e| e.to_string())
+        })
+        .collect::<Result<_, _>>()?;
+    // One metadata entry: safetensors writes a map in hash order, and the file should be
+    // byte-identical across runs (joint names and sizes are in metrics.json).
+    let meta: HashMap<String, String> =
+        [("format".to_string(), "uprise-traces-1".to_string())].into();
+    safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+}
+
+/// A folder being written beside its target: removed on drop unless committed (renamed into
+/// place).
+pub(crate) struct Staging {
+    tmp: PathBuf,
+    done: bool,
+}
+
+impl Staging {
+    /// Staging for `target`, which must not exist.
+    pub(crate) fn new(target: &Path) -> Result<Staging, String> {
+        if target.exists() {
+            return Err(format!(
+                "{} already exists: choose another --out",
+                target.display()
+            ));
+        }
+        Staging::new_replacing(target)
+    }
+
+    /// Staging for `target`, which may exist (it is replaced on commit).
+    pub(crate) fn new_replacing(target: &Path) -> Result<Staging, String> {
+        let name = target
+            .file_name()
+            .and_then(|s| s.to_str())
+            .ok_or_else(|| format!("{}: not a folder name", target.display()))?;
+        let parent = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        std::fs::create_dir_all(&parent).map_err(|e| format!("{}: {e}", parent.display()))?;
+        let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
+        Ok(Staging { tmp, done: false })
+    }
+
+    /// The folder being written.
+    pub(crate) fn path(&self) -> &Path {
+        &self.tmp
+    }
+
+    /// Writes one file into the folder.
+    pub(crate) fn write(&self, name: &str, bytes: &[u8]) -> Result<(), String> {
+        let p = self.tmp.join(name);
+        std::fs::write(&p, bytes).map_err(|e| format!("{}: {e}", p.display()))
+    }
+
+    /// Renames the folder to `target` (which must not exist).
+    pub(crate) fn commit(mut self, target: &Path) -> Result<(), String> {
+        std::fs::rename(&self.tmp, target).map_err(|e| format!("{}: {e}", target.display()))?;
+        self.done = true;
+        Ok(())
+    }
+
+    /// Renames the folder to `target`, moving an existing `target` aside first and deleting
+    /// it after.
+    pub(crate) fn commit_replacing(self, target: &Path) -> Result<(), String> {
+        if !target.exists() {
+            return self.commit(target);
+        }
+        let old = self.tmp.with_extension("old");
+        let _ = std::fs::remove_dir_all(&old);
+        std::fs::rename(target, &old).map_err(|e| format!("{}: {e}", target.display()))?;
+        if let Err(e) = std::fs::rename(&self.tmp, target) {
+            let _ = std::fs::rename(&old, target);
+            return Err(format!("{}: {e}", target.display()));
+        }
+        let mut this = self;
+        this.done = true;
+        std::fs::remove_dir_all(&old).map_err(|e| format!("{}: {e}", old.display()))
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = std::fs::remove_dir_all(&self.tmp);
+        }
+    }
+}
+
+/// Writes the results folder `out` (atomically: a temporary folder renamed into place).
+pub fn write_results(
+    out: &Path,
+    metrics: &Metrics,
+    ev: &Evaluation,
+    run_txt: &str,
+) -> Result<(), String> {
+    let staging = Staging::new(out)?;
+    let json = serde_json::to_string_pretty(metrics).map_err(|e| e.to_string())?;
+    staging.write("metrics.json", format!("{json}\n").as_bytes())?;
+    staging.write("episodes.csv", episodes_csv(ev).as_bytes())?;
+    if metrics.pushes.is_some() {
+        staging.write("pushes.csv", pushes_csv(ev).as_bytes())?;
+    }
+    staging.write("traces.safetensors", &traces_bytes(ev)?)?;
+    staging.write("run.txt", run_txt.as_bytes())?;
+    staging.commit(out)
+}
+
+// ------------------------------------------------------------------------------------------
+// Reading a results folder back (for `uprise report`)
+// ------------------------------------------------------------------------------------------
+
+/// A results folder as read back.
+pub struct Results {
+    /// The folder.
+    pub dir: PathBuf,
+    /// `metrics.json`.
+    pub metrics: Metrics,
+    /// `episodes.csv` by column name.
+    pub episodes: Table,
+    /// `pushes.csv`, when present.
+    pub pushes: Option<Table>,
+    /// Base height `[episodes][total_steps + 1]`.
+    pub base_height: Vec<f32>,
+    /// Actions `[episodes][recovery_steps * num_actions]`.
+    pub actions: Vec<f32>,
+    /// Actions per episode (`recovery_steps * num_actions`).
+    pub action_len: usize,
+}
+
+/// A CSV file's columns by name (text cells).
+pub struct Table {
+    /// Column names.
+    pub header: Vec<String>,
+    /// Rows of cells.
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    /// Parses CSV text (no quoting: our files have none); `file` names errors.
+    pub fn parse(text: &str, file: &Path) -> Result<Table, String> {
+        let mut lines = text.lines();
+        let header: Vec<String> = lines
+            .next()
+            .ok_or_else(|| format!("{}: empty", file.display()))?
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows: Vec<Vec<String>> = lines
+            .filter(|l| !l.is_empty())
+            .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+            .collect();
+        if let Some(i) = rows.iter().position(|r| r.len() != header.len()) {
+            return Err(format!(
+                "{}: row {} has {} cells, the header {}",
+                file.display(),
+                i + 2,
+                rows[i].len(),
+                header.len()
+            ));
+        }
+        Ok(Table { header, rows })
+    }
+
+    /// Index of a column.
+    pub fn col(&self, name: &str) -> Option<usize> {
+        self.header.iter().position(|h| h == name)
+    }
+
+    /// A numeric column (empty cells are NaN).
+    pub fn num(&self, name: &str) -> Vec<f64> {
+        match self.col(name) {
+            Some(c) => self
+                .rows
+                .iter()
+                .map(|r| r[c].parse().unwrap_or(f64::NAN))
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
+    /// A text column.
+    pub fn text(&self, name: &str) -> Vec<String> {
+        match self.col(name) {
+            Some(c) => self.rows.iter().map(|r| r[c].clone()).collect(),
+            None => Vec::new(),
+        }
+    }
+}
+
+impl Results {
+    /// Reads a results folder; errors name the file.
+    pub fn load(dir: &Path) -> Result<Results, String> {
+        let read = |name: &str| {
+            let p = dir.join(name);
+            std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))
+        };
+        let mpath = dir.join("metrics.json");
+        let metrics: Metrics = serde_json::from_slice(&read("metrics.json")?)
+            .map_err(|e| format!("{}: {e}", mpath.display()))?;
+        if metrics.format != RESULTS_FORMAT {
+            return Err(format!(
+                "{}: format '{}', expected '{RESULTS_FORMAT}'",
+                mpath.display(),
+                metrics.format
+            ));
+        }
+        let epath = dir.join("episodes.csv");
+        let episodes = Table::parse(&String::from_utf8_lossy(&read("episodes.csv")?), &epath)?;
+        if episodes.rows.len() != metrics.episodes {
+            return Err(format!(
+                "{}: {} rows, metrics.json says {} episodes",
+                epath.display(),
+                episodes.rows.len(),
+                metrics.episodes
+            ));
+        }
+        let ppath = dir.join("pushes.csv");
+        let pushes = if ppath.exists() {
+            Some(Table::parse(
+                &String::from_utf8_lossy(&read("pushes.csv")?),
+                &ppath,
+            )?)
+        } else {
+            None
+        };
+        let tpath = dir.join("traces.safetensors");
+        let bytes = read("traces.safetensors")?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| format!("{}: not a valid safetensors file ({e})", tpath.display()))?;
+        let n = metrics.episodes;
+        let nj = metrics.joints.len();
+        let get = |name: &str, shape: &[usize]| -> Result<Vec<f32>, String> {
+            let t = st
+                .tensor(name)
+                .map_err(|_| format!("{}: tensor '{name}' is missing", tpath.display()))?;
+            if t.dtype() != Dtype::F32 || t.shape() != shape {
+                return Err(format!(
+                    "{}: tensor '{name}' has shape {:?}, expected {shape:?}",
+                    tpath.display(),
+                    t.shape()
+                ));
+            }
+            Ok(t.data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect())
+        };
+        let base_height = get("base_height", &[n, metrics.total_steps + 1])?;
+        let act = st
+            .tensor("actions")
+            .map_err(|_| format!("{}: tensor 'actions' is missing", tpath.display()))?;
+        let ashape = act.shape().to_vec();
+        if ashape.len() != 3 || ashape[0] != n || ashape[1] != metrics.recovery_steps {
+            return Err(format!(
+                "{}: tensor 'actions' has shape {ashape:?}",
+                tpath.display()
+            ));
+        }
+        let actions = get("actions", &ashape)?;
+        // Per-joint tensors: checked (the summary in metrics.json is what the report uses).
+        for name in [
+            "joint_peak_speed",
+            "joint_peak_torque",
+            "joint_mean_abs_torque",
+        ] {
+            get(name, &[n, nj])?;
+        }
+        Ok(Results {
+            dir: dir.to_path_buf(),
+            action_len: ashape[1] * ashape[2],
+            metrics,
+            episodes,
+            pushes,
+            base_height,
+            actions,
+        })
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// The command
+// ------------------------------------------------------------------------------------------
+
+/// A progress bar on stderr: redrawn in place on a terminal, a line per 10% otherwise.
+pub struct Progress {
+    start: Instant,
+    tty: bool,
+    last_pct: usize,
+    last_draw: Option<Instant>,
+    envs: usize,
+}
+
+impl Progress {
+    /// A bar for `envs` environments stepped together.
+    pub fn new(envs: usize) -> Progress {
+        Progress {
+            start: Instant::now(),
+            tty: std::io::stderr().is_terminal(),
+            last_pct: 0,
+            last_draw: None,
+            envs,
+        }
+    }
+
+    /// Shows `done` of `total` steps.
+    pub fn tick(&mut self, done: usize, total: usize) {
+        let pct = done * 100 / total.max(1);
+        let now = Instant::now();
+        let redraw = if self.tty {
+            done == total
+                || self
+                    .last_draw
+                    .is_none_or(|t| now.duration_since(t).as_secs_f64() > 0.2)
+        } else {
+            pct / 10 > self.last_pct / 10 || done == total
+        };
+        if !redraw {
+            return;
+        }
+        self.last_pct = pct;
+        self.last_draw = Some(now);
+        let el = self.start.elapsed().as_secs_f64();
+        let eta = if done > 0 {
+            el / done as f64 * (total - done) as f64
+        } else {
+            0.0
+        };
+        let width = 30;
+        let filled = width * done / total.max(1);
+        let bar: String = (0..width)
+            .map(|i| if i < filled { '#' } else { '.' })
+            .collect();
+        let rate = done as f64 * self.envs as f64 / el.max(1e-9);
+        let line = format!(
+            "eval [{bar}] {pct:>3}% {done}/{total} steps, {:.0} env steps/s, {:.0}s elapsed, ETA {:.0}s",
+            rate, el, eta
+        );
+        let mut err = std::io::stderr();
+        if self.tty {
+            let _ = write!(err, "\r{line}");
+            if done == total {
+                let _ = writeln!(err);
+            }
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+        let _ = err.flush();
+    }
+}
+
+fn git_commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Runs `uprise eval`; returns the results folder.
+pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
+    // --- every input is checked before anything is computed or written ----------------------
+    let policy_path = match (&args.policy, &args.run) {
+        (Some(p), None) => p.clone(),
+        (None, Some(r)) => r.join("policy.safetensors"),
+        (Some(_), Some(_)) => return Err("give --policy or --run, not both".into()),
+        (None, None) => return Err("give --policy FILE (or --run DIR)".into()),
+    };
+    let world = build_world(&args.terrain, args.difficulty, args.seed)?;
+    let wheels = match args.wheels.as_deref() {
+        None => None,
+        Some("active") => Some(WheelMode::Active),
+        Some("fixed") => Some(WheelMode::Fixed),
+        Some(w) => return Err(format!("unknown --wheels '{w}': use active or fixed").into()),
+    };
+    if args.pushes > 0 && (args.push_interval <= 0.0 || !args.push_speed.is_finite()) {
+        return Err("--push-interval must be > 0 and --push-speed finite".into());
+    }
+    if args.episodes == 0 || args.batch == 0 {
+        return Err("--episodes and --batch must be > 0".into());
+    }
+    let mut policy = load_policy(&policy_path)?;
+    let robot_name = args.robot.clone().unwrap_or(policy.meta.robot.clone());
+    let wheels = wheels.unwrap_or(policy.meta.wheels);
+    let robot = Arc::new(Robot::load(&robot_name, wheels, Options::default())?);
+    let mut task = policy.meta.task.clone();
+    if let Some(s) = args.episode_s {
+        if s.is_nan() || s <= 0.0 {
+            return Err(format!("--episode-s must be > 0, got {s}").into());
+        }
+        task.episode.episode_s = s;
+    }
+    let out = args.out.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        PathBuf::from(format!(
+            "runs/eval-{}-{}-{}-{secs}",
+            robot.name,
+            args.terrain,
+            wheel_name(wheels)
+        ))
+    });
+    if out.exists() {
+        return Err(format!("{} already exists: choose another --out", out.display()).into());
+    }
+    let label = if task.reward.episode_factor {
+        "ED"
+    } else {
+        "baseline"
+    };
+    let spec = EvalSpec {
+        robot: robot.clone(),
+        world: Arc::new(world),
+        terrain: args.terrain.clone(),
+        difficulty: args.difficulty,
+        task,
+        episodes: args.episodes,
+        batch: args.batch,
+        seed: args.seed,
+        stochastic: args.stochastic,
+        pushes: PushSpec {
+            count: args.pushes,
+            speed: args.push_speed,
+            spin: args.push_spin,
+            interval_s: args.push_interval,
+        },
+    };
+    // Size check before the (costly) fall pool: the same layout RecoveryEnv computes.
+    let probe = RecoveryEnv::new(
+        {
+            let mut t = spec.task.clone();
+            t.episode.drop_s = 0.0;
+            t.episode.drop_max_s = 0.0;
+            t
+        },
+        robot.clone(),
+        Arc::new(World::Flat(Plane::flat())),
+        1,
+        0,
+    );
+    if probe.num_obs != policy.num_obs() || probe.num_actions != policy.num_actions() {
+        return Err(format!(
+            "{}: the policy takes {} observations and gives {} actions, but {} with {} wheels has {} and {} (the policy was trained for '{}' with {} wheels)",
+            policy_path.display(),
+            policy.num_obs(),
+            policy.num_actions(),
+            robot.name,
+            wheel_name(wheels),
+            probe.num_obs,
+            probe.num_actions,
+            policy.meta.robot,
+            wheel_name(policy.meta.wheels)
+        )
+        .into());
+    }
+    drop(probe);
+
+    // --- the evaluation ---------------------------------------------------------------------
+    eprintln!(
+        "uprise eval: {} ({}) on {} ({} wheels, {} terrain), {} episodes of {:.1} s{}, batches of {}",
+        policy_path.display(),
+        label,
+        robot.name,
+        wheel_name(wheels),
+        args.terrain,
+        args.episodes,
+        spec.task.episode.episode_s,
+        if args.pushes > 0 {
+            format!(" + {} pushes every {} s", args.pushes, args.push_interval)
+        } else {
+            String::new()
+        },
+        args.batch.min(args.episodes)
+    );
+    let t0 = Instant::now();
+    let mut bar = Progress::new(args.batch.min(args.episodes));
+    let ev = evaluate(&spec, &mut policy, &mut |d, t| bar.tick(d, t))?;
+    let wall = t0.elapsed().as_secs_f64();
+    let info = RunInfo {
+        policy: policy_path.display().to_string(),
+        iteration: policy.meta.iteration,
+        label: label.into(),
+    };
+    let metrics = summarize(&spec, &info, &ev);
+    let run_txt = format!(
+        "command: {}\nwall_s: {wall:.1}\nthreads: {}\ncommit: {}\n",
+        std::env::args().collect::<Vec<_>>().join(" "),
+        rayon::current_num_threads(),
+        git_commit()
+    );
+    write_results(&out, &metrics, &ev, &run_txt)?;
+    let ci = metrics.success_ci95;
+    println!(
+        "{} on {} ({}): success {:.1}% ({} of {}, 95% CI {:.1}..{:.1}%), mean |torque| {:.3} N m, {:.1} s -> {}",
+        label,
+        args.terrain,
+        metrics.criterion,
+        100.0 * metrics.success_rate,
+        metrics.successes,
+        metrics.episodes,
+        100.0 * ci[0],
+        100.0 * ci[1],
+        metrics.mean_abs_torque,
+        wall,
+        out.display()
+    );
+    if let Some(p) = &metrics.pushes {
+        println!(
+            "pushes: {} applied, {} while standing, recovered after {}{}",
+            p.applied,
+            p.standing_before,
+            p.recovered,
+            p.recovered_fraction
+                .map(|f| format!(" ({:.1}%)", 100.0 * f))
+                .unwrap_or_default()
+        );
+    }
+    Ok(out)
+}
+
+// ------------------------------------------------------------------------------------------
+// Tests
+// ------------------------------------------------------------------------------------------
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use uprise_learn::mlp::Activation;
+
+    /// A fixed tiny policy for `robot` (random weights from `seed`), saved to `path`, with a
+    /// short fall so that tests stay fast.
+    pub(crate) fn tiny_policy(
+        path: &Path,
+        robot: &str,
+        wheels: WheelMode,
+        episode_factor: bool,
+        seed: u64,
+    ) {
+        let r = Robot::load(robot, wheels, Options::default()).unwrap();
+        let mut task = TaskConfig::default();
+        task.episode.drop_s = 0.3;
+        task.episode.drop_max_s = 0.3;
+        task.episode.episode_s = 0.4;
+        task.reward.episode_factor = episode_factor;
+        let env = RecoveryEnv::new(
+            task.clone(),
+            Arc::new(r),
+            Arc::new(World::Flat(Plane::flat())),
+            1,
+            0,
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let actor = Mlp::new(
+            &[env.num_obs, 8, env.num_actions],
+            Activation::Elu,
+            0.5,
+            &mut rng,
+        );
+        let meta = PolicyMeta {
+            robot: robot.into(),
+            wheels,
+            task,
+            iteration: 3,
+        };
+        Policy::new(actor, Vec::new(), Vec::new(), meta)
+            .save(path)
+            .unwrap();
+    }
+
+    pub(crate) fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("uprise-eval-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn metrics_are_identical_across_two_seeded_runs() {
+        let dir = scratch("determinism");
+        let policy = dir.join("policy.safetensors");
+        tiny_policy(&policy, "go2w", WheelMode::Active, true, 7);
+        let run_once = |out: &str, seed: u64| {
+            let mut a = EvalArgs::for_policy(&policy);
+            a.episodes = 16;
+            a.batch = 8;
+            a.seed = seed;
+            a.pushes = 1;
+            a.push_interval = 0.1;
+            a.out = Some(dir.join(out));
+            run(a).unwrap()
+        };
+        let a = run_once("a", 5);
+        let b = run_once("b", 5);
+        let c = run_once("c", 6);
+        let read = |d: &Path, f: &str| std::fs::read(d.join(f)).unwrap();
+        for f in [
+            "metrics.json",
+            "episodes.csv",
+            "pushes.csv",
+            "traces.safetensors",
+        ] {
+            assert!(read(&a, f) == read(&b, f), "{f} differs between two runs");
+        }
+        assert!(
+            read(&a, "episodes.csv") != read(&c, "episodes.csv"),
+            "another seed, other falls"
+        );
+        let r = Results::load(&a).unwrap();
+        assert_eq!(r.metrics.episodes, 16);
+        assert_eq!(r.episodes.rows.len(), 16);
+        assert_eq!(r.metrics.recovery_steps, 20);
+        assert_eq!(r.metrics.total_steps, 25);
+        assert_eq!(r.base_height.len(), 16 * 26);
+        assert_eq!(r.action_len, 20 * 16);
+        assert_eq!(r.pushes.as_ref().unwrap().rows.len(), 16);
+        assert_eq!(r.metrics.pushes.as_ref().unwrap().applied, 16);
+        // The trace starts at the initial height of each episode, as episodes.csv says.
+        let h0 = r.episodes.num("init_height");
+        for e in 0..16 {
+            assert!((r.base_height[e * 26] as f64 - h0[e]).abs() < 1e-4);
+        }
+        // A random policy moves the joints: torque and speed were measured.
+        assert!(r.metrics.mean_abs_torque > 0.0);
+        assert!(r.metrics.joints.iter().all(|j| j.peak_speed_mean > 0.0));
+        assert!(!dir.read_dir().unwrap().any(|e| e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .contains(".tmp")));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    fn standing_env(world: World) -> (RecoveryEnv, Arc<Robot>) {
+        let robot = Arc::new(Robot::load("go2w", WheelMode::Active, Options::default()).unwrap());
+        let mut task = TaskConfig::default();
+        task.episode.drop_s = 0.0;
+        task.episode.drop_max_s = 0.0;
+        let env = RecoveryEnv::new(task, robot.clone(), Arc::new(world), 1, 0);
+        (env, robot)
+    }
+
+    #[test]
+    fn success_rule_on_constructed_end_states() {
+        for terrain in [false, true] {
+            let world = if terrain {
+                build_world("rough", 0.0, 0).unwrap()
+            } else {
+                World::Flat(Plane::flat())
+            };
+            let (mut env, robot) = standing_env(world);
+            let cfg = env.cfg.success.clone();
+            let ground = env.world.height_normal(0.0, 0.0).0;
+            let stand = robot.standing_qpos();
+            // Each case: (what, qpos edit, qvel edit, expected on flat, expected on terrain).
+            type Edit = Box<dyn Fn(&mut Vec<f64>, &mut Vec<f64>)>;
+            let leg0 = robot.model.dof_qposadr(robot.leg_dofs[0]);
+            let dof0 = robot.leg_dofs[0];
+            let wheel0 = robot.wheel_dofs[0];
+            let low = robot.settings.success_height - 0.05 + ground;
+            let tilt = DQuat::from_rotation_x(0.2);
+            let cases: Vec<(&str, Edit, bool, bool)> = vec![
+                ("standing still", Box::new(|_, _| {}), true, true),
+                ("too low", Box::new(move |q, _| q[2] = low), false, true),
+                (
+                    "a joint 0.6 rad off",
+                    Box::new(move |q, _| q[leg0] += 0.6),
+                    false,
+                    false,
+                ),
+                (
+                    "a joint still moving",
+                    Box::new(move |_, v| v[dof0] = 0.2),
+                    false,
+                    true,
+                ),
+                (
+                    "tilted 0.2 rad",
+                    Box::new(move |q, _| {
+                        q[3] = tilt.w;
+                        q[4] = tilt.x;
+                        q[5] = tilt.y;
+                        q[6] = tilt.z;
+                    }),
+                    true,
+                    false,
+                ),
+                (
+                    "wheels spinning do not count",
+                    Box::new(move |_, v| v[wheel0] = 5.0),
+                    true,
+                    true,
+                ),
+            ];
+            for (what, edit, on_flat, on_terrain) in cases {
+                let mut q = stand.clone();
+                q[2] += ground;
+                let mut v = vec![0.0; robot.model.nv];
+                edit(&mut q, &mut v);
+                let d = env.data_mut(0);
+                d.qpos.copy_from_slice(&q);
+                d.qvel.copy_from_slice(&v);
+                let s = end_state(&robot, &env.world, &cfg, env.data(0));
+                let want = if terrain { on_terrain } else { on_flat };
+                assert_eq!(s.success, want, "{what} (terrain: {terrain}): {s:?}");
+                assert_eq!(
+                    s.success,
+                    env.success_now(0),
+                    "{what}: eval and the environment judge alike"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn end_state_measures_what_the_criterion_reads() {
+        let (mut env, robot) = standing_env(World::Flat(Plane::flat()));
+        let mut q = robot.standing_qpos();
+        let a = robot.model.dof_qposadr(robot.leg_dofs[2]);
+        q[a] -= 0.3;
+        q[2] = 0.35;
+        let mut v = vec![0.0; robot.model.nv];
+        v[robot.leg_dofs[5]] = -0.07;
+        let d = env.data_mut(0);
+        d.qpos.copy_from_slice(&q);
+        d.qvel.copy_from_slice(&v);
+        let s = end_state(&robot, &env.world, &env.cfg.success, env.data(0));
+        assert!((s.height - 0.35).abs() < 1e-12);
+        assert!((s.max_joint_dev - 0.3).abs() < 1e-12);
+        assert!((s.max_joint_speed - 0.07).abs() < 1e-12);
+        assert!(s.gravity_error < 1e-12);
+        assert!(s.success);
+    }
+
+    #[test]
+    fn streak_gives_the_start_of_the_final_run() {
+        let mut s = Streak::default();
+        for (t, ok) in [true, true, false, true, true, true].iter().enumerate() {
+            s.update(t + 1, *ok);
+        }
+        assert_eq!(s.since(), Some(4));
+        s.update(7, false);
+        assert_eq!(s.since(), None);
+    }
+
+    #[test]
+    fn legs_and_orientation_classes() {
+        let go2w = Robot::load("go2w", WheelMode::Active, Options::default()).unwrap();
+        let legs = Legs::of(&go2w);
+        assert_eq!(legs.names, ["FL", "FR", "RL", "RR"]);
+        assert_eq!(legs.of_dof.iter().filter(|&&l| l == 0).count(), 3);
+        let kyon = Robot::load("kyon", WheelMode::Active, Options::default()).unwrap();
+        let legs = Legs::of(&kyon);
+        assert_eq!(legs.names.len(), 4, "{:?}", legs.names);
+        assert_eq!(orientation_class(DVec3::new(0.0, 0.0, -1.0)), "upright");
+        assert_eq!(orientation_class(DVec3::new(0.0, 0.1, 0.99)), "upside-down");
+        assert_eq!(orientation_class(DVec3::new(0.2, 0.9, 0.1)), "left-side");
+        assert_eq!(orientation_class(DVec3::new(0.9, -0.2, 0.1)), "nose-down");
+    }
+
+    #[test]
+    fn wilson_interval() {
+        let [lo, hi] = wilson95(2030, 2048);
+        assert!(lo < 2030.0 / 2048.0 && hi > 2030.0 / 2048.0);
+        // Published value for 0 of 10: [0, 0.2775].
+        let [lo, hi] = wilson95(0, 10);
+        assert!(lo == 0.0 && (hi - 0.2775).abs() < 1e-3, "{hi}");
+    }
+
+    #[test]
+    fn bad_inputs_fail_clearly_and_leave_nothing() {
+        let dir = scratch("bad");
+        let policy = dir.join("policy.safetensors");
+        tiny_policy(&policy, "go2w", WheelMode::Active, true, 1);
+        let bytes = std::fs::read(&policy).unwrap();
+        let cut = dir.join("cut.safetensors");
+        std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+        let out = dir.join("results");
+        let attempt = |edit: &dyn Fn(&mut EvalArgs)| {
+            let mut a = EvalArgs::for_policy(&policy);
+            a.episodes = 4;
+            a.out = Some(out.clone());
+            edit(&mut a);
+            let e = run(a).unwrap_err().to_string();
+            assert!(!out.exists(), "nothing written for: {e}");
+            e
+        };
+        let e = attempt(&|a| a.policy = Some(dir.join("missing.safetensors")));
+        assert!(e.contains("missing.safetensors"), "{e}");
+        let e = attempt(&|a| a.policy = Some(cut.clone()));
+        assert!(e.contains("cut.safetensors"), "{e}");
+        let e = attempt(&|a| a.robot = Some("go3x".into()));
+        assert!(e.contains("unknown robot 'go3x'"), "{e}");
+        let e = attempt(&|a| a.terrain = "lava".into());
+        assert!(e.contains("unknown terrain 'lava'"), "{e}");
+        let e = attempt(&|a| a.wheels = Some("fixed".into()));
+        assert!(e.contains("observations"), "{e}");
+        let e = attempt(&|a| a.robot = Some("kyon".into()));
+        assert!(e.contains("observations") && e.contains("go2w"), "{e}");
+        assert_eq!(
+            dir.read_dir().unwrap().count(),
+            2,
+            "only the two policy files"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

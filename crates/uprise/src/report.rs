@@ -1,0 +1,1654 @@
+//! `uprise report RESULTS... --out DIR`: the paper's results section (Sec. IV) from `uprise
+//! eval` results folders: `report.md` with the tables, side by side with the published numbers
+//! (each cited by its table or figure), and PNG figures. A run folder of `uprise train` (its
+//! `metrics.csv`) adds its training curve.
+//!
+//! Items: 1 success rates with 95% intervals (Table "Comparison of Recovery Success Rates");
+//! 2 mean joint torque, wheels active vs fixed (Table "Comparison of Average Joint Torque",
+//! Figs. torque, torqueunitree); 3 base height over the episode (Fig. height); 4 per-joint
+//! peak speed and torque against the limits (Figs. maxvel, meantorque); 5 PCA of the action
+//! sequences (Fig. pca); 6 success on the non-flat terrains (Table "Comparison of Recovery
+//! Success Rates on non-flat terrain"); 7 repeated pushes (Sec. IV-D, no published number);
+//! 8 the failed episodes' initial states.
+//!
+//! The folder is written beside the target and renamed into place (an earlier report there is
+//! replaced), so a failure leaves nothing half-written.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use clap::Args;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::eval::{Results, Table};
+use crate::pca::Pca;
+
+/// Arguments of `uprise report`.
+#[derive(Args, Clone, Debug)]
+pub struct ReportArgs {
+    /// Results folders of `uprise eval` (and run folders of `uprise train`, for their curves).
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Report folder (report.md and the PNGs); an earlier report there is replaced.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+// ------------------------------------------------------------------------------------------
+// The paper's published numbers (shared/reference/paper-learning-to-recover.tex, Sec. IV)
+// ------------------------------------------------------------------------------------------
+
+/// Table "Comparison of Recovery Success Rates" (`table suc rate`), 2048 falls: robot,
+/// strategy, success %.
+const PAPER_SUCCESS: [(&str, &str, f64); 4] = [
+    ("kyon", "ED", 99.1),
+    ("kyon", "baseline", 96.4),
+    ("go2w", "ED", 97.8),
+    ("go2w", "baseline", 94.1),
+];
+
+/// Table "Comparison of Average Joint Torque" (`table torque com`): robot, wheels active,
+/// wheels fixed (N m), reduction %, the table's "Max Torque".
+const PAPER_TORQUE: [(&str, f64, f64, f64, f64); 2] = [
+    ("kyon", 35.776, 42.515, 15.85, 132.0),
+    ("go2w", 7.123, 9.657, 26.24, 23.7),
+];
+
+/// Fig. `pca` (Sec. IV-B): variance on PC1 and PC2 of the action sequences.
+const PAPER_PCA: [(&str, f64, f64); 2] = [("ED", 20.91, 9.72), ("baseline", 17.33, 5.22)];
+
+/// Table "Comparison of Recovery Success Rates on non-flat terrain" (`table suc rate on
+/// non-flat`), KYON, the five terrains together: strategy, success %.
+const PAPER_TERRAIN: [(&str, f64); 2] = [("ED", 78.6), ("baseline", 61.8)];
+
+/// Fig. `maxvel` (Sec. IV-C): the velocity limits the paper checks against (rad/s).
+const PAPER_VEL_LIMIT: [(&str, f64); 2] = [("kyon", 7.6), ("go2w", 20.3)];
+
+// ------------------------------------------------------------------------------------------
+// Plotting
+// ------------------------------------------------------------------------------------------
+
+const COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+fn color(i: usize) -> RGBColor {
+    COLORS[i % COLORS.len()]
+}
+
+const FONT: &str = "sans-serif";
+
+/// Registers the embedded DejaVu Sans as plotters' "sans-serif" (no system fonts needed).
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid TrueType font shipped by the `dejavu` crate.
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
+    });
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Draws into an RGB buffer of `w x h` and writes it as PNG.
+fn render(
+    path: &Path,
+    w: u32,
+    h: u32,
+    draw: impl FnOnce(&Area) -> DrawResult,
+) -> Result<(), String> {
+    register_font();
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        draw(&root).map_err(|e| format!("{}: {e}", path.display()))?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    crate::terrain_cmd::write_png(path, w, h, &buf)
+}
+
+/// A grouped bar chart: one group per category, one bar per series (value, optional error
+/// bar), optional per-category limit marks.
+struct Bars {
+    title: String,
+    y_desc: String,
+    categories: Vec<String>,
+    series: Vec<(String, Vec<f64>, Option<Vec<f64>>)>,
+    limits: Option<(String, Vec<Option<f64>>)>,
+    /// Horizontal reference lines (label, value).
+    hlines: Vec<(String, f64)>,
+}
+
+fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
+    let n = b.categories.len();
+    let g = b.series.len().max(1);
+    let slots = (g + 1) as i32;
+    let segs = n as i32 * slots;
+    let mut ymax: f64 = 0.0;
+    for (_, v, e) in &b.series {
+        for (i, x) in v.iter().enumerate() {
+            let err = e.as_ref().map(|e| e[i]).unwrap_or(0.0);
+            if (x + err).is_finite() {
+                ymax = ymax.max(x + err);
+            }
+        }
+    }
+    if let Some((_, l)) = &b.limits {
+        for x in l.iter().flatten() {
+            ymax = ymax.max(*x);
+        }
+    }
+    for (_, y) in &b.hlines {
+        ymax = ymax.max(*y);
+    }
+    let ymax = if ymax > 0.0 { ymax * 1.2 } else { 1.0 };
+    let width = (160 + n as u32 * (g as u32 + 1) * 22).clamp(800, 1600);
+    render(path, width, 560, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(&b.title, (FONT, 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d((0..segs).into_segmented(), 0f64..ymax)?;
+        let cats = b.categories.clone();
+        let mid = (g / 2) as i32;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(segs as usize + 1)
+            .x_label_formatter(&move |v| match v {
+                SegmentValue::CenterOf(i) if i.rem_euclid(slots) == mid => {
+                    cats.get((i / slots) as usize).cloned().unwrap_or_default()
+                }
+                _ => String::new(),
+            })
+            .y_desc(b.y_desc.as_str())
+            .label_style((FONT, 13))
+            .axis_desc_style((FONT, 15))
+            .draw()?;
+        for (s, (name, vals, errs)) in b.series.iter().enumerate() {
+            let c = color(s);
+            chart
+                .draw_series(vals.iter().enumerate().filter(|(_, v)| v.is_finite()).map(
+                    |(i, &v)| {
+                        let seg = i as i32 * slots + s as i32;
+                        let mut r = Rectangle::new(
+                            [
+                                (SegmentValue::Exact(seg), 0.0),
+                                (SegmentValue::Exact(seg + 1), v),
+                            ],
+                            c.filled(),
+                        );
+                        r.set_margin(0, 0, 1, 1);
+                        r
+                    },
+                ))?
+                .label(name.as_str())
+                .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled()));
+            if let Some(errs) = errs {
+                chart.draw_series(
+                    vals.iter()
+                        .zip(errs)
+                        .enumerate()
+                        .filter(|(_, (v, _))| v.is_finite())
+                        .map(|(i, (&v, &e))| {
+                            let seg = i as i32 * slots + s as i32;
+                            PathElement::new(
+                                vec![
+                                    (SegmentValue::CenterOf(seg), (v - e).max(0.0)),
+                                    (SegmentValue::CenterOf(seg), v + e),
+                                ],
+                                BLACK.stroke_width(2),
+                            )
+                        }),
+                )?;
+            }
+        }
+        if let Some((label, lims)) = &b.limits {
+            chart
+                .draw_series(lims.iter().enumerate().filter_map(|(i, l)| {
+                    l.map(|l| {
+                        let s0 = i as i32 * slots;
+                        PathElement::new(
+                            vec![
+                                (SegmentValue::Exact(s0), l),
+                                (SegmentValue::Exact(s0 + g as i32), l),
+                            ],
+                            RED.stroke_width(3),
+                        )
+                    })
+                }))?
+                .label(label.as_str())
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], RED.stroke_width(3)));
+        }
+        for (k, (label, y)) in b.hlines.iter().enumerate() {
+            let c = color(k + 5);
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![
+                        (SegmentValue::Exact(0), *y),
+                        (SegmentValue::Exact(segs), *y),
+                    ],
+                    c.stroke_width(2),
+                )))?
+                .label(label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// Mean curves with a +-1 std band.
+struct Bands {
+    title: String,
+    x_desc: String,
+    y_desc: String,
+    series: Vec<(String, Vec<f64>, Vec<f64>, Vec<f64>)>,
+    hlines: Vec<(String, f64)>,
+    vlines: Vec<f64>,
+}
+
+fn band_chart(path: &Path, b: &Bands) -> Result<(), String> {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (_, t, m, s) in &b.series {
+        for i in 0..t.len() {
+            x0 = x0.min(t[i]);
+            x1 = x1.max(t[i]);
+            if (m[i] - s[i]).is_finite() && (m[i] + s[i]).is_finite() {
+                y0 = y0.min(m[i] - s[i]);
+                y1 = y1.max(m[i] + s[i]);
+            }
+        }
+    }
+    for (_, y) in &b.hlines {
+        y0 = y0.min(*y);
+        y1 = y1.max(*y);
+    }
+    if !(x1 > x0) {
+        x1 = x0 + 1.0;
+    }
+    if !(y1 > y0) {
+        y1 = y0 + 1.0;
+    }
+    let pad = 0.08 * (y1 - y0);
+    let (y0, y1) = ((y0 - pad).min(0.0), y1 + pad);
+    render(path, 1000, 560, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(&b.title, (FONT, 22))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, y0..y1)?;
+        chart
+            .configure_mesh()
+            .x_desc(b.x_desc.as_str())
+            .y_desc(b.y_desc.as_str())
+            .label_style((FONT, 13))
+            .axis_desc_style((FONT, 15))
+            .draw()?;
+        for (i, (name, t, m, s)) in b.series.iter().enumerate() {
+            let c = color(i);
+            let mut pts: Vec<(f64, f64)> = t
+                .iter()
+                .zip(m.iter().zip(s))
+                .map(|(&x, (&m, &s))| (x, m + s))
+                .collect();
+            pts.extend(
+                t.iter()
+                    .zip(m.iter().zip(s))
+                    .rev()
+                    .map(|(&x, (&m, &s))| (x, m - s)),
+            );
+            chart.draw_series(std::iter::once(Polygon::new(pts, c.mix(0.2).filled())))?;
+            chart
+                .draw_series(LineSeries::new(
+                    t.iter().cloned().zip(m.iter().cloned()),
+                    c.stroke_width(2),
+                ))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(2))
+                });
+        }
+        for (k, (label, y)) in b.hlines.iter().enumerate() {
+            let c = color(k + 5);
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(x0, *y), (x1, *y)],
+                    c.stroke_width(1),
+                )))?
+                .label(label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(1))
+                });
+        }
+        for v in &b.vlines {
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(*v, y0), (*v, y1)],
+                BLACK.mix(0.5).stroke_width(1),
+            )))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// A scatter plot of named point sets.
+fn scatter_chart(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[(String, RGBColor, Vec<(f64, f64)>)],
+) -> Result<(), String> {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (_, _, p) in series {
+        for &(x, y) in p {
+            if x.is_finite() && y.is_finite() {
+                x0 = x0.min(x);
+                x1 = x1.max(x);
+                y0 = y0.min(y);
+                y1 = y1.max(y);
+            }
+        }
+    }
+    if !(x1 > x0) {
+        (x0, x1) = (x0.min(0.0) - 1.0, x1.max(0.0) + 1.0);
+    }
+    if !(y1 > y0) {
+        (y0, y1) = (y0.min(0.0) - 1.0, y1.max(0.0) + 1.0);
+    }
+    let (px, py) = (0.06 * (x1 - x0), 0.06 * (y1 - y0));
+    render(path, 820, 700, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 22))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d((x0 - px)..(x1 + px), (y0 - py)..(y1 + py))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style((FONT, 13))
+            .axis_desc_style((FONT, 15))
+            .draw()?;
+        for (name, c, pts) in series {
+            let c = *c;
+            chart
+                .draw_series(
+                    pts.iter()
+                        .filter(|p| p.0.is_finite() && p.1.is_finite())
+                        .map(|&p| Circle::new(p, 3, c.mix(0.7).filled())),
+                )?
+                .label(name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 7, y), 4, c.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 14))
+            .draw()?;
+        Ok(())
+    })
+}
+
+// ------------------------------------------------------------------------------------------
+// Inputs
+// ------------------------------------------------------------------------------------------
+
+/// One evaluated results folder with its display names.
+struct Input {
+    /// Short name for files (the folder name, sanitised).
+    tag: String,
+    /// Human-readable: robot, label, wheels, terrain.
+    desc: String,
+    res: Results,
+}
+
+/// A training run folder (metrics.csv).
+struct RunCurve {
+    tag: String,
+    dir: PathBuf,
+    table: Table,
+}
+
+fn sanitize(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String> {
+    let mut inputs: Vec<Input> = Vec::new();
+    let mut runs = Vec::new();
+    for p in paths {
+        if !p.is_dir() {
+            return Err(format!(
+                "{}: not a folder (give results folders of `uprise eval`)",
+                p.display()
+            ));
+        }
+        let name = p
+            .canonicalize()
+            .ok()
+            .and_then(|c| c.file_name().map(|s| s.to_string_lossy().to_string()))
+            .unwrap_or_else(|| "results".into());
+        let mut tag = sanitize(&name);
+        while inputs.iter().any(|i| i.tag == tag) || runs.iter().any(|r: &RunCurve| r.tag == tag) {
+            tag.push('_');
+        }
+        if p.join("metrics.json").exists() {
+            let res = Results::load(p)?;
+            let m = &res.metrics;
+            let mut desc = format!("{} {} {}", m.robot, m.label, m.wheels);
+            if m.terrain != "flat" {
+                desc.push_str(&format!(" {}", m.terrain));
+            }
+            if inputs.iter().any(|i| i.desc == desc) {
+                desc.push_str(&format!(" ({name})"));
+            }
+            inputs.push(Input { tag, desc, res });
+        } else if p.join("metrics.csv").exists() {
+            let path = p.join("metrics.csv");
+            let text =
+                std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let table = Table::parse(&text, &path)?;
+            runs.push(RunCurve {
+                tag,
+                dir: p.clone(),
+                table,
+            });
+        } else {
+            return Err(format!(
+                "{}: neither a results folder (metrics.json) nor a run folder (metrics.csv); evaluate a policy with `uprise eval --policy FILE --out DIR` first",
+                p.display()
+            ));
+        }
+    }
+    Ok((inputs, runs))
+}
+
+// ------------------------------------------------------------------------------------------
+// Numbers
+// ------------------------------------------------------------------------------------------
+
+fn pct(x: f64) -> String {
+    format!("{:.1}", 100.0 * x)
+}
+
+fn num(x: f64, digits: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.digits$}")
+    } else {
+        "-".into()
+    }
+}
+
+fn opt_num(x: Option<f64>, digits: usize) -> String {
+    x.map(|v| num(v, digits)).unwrap_or_else(|| "-".into())
+}
+
+fn paper_robot(robot: &str) -> Option<&'static str> {
+    match robot {
+        "go2w" => Some("go2w"),
+        "kyon" => Some("kyon"),
+        _ => None,
+    }
+}
+
+fn robot_title(robot: &str) -> String {
+    match robot {
+        "go2w" => "Go2-W".into(),
+        "kyon" => "KYON".into(),
+        r => r.into(),
+    }
+}
+
+/// Mean and std across episodes, per step, of a `[episodes][len]` trace (first `take` steps).
+fn trace_stats(x: &[f32], n: usize, len: usize, take: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut mean = vec![0.0; take];
+    let mut var = vec![0.0; take];
+    for t in 0..take {
+        let m = (0..n).map(|e| x[e * len + t] as f64).sum::<f64>() / n as f64;
+        let v = (0..n)
+            .map(|e| (x[e * len + t] as f64 - m).powi(2))
+            .sum::<f64>()
+            / n as f64;
+        mean[t] = m;
+        var[t] = v;
+    }
+    (mean, var)
+}
+
+fn short_joint(name: &str) -> String {
+    name.trim_end_matches("_joint").to_string()
+}
+
+// ------------------------------------------------------------------------------------------
+// The report
+// ------------------------------------------------------------------------------------------
+
+/// What was written: report.md's text and the figure files.
+pub struct Report {
+    /// report.md.
+    pub markdown: String,
+    /// Figure file names (in the report folder).
+    pub figures: Vec<String>,
+}
+
+struct Writer<'a> {
+    dir: &'a Path,
+    md: String,
+    figures: Vec<String>,
+}
+
+impl Writer<'_> {
+    fn figure(&mut self, file: &str, caption: &str) {
+        self.figures.push(file.to_string());
+        let _ = writeln!(self.md, "\n![{caption}]({file})\n");
+    }
+    fn path(&self, file: &str) -> PathBuf {
+        self.dir.join(file)
+    }
+}
+
+/// Builds the report of `inputs` into `dir` (which exists and is empty).
+fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, String> {
+    let mut w = Writer {
+        dir,
+        md: String::new(),
+        figures: Vec::new(),
+    };
+    let _ = writeln!(
+        w.md,
+        "# uprise report: the results of *Learning to Recover* (Sec. IV), re-measured\n"
+    );
+    let _ = writeln!(
+        w.md,
+        "Every number under \"ours\" was measured by `uprise eval` on the folders below; every number under \"paper\" is quoted from the paper (shared/reference/paper-learning-to-recover.tex), with its table or figure. The paper's numbers come from Isaac Sim with its own robots' training; ours from this repository's simulator and policies, so the comparison is of outcomes, not a reproduction check. Intervals are Wilson 95% score intervals.\n"
+    );
+    let _ = writeln!(w.md, "## Inputs\n");
+    let _ = writeln!(w.md, "| name | folder | robot | strategy | wheels | terrain | episodes | policy (iteration) | episode (s) | pushes |");
+    let _ = writeln!(w.md, "|---|---|---|---|---|---|---:|---|---:|---:|");
+    for i in inputs {
+        let m = &i.res.metrics;
+        let _ = writeln!(
+            w.md,
+            "| {} | `{}` | {} | {} | {} | {}{} | {} | `{}` ({}) | {:.2} | {} |",
+            i.desc,
+            i.res.dir.display(),
+            m.robot,
+            m.label,
+            m.wheels,
+            m.terrain,
+            if m.terrain != "flat" {
+                format!(" (difficulty {})", m.difficulty)
+            } else {
+                String::new()
+            },
+            m.episodes,
+            m.policy,
+            m.policy_iteration,
+            m.recovery_steps as f64 * m.control_dt,
+            m.pushes.as_ref().map(|p| p.spec.count).unwrap_or(0)
+        );
+    }
+    if inputs.is_empty() {
+        let _ = writeln!(
+            w.md,
+            "\n(no results folders given: only training curves below)"
+        );
+    }
+    let flat: Vec<&Input> = inputs
+        .iter()
+        .filter(|i| i.res.metrics.criterion == "flat")
+        .collect();
+    let mut robots: Vec<String> = Vec::new();
+    for i in &flat {
+        if !robots.contains(&i.res.metrics.robot) {
+            robots.push(i.res.metrics.robot.clone());
+        }
+    }
+
+    // --- 1. success rates --------------------------------------------------------------------
+    let _ = writeln!(
+        w.md,
+        "\n## 1. Success rate on flat ground (Table \"Comparison of Recovery Success Rates\")\n"
+    );
+    let _ = writeln!(w.md, "Criterion (Sec. IV-B): at the final step base height above the robot's success height, every leg joint within {} rad of its default, every leg joint slower than {} rad/s.\n",
+        flat.first().map(|i| i.res.metrics.success_config.joint_deviation).unwrap_or(0.5),
+        flat.first().map(|i| i.res.metrics.success_config.joint_speed).unwrap_or(0.1));
+    let _ = writeln!(w.md, "| robot | strategy | wheels | episodes | ours: success % | 95% interval | paper: success % (2048 falls) |");
+    let _ = writeln!(w.md, "|---|---|---|---:|---:|---|---:|");
+    for i in &flat {
+        let m = &i.res.metrics;
+        let paper = PAPER_SUCCESS
+            .iter()
+            .find(|p| Some(p.0) == paper_robot(&m.robot) && p.1 == m.label && m.wheels == "active")
+            .map(|p| format!("{:.1}", p.2))
+            .unwrap_or_else(|| "-".into());
+        let _ = writeln!(
+            w.md,
+            "| {} | {} | {} | {} | {} | {}..{} | {} |",
+            robot_title(&m.robot),
+            m.label,
+            m.wheels,
+            m.episodes,
+            pct(m.success_rate),
+            pct(m.success_ci95[0]),
+            pct(m.success_ci95[1]),
+            paper
+        );
+    }
+    // The published rows no results folder covers, for reference.
+    for (robot, label, rate) in PAPER_SUCCESS {
+        let covered = flat.iter().any(|i| {
+            paper_robot(&i.res.metrics.robot) == Some(robot)
+                && i.res.metrics.label == label
+                && i.res.metrics.wheels == "active"
+        });
+        if !covered {
+            let _ = writeln!(
+                w.md,
+                "| {} | {label} | active | (not evaluated) | - | - | {rate:.1} |",
+                robot_title(robot)
+            );
+        }
+    }
+    for r in &robots {
+        let get = |label: &str| {
+            flat.iter().find(|i| {
+                &i.res.metrics.robot == r
+                    && i.res.metrics.label == label
+                    && i.res.metrics.wheels == "active"
+            })
+        };
+        if let (Some(ed), Some(base)) = (get("ED"), get("baseline")) {
+            let d = 100.0 * (ed.res.metrics.success_rate - base.res.metrics.success_rate);
+            let paper = match paper_robot(r) {
+                Some("kyon") => "+2.7",
+                Some("go2w") => "+3.7",
+                _ => "-",
+            };
+            let _ = writeln!(w.md, "\n{}: ED minus baseline, ours {d:+.1} percentage points, paper {paper} (Sec. IV-B, IV-C).", robot_title(r));
+        }
+    }
+    if !flat.is_empty() {
+        let cats: Vec<String> = flat.iter().map(|i| i.desc.clone()).collect();
+        let ours: Vec<f64> = flat
+            .iter()
+            .map(|i| 100.0 * i.res.metrics.success_rate)
+            .collect();
+        let err: Vec<f64> = flat
+            .iter()
+            .map(|i| 50.0 * (i.res.metrics.success_ci95[1] - i.res.metrics.success_ci95[0]))
+            .collect();
+        let paper: Vec<f64> = flat
+            .iter()
+            .map(|i| {
+                let m = &i.res.metrics;
+                PAPER_SUCCESS
+                    .iter()
+                    .find(|p| {
+                        Some(p.0) == paper_robot(&m.robot) && p.1 == m.label && m.wheels == "active"
+                    })
+                    .map(|p| p.2)
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        let mut series = vec![(
+            "ours (bar: 95% interval half-width)".to_string(),
+            ours,
+            Some(err),
+        )];
+        if paper.iter().any(|p| p.is_finite()) {
+            series.push(("paper".to_string(), paper, None));
+        }
+        bar_chart(
+            &w.path("success.png"),
+            &Bars {
+                title: "Success rate on flat ground".into(),
+                y_desc: "success (%)".into(),
+                categories: cats,
+                series,
+                limits: None,
+                hlines: vec![],
+            },
+        )?;
+        w.figure(
+            "success.png",
+            "Success rate per results folder, with the paper's where it gives one",
+        );
+    } else {
+        let _ = writeln!(w.md, "(no flat-ground results given)");
+    }
+
+    // --- 2. torque, wheels active vs fixed ---------------------------------------------------
+    let _ = writeln!(w.md, "\n## 2. Mean joint torque, wheels active vs fixed (Table \"Comparison of Average Joint Torque\"; Figs. \"torque\", \"torqueunitree\")\n");
+    let _ = writeln!(w.md, "Mean over episodes of each episode's mean |torque| over the leg joints and control steps (legs only; sampled at the control rate).\n");
+    let _ = writeln!(w.md, "| robot | strategy | ours: active (N m) | ours: fixed (N m) | ours: reduction % | paper: active | paper: fixed | paper: reduction % |");
+    let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|");
+    for r in &robots {
+        for label in ["ED", "baseline"] {
+            let get = |wh: &str| {
+                flat.iter().find(|i| {
+                    &i.res.metrics.robot == r
+                        && i.res.metrics.label == label
+                        && i.res.metrics.wheels == wh
+                })
+            };
+            let (a, f) = (get("active"), get("fixed"));
+            if a.is_none() && f.is_none() {
+                continue;
+            }
+            let ta = a.map(|i| i.res.metrics.mean_abs_torque);
+            let tf = f.map(|i| i.res.metrics.mean_abs_torque);
+            let red = match (ta, tf) {
+                (Some(a), Some(f)) if f > 0.0 => num(100.0 * (f - a) / f, 2),
+                _ => "- (needs both)".into(),
+            };
+            let p = PAPER_TORQUE
+                .iter()
+                .find(|p| Some(p.0) == paper_robot(r) && label == "ED");
+            let _ = writeln!(
+                w.md,
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
+                robot_title(r),
+                label,
+                opt_num(ta, 3),
+                opt_num(tf, 3),
+                red,
+                p.map(|p| num(p.1, 3)).unwrap_or("-".into()),
+                p.map(|p| num(p.2, 3)).unwrap_or("-".into()),
+                p.map(|p| num(p.3, 2)).unwrap_or("-".into()),
+            );
+        }
+    }
+    for (robot, active, fixed, reduction, _) in PAPER_TORQUE {
+        let covered = flat.iter().any(|i| {
+            paper_robot(&i.res.metrics.robot) == Some(robot) && i.res.metrics.label == "ED"
+        });
+        if !covered {
+            let _ = writeln!(
+                w.md,
+                "| {} | ED | (not evaluated) | - | - | {active:.3} | {fixed:.3} | {reduction:.2} |",
+                robot_title(robot)
+            );
+        }
+    }
+    let _ = writeln!(w.md, "\nThe paper's torque table is for its ED policies (KYON, table \"Max Torque: 132\"; Go2-W, \"Max Torque: 23.7\").");
+    for r in &robots {
+        let group: Vec<&&Input> = flat.iter().filter(|i| &i.res.metrics.robot == r).collect();
+        let joints: Vec<String> = group[0]
+            .res
+            .metrics
+            .joints
+            .iter()
+            .map(|j| short_joint(&j.name))
+            .collect();
+        let series = group
+            .iter()
+            .filter(|i| i.res.metrics.joints.len() == joints.len())
+            .map(|i| {
+                let js = &i.res.metrics.joints;
+                (
+                    i.desc.clone(),
+                    js.iter().map(|j| j.mean_abs_torque_mean).collect(),
+                    Some(js.iter().map(|j| j.mean_abs_torque_std).collect()),
+                )
+            })
+            .collect();
+        let file = format!("torque_{}.png", sanitize(r));
+        bar_chart(
+            &w.path(&file),
+            &Bars {
+                title: format!(
+                    "{}: mean |torque| per joint (bar: std over episodes)",
+                    robot_title(r)
+                ),
+                y_desc: "mean |torque| (N m)".into(),
+                categories: joints,
+                series,
+                limits: None,
+                hlines: vec![],
+            },
+        )?;
+        w.figure(
+            &file,
+            &format!(
+                "{}: mean |torque| per leg joint, each results folder",
+                robot_title(r)
+            ),
+        );
+    }
+
+    // --- 3. base height --------------------------------------------------------------------------
+    let _ = writeln!(
+        w.md,
+        "\n## 3. Base height over the episode (Fig. \"height\")\n"
+    );
+    let _ = writeln!(w.md, "Paper (KYON, 2048 episodes): both modes reach the 0.42 m target within 0.7 s; the fixed-wheel (pure legged) group fluctuates more, variance 0.102 at t = 1 s; the wheel-leg group has lower variance in both phases.\n");
+    let _ = writeln!(w.md, "| results | mean at 0.7 s (m) | variance at 1 s (m^2) | variance over 0.7..1.5 s (mean, m^2) | first time the mean passes the success height (s) | final mean (m) |");
+    let _ = writeln!(w.md, "|---|---:|---:|---:|---:|---:|");
+    for r in &robots {
+        let group: Vec<&&Input> = flat.iter().filter(|i| &i.res.metrics.robot == r).collect();
+        let mut series = Vec::new();
+        for i in &group {
+            let m = &i.res.metrics;
+            let len = m.total_steps + 1;
+            let take = m.recovery_steps + 1;
+            let (mean, var) = trace_stats(&i.res.base_height, m.episodes, len, take);
+            let t: Vec<f64> = (0..take).map(|k| k as f64 * m.control_dt).collect();
+            let at = |s: f64| {
+                let k = (s / m.control_dt).round() as usize;
+                (k < take).then_some(k)
+            };
+            let phase: Vec<f64> = (0..take)
+                .filter(|&k| t[k] >= 0.7 && t[k] <= 1.5)
+                .map(|k| var[k])
+                .collect();
+            let pass = mean
+                .iter()
+                .position(|&h| h > m.success_height)
+                .map(|k| t[k]);
+            let _ = writeln!(
+                w.md,
+                "| {} | {} | {} | {} | {} | {} |",
+                i.desc,
+                opt_num(at(0.7).map(|k| mean[k]), 3),
+                opt_num(at(1.0).map(|k| var[k]), 4),
+                if phase.is_empty() {
+                    "-".into()
+                } else {
+                    num(phase.iter().sum::<f64>() / phase.len() as f64, 4)
+                },
+                opt_num(pass, 2),
+                num(mean[take - 1], 3)
+            );
+            let std: Vec<f64> = var.iter().map(|v| v.sqrt()).collect();
+            series.push((i.desc.clone(), t, mean, std));
+        }
+        let sh = group[0].res.metrics.success_height;
+        let file = format!("height_{}.png", sanitize(r));
+        band_chart(
+            &w.path(&file),
+            &Bands {
+                title: format!("{}: base height, mean +- std over episodes", robot_title(r)),
+                x_desc: "time (s)".into(),
+                y_desc: "base height (m)".into(),
+                series,
+                hlines: vec![(format!("success height {sh} m"), sh)],
+                vlines: vec![],
+            },
+        )?;
+        w.figure(
+            &file,
+            &format!("{}: base height over the recovery phase", robot_title(r)),
+        );
+    }
+
+    // --- 4. joint speed and torque against the limits ----------------------------------------------
+    let _ = writeln!(w.md, "\n## 4. Per-joint peak speed and torque against the limits (Figs. \"maxvel\", \"meantorque\")\n");
+    let _ = writeln!(w.md, "Per episode and leg joint, the peak |speed| and peak |torque| over the recovery phase (sampled at the control rate); mean +- std over episodes. Limits from the URDF; torques are clamped at the effort limit, so \"saturated\" counts episodes that reached it. Paper: commands stay within the URDFs' velocity limits (KYON 7.6 rad/s, Go2-W 20.3 rad/s); Go2-W joints peak at 23.7 N m, its calf (KFE) at 35.55 N m; KYON's joints at 185 N m; all within the joint ranges.\n");
+    let _ = writeln!(w.md, "| results | fastest joint: peak speed mean +- std (rad/s) | its limit | speed violations (episode x joint) | strongest joint: peak torque mean +- std (N m) | its limit | saturated (episode x joint) | paper: velocity limit checked |");
+    let _ = writeln!(w.md, "|---|---|---:|---:|---|---:|---:|---:|");
+    for i in &flat {
+        let m = &i.res.metrics;
+        let fastest = m
+            .joints
+            .iter()
+            .max_by(|a, b| a.peak_speed_mean.total_cmp(&b.peak_speed_mean));
+        let strongest = m
+            .joints
+            .iter()
+            .max_by(|a, b| a.peak_torque_mean.total_cmp(&b.peak_torque_mean));
+        let paper = PAPER_VEL_LIMIT
+            .iter()
+            .find(|p| Some(p.0) == paper_robot(&m.robot))
+            .map(|p| num(p.1, 1))
+            .unwrap_or("-".into());
+        if let (Some(f), Some(s)) = (fastest, strongest) {
+            let _ = writeln!(
+                w.md,
+                "| {} | {} {} +- {} | {} | {} | {} {} +- {} | {} | {} | {} |",
+                i.desc,
+                short_joint(&f.name),
+                num(f.peak_speed_mean, 2),
+                num(f.peak_speed_std, 2),
+                opt_num(f.velocity_limit, 1),
+                m.speed_violations,
+                short_joint(&s.name),
+                num(s.peak_torque_mean, 2),
+                num(s.peak_torque_std, 2),
+                opt_num(s.effort_limit, 1),
+                m.torque_saturations,
+                paper
+            );
+        }
+    }
+    for r in &robots {
+        let group: Vec<&&Input> = flat.iter().filter(|i| &i.res.metrics.robot == r).collect();
+        let js = &group[0].res.metrics.joints;
+        let joints: Vec<String> = js.iter().map(|j| short_joint(&j.name)).collect();
+        let same: Vec<&&&Input> = group
+            .iter()
+            .filter(|i| i.res.metrics.joints.len() == joints.len())
+            .collect();
+        let speed_series = same
+            .iter()
+            .map(|i| {
+                let js = &i.res.metrics.joints;
+                (
+                    i.desc.clone(),
+                    js.iter().map(|j| j.peak_speed_mean).collect(),
+                    Some(js.iter().map(|j| j.peak_speed_std).collect()),
+                )
+            })
+            .collect();
+        let file = format!("joint_speed_{}.png", sanitize(r));
+        bar_chart(
+            &w.path(&file),
+            &Bars {
+                title: format!(
+                    "{}: peak joint speed per episode, mean +- std",
+                    robot_title(r)
+                ),
+                y_desc: "peak |speed| (rad/s)".into(),
+                categories: joints.clone(),
+                series: speed_series,
+                limits: Some((
+                    "velocity limit (URDF)".into(),
+                    js.iter().map(|j| j.velocity_limit).collect(),
+                )),
+                hlines: vec![],
+            },
+        )?;
+        w.figure(
+            &file,
+            &format!(
+                "{}: per-joint peak speed against the velocity limit",
+                robot_title(r)
+            ),
+        );
+        let torque_series = same
+            .iter()
+            .map(|i| {
+                let js = &i.res.metrics.joints;
+                (
+                    i.desc.clone(),
+                    js.iter().map(|j| j.peak_torque_mean).collect(),
+                    Some(js.iter().map(|j| j.peak_torque_std).collect()),
+                )
+            })
+            .collect();
+        let file = format!("joint_torque_{}.png", sanitize(r));
+        bar_chart(
+            &w.path(&file),
+            &Bars {
+                title: format!(
+                    "{}: peak joint torque per episode, mean +- std",
+                    robot_title(r)
+                ),
+                y_desc: "peak |torque| (N m)".into(),
+                categories: joints,
+                series: torque_series,
+                limits: Some((
+                    "effort limit (URDF)".into(),
+                    js.iter().map(|j| j.effort_limit).collect(),
+                )),
+                hlines: vec![],
+            },
+        )?;
+        w.figure(
+            &file,
+            &format!(
+                "{}: per-joint peak torque against the effort limit",
+                robot_title(r)
+            ),
+        );
+    }
+
+    // --- 5. PCA -------------------------------------------------------------------------------------
+    let _ = writeln!(w.md, "\n## 5. PCA of the action sequences (Fig. \"pca\")\n");
+    let _ = writeln!(w.md, "Each episode's mean actions over the recovery phase, flattened (steps x actions), one sample per episode; PCA by faer's self-adjoint eigendecomposition, variances normalised by n - 1. \"own\": PCA of that folder alone (the paper's per-policy figures); \"joint\": the variance of its projections on the PCs fitted to all folders of the robot together (the scatter). Paper (KYON, 2048 episodes): ED PC1 20.91, PC2 9.72; baseline PC1 17.33, PC2 5.22.\n");
+    let _ = writeln!(w.md, "| results | samples x dims | ours own: var PC1 | var PC2 | PC1+PC2 share of total | ours joint: var PC1 | var PC2 | paper: var PC1 | var PC2 |");
+    let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for r in &robots {
+        let group: Vec<&&Input> = flat
+            .iter()
+            .filter(|i| &i.res.metrics.robot == r && i.res.metrics.episodes >= 2)
+            .collect();
+        if group.is_empty() {
+            continue;
+        }
+        let dim = group[0].res.action_len;
+        let group: Vec<&&&Input> = group.iter().filter(|i| i.res.action_len == dim).collect();
+        let mut pooled: Vec<f32> = Vec::new();
+        let mut counts = Vec::new();
+        for i in &group {
+            pooled.extend_from_slice(&i.res.actions);
+            counts.push(i.res.metrics.episodes);
+        }
+        let total: usize = counts.iter().sum();
+        let joint = Pca::fit(&pooled, total, dim, 2)?;
+        let mut scatter = Vec::new();
+        let mut off = 0;
+        for (gi, i) in group.iter().enumerate() {
+            let n = counts[gi];
+            let own = Pca::fit(&i.res.actions, n, dim, 2)?;
+            let proj: Vec<Vec<f64>> = (0..n)
+                .map(|e| joint.project(&pooled[(off + e) * dim..(off + e + 1) * dim]))
+                .collect();
+            off += n;
+            let var = |c: usize| {
+                let m = proj.iter().map(|p| p[c]).sum::<f64>() / n as f64;
+                proj.iter().map(|p| (p[c] - m).powi(2)).sum::<f64>() / (n - 1) as f64
+            };
+            let paper = PAPER_PCA.iter().find(|p| p.0 == i.res.metrics.label);
+            let k = own.variances.len();
+            let _ = writeln!(
+                w.md,
+                "| {} | {} x {} | {} | {} | {} | {} | {} | {} | {} |",
+                i.desc,
+                n,
+                dim,
+                num(own.variances[0], 2),
+                if k > 1 {
+                    num(own.variances[1], 2)
+                } else {
+                    "-".into()
+                },
+                if k > 1 {
+                    format!("{}%", pct(own.explained_ratio(0) + own.explained_ratio(1)))
+                } else {
+                    "-".into()
+                },
+                num(var(0), 2),
+                if joint.variances.len() > 1 {
+                    num(var(1), 2)
+                } else {
+                    "-".into()
+                },
+                paper.map(|p| num(p.1, 2)).unwrap_or("-".into()),
+                paper.map(|p| num(p.2, 2)).unwrap_or("-".into()),
+            );
+            let pts: Vec<(f64, f64)> = proj
+                .iter()
+                .map(|p| (p[0], p.get(1).cloned().unwrap_or(0.0)))
+                .collect();
+            scatter.push((i.desc.clone(), color(gi), pts));
+        }
+        let file = format!("pca_{}.png", sanitize(r));
+        scatter_chart(
+            &w.path(&file),
+            &format!(
+                "{}: action sequences on the joint PC1 / PC2",
+                robot_title(r)
+            ),
+            "PC1",
+            "PC2",
+            &scatter,
+        )?;
+        w.figure(
+            &file,
+            &format!(
+                "{}: PCA projections of the episodes' action sequences",
+                robot_title(r)
+            ),
+        );
+    }
+
+    // --- 6. terrains -------------------------------------------------------------------------------
+    let terr: Vec<&Input> = inputs
+        .iter()
+        .filter(|i| i.res.metrics.criterion == "terrain")
+        .collect();
+    let _ = writeln!(w.md, "\n## 6. Success on non-flat terrain (Table \"Comparison of Recovery Success Rates on non-flat terrain\")\n");
+    let _ = writeln!(w.md, "Criterion (Sec. IV-E): every leg joint within 0.5 rad of its default and the projected-gravity error sum_i |g_i - (0, 0, -1)_i| below 0.1 (no height or speed test). Paper (KYON, the five terrains together): ED 78.6%, baseline 61.8%.\n");
+    if terr.is_empty() {
+        let _ = writeln!(
+            w.md,
+            "(no terrain results given: `uprise eval --terrain mixed`)"
+        );
+    } else {
+        let _ = writeln!(w.md, "| results | terrain | episodes | ours: success % | 95% interval | paper: success % (all five) |");
+        let _ = writeln!(w.md, "|---|---|---:|---:|---|---:|");
+        let mut kinds: Vec<String> = Vec::new();
+        for i in &terr {
+            let m = &i.res.metrics;
+            let paper = PAPER_TERRAIN
+                .iter()
+                .find(|p| p.0 == m.label && paper_robot(&m.robot) == Some("kyon"))
+                .map(|p| num(p.1, 1))
+                .unwrap_or("-".into());
+            for t in &m.by_terrain {
+                if !kinds.contains(&t.terrain) {
+                    kinds.push(t.terrain.clone());
+                }
+                let _ = writeln!(
+                    w.md,
+                    "| {} | {} | {} | {} | {}..{} | |",
+                    i.desc,
+                    t.terrain,
+                    t.episodes,
+                    pct(t.success_rate),
+                    pct(t.success_ci95[0]),
+                    pct(t.success_ci95[1])
+                );
+            }
+            let _ = writeln!(
+                w.md,
+                "| {} | **all** | {} | **{}** | {}..{} | {} |",
+                i.desc,
+                m.episodes,
+                pct(m.success_rate),
+                pct(m.success_ci95[0]),
+                pct(m.success_ci95[1]),
+                paper
+            );
+        }
+        let series = terr
+            .iter()
+            .map(|i| {
+                let v: Vec<f64> = kinds
+                    .iter()
+                    .map(|k| {
+                        i.res
+                            .metrics
+                            .by_terrain
+                            .iter()
+                            .find(|t| &t.terrain == k)
+                            .map(|t| 100.0 * t.success_rate)
+                            .unwrap_or(f64::NAN)
+                    })
+                    .collect();
+                (i.desc.clone(), v, None)
+            })
+            .collect();
+        bar_chart(
+            &w.path("terrain.png"),
+            &Bars {
+                title: "Success per terrain (terrain criterion)".into(),
+                y_desc: "success (%)".into(),
+                categories: kinds,
+                series,
+                limits: None,
+                hlines: vec![],
+            },
+        )?;
+        w.figure("terrain.png", "Success rate on each terrain kind");
+    }
+
+    // --- 7. pushes -----------------------------------------------------------------------------------
+    let pushed: Vec<&Input> = inputs
+        .iter()
+        .filter(|i| i.res.metrics.pushes.is_some())
+        .collect();
+    let _ = writeln!(w.md, "\n## 7. Repeated pushes after standing (Sec. IV-D, Fig. \"Recovery under Repeated Perturbations\")\n");
+    let _ = writeln!(w.md, "After the recovery phase, a velocity change of the base every push interval, without reset; a push counts when the success criterion held just before it, and it is recovered when the criterion holds again at the end of its interval (time to recover: from the push to the start of the final unbroken run of passing steps). Paper: real-robot tests only, no number: the policy recovered after each manual push, and re-recovered after an unstable first attempt.\n");
+    if pushed.is_empty() {
+        let _ = writeln!(
+            w.md,
+            "(no push results given: `uprise eval --pushes 3 --push-speed 1.0`)"
+        );
+    }
+    if !pushed.is_empty() {
+        let _ = writeln!(w.md, "| results | pushes x speed (m/s), spin (rad/s), interval (s) | applied | standing before | recovered | ours: recovered % | 95% interval | time to recover: mean / median (s) |");
+        let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---|---|");
+    }
+    for (k, i) in pushed.iter().enumerate() {
+        let m = &i.res.metrics;
+        let p = m.pushes.as_ref().expect("filtered");
+        let _ = writeln!(
+            w.md,
+            "| {} | {} x {}, {}, {} | {} | {} | {} | {} | {}..{} | {} / {} |",
+            i.desc,
+            p.spec.count,
+            p.spec.speed,
+            p.spec.spin,
+            p.spec.interval_s,
+            p.applied,
+            p.standing_before,
+            p.recovered,
+            p.recovered_fraction.map(pct).unwrap_or("-".into()),
+            pct(p.recovered_ci95[0]),
+            pct(p.recovered_ci95[1]),
+            opt_num(p.time_to_recover_mean, 2),
+            opt_num(p.time_to_recover_median, 2)
+        );
+        let len = m.total_steps + 1;
+        let (mean, var) = trace_stats(&i.res.base_height, m.episodes, len, len);
+        let t: Vec<f64> = (0..len).map(|s| s as f64 * m.control_dt).collect();
+        let pushes_at: Vec<f64> = (0..p.spec.count)
+            .map(|j| {
+                (m.recovery_steps as f64 + j as f64 * (p.spec.interval_s / m.control_dt).round())
+                    * m.control_dt
+            })
+            .collect();
+        let file = format!("pushes_{}.png", i.tag);
+        band_chart(
+            &w.path(&file),
+            &Bands {
+                title: format!("{}: base height with pushes (vertical lines)", i.desc),
+                x_desc: "time (s)".into(),
+                y_desc: "base height (m)".into(),
+                series: vec![(
+                    i.desc.clone(),
+                    t,
+                    mean,
+                    var.iter().map(|v| v.sqrt()).collect(),
+                )],
+                hlines: vec![(
+                    format!("success height {} m", m.success_height),
+                    m.success_height,
+                )],
+                vlines: pushes_at,
+            },
+        )?;
+        w.figure(
+            &file,
+            &format!("{}: base height through the pushes", i.desc),
+        );
+        let _ = k;
+    }
+
+    // --- 8. failure gallery --------------------------------------------------------------------------
+    let _ = writeln!(
+        w.md,
+        "\n## 8. Failure gallery: how the failed episodes started\n"
+    );
+    let _ = writeln!(w.md, "Initial state of each episode after the fall: the base orientation as a tilt map (centre: upright, rim: upside down at 180 deg; +x: nose down, +y: left side down, from the projected gravity) and each leg's joint deviation from the default pose. Paper (Sec. IV-B, Fig. \"compare\"): the baseline's failures mostly started with the front legs' joints little randomised (near their default).\n");
+    for i in inputs {
+        let m = &i.res.metrics;
+        let e = &i.res.episodes;
+        let success = e.num("success");
+        let fails = success.iter().filter(|&&s| s == 0.0).count();
+        let _ = writeln!(w.md, "### {}: {} of {} failed\n", i.desc, fails, m.episodes);
+        let _ = writeln!(
+            w.md,
+            "| initial orientation | episodes | failed | failed % |"
+        );
+        let _ = writeln!(w.md, "|---|---:|---:|---:|");
+        for o in &m.by_orientation {
+            if o.episodes > 0 {
+                let _ = writeln!(
+                    w.md,
+                    "| {} | {} | {} | {} |",
+                    o.orientation,
+                    o.episodes,
+                    o.failures,
+                    pct(o.failures as f64 / o.episodes as f64)
+                );
+            }
+        }
+        let _ = writeln!(w.md, "\n| leg | mean initial deviation, failed (rad) | succeeded (rad) | on the ground at start, failed % | succeeded % |");
+        let _ = writeln!(w.md, "|---|---:|---:|---:|---:|");
+        for l in &m.legs {
+            let dev = e.num(&format!("init_dev_{l}"));
+            let gr = e.num(&format!("init_ground_{l}"));
+            let avg = |x: &[f64], want: f64| {
+                let v: Vec<f64> = x
+                    .iter()
+                    .zip(&success)
+                    .filter(|(_, s)| **s == want)
+                    .map(|(d, _)| *d)
+                    .collect();
+                if v.is_empty() {
+                    f64::NAN
+                } else {
+                    v.iter().sum::<f64>() / v.len() as f64
+                }
+            };
+            let _ = writeln!(
+                w.md,
+                "| {l} | {} | {} | {} | {} |",
+                num(avg(&dev, 0.0), 3),
+                num(avg(&dev, 1.0), 3),
+                num(100.0 * avg(&gr, 0.0), 1),
+                num(100.0 * avg(&gr, 1.0), 1)
+            );
+        }
+        if fails > 0 {
+            let _ = writeln!(w.md, "\nFirst failed episodes (of {fails}):\n");
+            let mut header = String::from("| episode | terrain | orientation | projected gravity | final height (m) | max joint dev (rad) | final joint speed (rad/s) |");
+            let mut rule = String::from("|---:|---|---|---|---:|---:|---:|");
+            for l in &m.legs {
+                header.push_str(&format!(" dev {l} |"));
+                rule.push_str("---:|");
+            }
+            let _ = writeln!(w.md, "{header}\n{rule}");
+            let ep = e.text("episode");
+            let terrain = e.text("terrain");
+            let orient = e.text("init_orientation");
+            let (gx, gy, gz) = (e.num("init_gx"), e.num("init_gy"), e.num("init_gz"));
+            let (fh, fd, fs) = (
+                e.num("final_height"),
+                e.num("max_joint_dev"),
+                e.num("final_joint_speed"),
+            );
+            let devs: Vec<Vec<f64>> = m
+                .legs
+                .iter()
+                .map(|l| e.num(&format!("init_dev_{l}")))
+                .collect();
+            for k in (0..success.len()).filter(|&k| success[k] == 0.0).take(12) {
+                let mut row = format!(
+                    "| {} | {} | {} | ({:.2}, {:.2}, {:.2}) | {:.3} | {:.3} | {:.3} |",
+                    ep[k], terrain[k], orient[k], gx[k], gy[k], gz[k], fh[k], fd[k], fs[k]
+                );
+                for d in &devs {
+                    row.push_str(&format!(" {:.2} |", d[k]));
+                }
+                let _ = writeln!(w.md, "{row}");
+            }
+        }
+        let (gx, gy, gz) = (e.num("init_gx"), e.num("init_gy"), e.num("init_gz"));
+        let tilt_map = |k: usize| {
+            let tilt = (-gz[k]).clamp(-1.0, 1.0).acos().to_degrees();
+            let az = gy[k].atan2(gx[k]);
+            (tilt * az.cos(), tilt * az.sin())
+        };
+        let ok: Vec<(f64, f64)> = (0..success.len())
+            .filter(|&k| success[k] == 1.0)
+            .map(tilt_map)
+            .collect();
+        let bad: Vec<(f64, f64)> = (0..success.len())
+            .filter(|&k| success[k] == 0.0)
+            .map(tilt_map)
+            .collect();
+        let file = format!("failures_{}.png", i.tag);
+        scatter_chart(
+            &w.path(&file),
+            &format!("{}: initial orientation of each episode", i.desc),
+            "tilt x cos(azimuth) (deg): + nose down",
+            "tilt x sin(azimuth) (deg): + left side down",
+            &[
+                (format!("recovered ({})", ok.len()), color(0), ok),
+                (format!("failed ({})", bad.len()), color(1), bad),
+            ],
+        )?;
+        w.figure(
+            &file,
+            &format!("{}: initial orientations, recovered vs failed", i.desc),
+        );
+    }
+
+    // --- training curves -----------------------------------------------------------------------------
+    if !runs.is_empty() {
+        let _ = writeln!(w.md, "\n## Training curves\n");
+        let _ = writeln!(w.md, "Success rate of the (stochastic, randomised) training episodes per iteration, from each run's metrics.csv.\n");
+        for r in runs {
+            let it = r.table.num("iteration");
+            let sr = r.table.num("success_rate");
+            if it.is_empty() || sr.is_empty() {
+                let _ = writeln!(
+                    w.md,
+                    "`{}`: metrics.csv lacks iteration/success_rate columns",
+                    r.dir.display()
+                );
+                continue;
+            }
+            let pts: Vec<(f64, f64)> = it
+                .iter()
+                .zip(&sr)
+                .filter(|(_, s)| s.is_finite())
+                .map(|(i, s)| (*i, 100.0 * s))
+                .collect();
+            let (t, m): (Vec<f64>, Vec<f64>) = pts.iter().cloned().unzip();
+            let zero = vec![0.0; t.len()];
+            let last = m.last().cloned().unwrap_or(f64::NAN);
+            let _ = writeln!(
+                w.md,
+                "`{}`: {} iterations logged, last success rate {}%.",
+                r.dir.display(),
+                it.len(),
+                num(last, 1)
+            );
+            let file = format!("training_{}.png", r.tag);
+            band_chart(
+                &w.path(&file),
+                &Bands {
+                    title: format!("{}: training success rate", r.tag),
+                    x_desc: "iteration".into(),
+                    y_desc: "success (%)".into(),
+                    series: vec![("training episodes".into(), t, m, zero)],
+                    hlines: vec![],
+                    vlines: vec![],
+                },
+            )?;
+            w.figure(
+                &file,
+                &format!("{}: success rate per training iteration", r.tag),
+            );
+        }
+    }
+    Ok(Report {
+        markdown: w.md,
+        figures: w.figures,
+    })
+}
+
+/// Runs `uprise report`; returns the report folder.
+pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
+    let (inputs, runs) = load_inputs(&args.inputs)?;
+    let out = args.out.clone();
+    if out.exists() && !out.join("report.md").exists() {
+        return Err(format!(
+            "{} exists and is not a report folder: choose another --out",
+            out.display()
+        )
+        .into());
+    }
+    let staging = crate::eval::Staging::new_replacing(&out)?;
+    let t0 = std::time::Instant::now();
+    let report = build(staging.path(), &inputs, &runs)?;
+    staging.write("report.md", report.markdown.as_bytes())?;
+    staging.commit_replacing(&out)?;
+    println!(
+        "report of {} results folders and {} runs: {}/report.md and {} figures ({:.1} s)",
+        inputs.len(),
+        runs.len(),
+        out.display(),
+        report.figures.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::tests::{scratch, tiny_policy};
+    use crate::eval::EvalArgs;
+    use uprise_robot::WheelMode;
+
+    /// Decodes a PNG; returns (width, height, pixel variance over all channels).
+    fn png_stats(path: &Path) -> (u32, u32, f64) {
+        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut reader = dec.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        let px = &buf[..info.buffer_size()];
+        let m = px.iter().map(|&b| b as f64).sum::<f64>() / px.len() as f64;
+        let v = px.iter().map(|&b| (b as f64 - m).powi(2)).sum::<f64>() / px.len() as f64;
+        (info.width, info.height, v)
+    }
+
+    #[test]
+    fn every_figure_is_a_valid_non_blank_png_and_the_paper_is_cited() {
+        let dir = scratch("report");
+        let mk = |name: &str, wheels: WheelMode, ed: bool, seed: u64| {
+            let p = dir.join(format!("{name}.safetensors"));
+            tiny_policy(&p, "go2w", wheels, ed, seed);
+            p
+        };
+        let ed = mk("ed", WheelMode::Active, true, 1);
+        let base = mk("base", WheelMode::Active, false, 2);
+        let fixed = mk("fixed", WheelMode::Fixed, true, 3);
+        let eval = |policy: &Path, out: &str, edit: &dyn Fn(&mut EvalArgs)| {
+            let mut a = EvalArgs::for_policy(policy);
+            a.episodes = 12;
+            a.batch = 6;
+            a.out = Some(dir.join(out));
+            edit(&mut a);
+            crate::eval::run(a).unwrap()
+        };
+        let folders = vec![
+            eval(&ed, "ed", &|a| {
+                a.pushes = 2;
+                a.push_interval = 0.1;
+            }),
+            eval(&base, "base", &|_| {}),
+            eval(&fixed, "fixed", &|_| {}),
+            eval(&ed, "ed-mixed", &|a| a.terrain = "mixed".into()),
+            eval(&base, "base-mixed", &|a| a.terrain = "mixed".into()),
+        ];
+        // A run folder: its training curve.
+        let run = dir.join("run");
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::write(
+            run.join("metrics.csv"),
+            "iteration,success_rate,mean_reward\n1,0.0,1.5\n2,0.1,2.0\n3,0.25,2.5\n",
+        )
+        .unwrap();
+        let mut inputs = folders.clone();
+        inputs.push(run);
+        let out = dir.join("report");
+        run_report(&inputs, &out);
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        let figures: Vec<String> = md
+            .lines()
+            .filter_map(|l| {
+                l.strip_prefix("![")
+                    .and_then(|r| r.split("](").nth(1))
+                    .map(|f| f.trim_end_matches(')').to_string())
+            })
+            .collect();
+        for want in [
+            "success.png",
+            "torque_go2w.png",
+            "height_go2w.png",
+            "joint_speed_go2w.png",
+            "joint_torque_go2w.png",
+            "pca_go2w.png",
+            "terrain.png",
+            "pushes_ed.png",
+            "failures_ed.png",
+            "failures_base-mixed.png",
+            "training_run.png",
+        ] {
+            assert!(
+                figures.iter().any(|f| f == want),
+                "{want} not in report.md: {figures:?}"
+            );
+        }
+        for f in &figures {
+            let (w, h, var) = png_stats(&out.join(f));
+            assert!(w >= 400 && h >= 300, "{f}: {w} x {h}");
+            assert!(var > 100.0, "{f}: blank (pixel variance {var})");
+        }
+        // Every PNG in the folder is linked from report.md.
+        let pngs = std::fs::read_dir(&out)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "png")
+            })
+            .count();
+        assert_eq!(pngs, figures.len());
+        // The paper's numbers, cited, and ours.
+        for paper in [
+            "97.8", "94.1", "99.1", "26.24", "15.85", "20.91", "17.33", "78.6", "61.8", "20.3",
+            "0.102",
+        ] {
+            assert!(md.contains(paper), "paper's {paper} missing");
+        }
+        let ed_metrics = crate::eval::Results::load(&folders[0]).unwrap().metrics;
+        assert!(md.contains(&format!(
+            "| Go2-W | ED | active | 12 | {} |",
+            pct(ed_metrics.success_rate)
+        )));
+        assert!(
+            md.contains(&format!("{:.3}", ed_metrics.mean_abs_torque)),
+            "our torque in the table"
+        );
+        // Both wheel modes given: the reduction is computed.
+        assert!(
+            !md.contains("| Go2-W | ED | - |"),
+            "ED active torque present"
+        );
+        // A second report replaces the first; a bad input leaves the old one untouched.
+        run_report(&folders[..2], &out);
+        let md2 = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(
+            !md2.contains("terrain.png"),
+            "replaced by the smaller report"
+        );
+        let e = super::run(ReportArgs {
+            inputs: vec![dir.join("nope")],
+            out: out.clone(),
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("nope"), "{e}");
+        assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), md2);
+        let e = super::run(ReportArgs {
+            inputs: vec![dir.join("ed")],
+            out: dir.join("ed"),
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("not a report folder"), "{e}");
+        assert!(!dir.read_dir().unwrap().any(|e| e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .contains(".tmp")));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    fn run_report(inputs: &[PathBuf], out: &Path) {
+        super::run(ReportArgs {
+            inputs: inputs.to_vec(),
+            out: out.to_path_buf(),
+        })
+        .unwrap();
+    }
+}
