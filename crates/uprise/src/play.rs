@@ -76,7 +76,7 @@ pub enum Controller {
     /// Every action zero.
     Zero,
     /// Uniform in [-1, 1].
-    Random(ChaCha8Rng),
+    Random(Box<ChaCha8Rng>),
     /// A trained policy's mean action; the string is its file.
     Policy(Box<Policy>, String),
 }
@@ -511,8 +511,10 @@ pub fn render_trajectory(
     width: usize,
     height: usize,
 ) -> Result<Rendered, String> {
-    if width % 2 != 0 || height % 2 != 0 || width < 64 || height < 64 {
-        return Err(format!("frame size {width}x{height}: use even sizes of at least 64"));
+    if width & 1 != 0 || height & 1 != 0 || width < 64 || height < 64 {
+        return Err(format!(
+            "frame size {width}x{height}: use even sizes of at least 64"
+        ));
     }
     if traj.frames.is_empty() {
         return Err("the trajectory has no frames".into());
@@ -537,8 +539,17 @@ pub fn render_trajectory(
         while k < traj.frames.len() {
             let f = &traj.frames[k];
             let mut img = fr.half(f);
-            let phase = if k < traj.header.drop_frames { "drop" } else { "policy" };
-            caption(&mut img, 6, 6, &format!("t {}  {phase}", time_label(f.time)));
+            let phase = if k < traj.header.drop_frames {
+                "drop"
+            } else {
+                "policy"
+            };
+            caption(
+                &mut img,
+                6,
+                6,
+                &format!("t {}  {phase}", time_label(f.time)),
+            );
             quantize(&img, &mut indices);
             let frame = match &prev {
                 None => gif::Frame {
@@ -580,16 +591,29 @@ pub fn render_trajectory(
     } else {
         format!("{} {:.2}", h.terrain.name(), h.difficulty)
     };
-    let controller = h.controller.rsplit('/').next().unwrap_or(&h.controller);
+    let controller = short_controller(&h.controller);
     let title = format!(
         "{}  {terrain}  seed {}  ep {}  {}  {}",
         h.robot,
         h.seed,
         h.episode,
         controller,
-        if h.success { "recovered" } else { "not recovered" }
+        if h.success {
+            "recovered"
+        } else {
+            "not recovered"
+        }
     );
-    render::draw_text(&mut strip.rgb, sw, sh, gap, 8, &title, scale, [235, 235, 235]);
+    render::draw_text(
+        &mut strip.rgb,
+        sw,
+        sh,
+        gap,
+        8,
+        &title,
+        scale,
+        [235, 235, 235],
+    );
     for (k, key) in keys.iter().enumerate() {
         let (col, row) = (k % 3, k / 3);
         let x0 = gap + col * (tw + gap);
@@ -600,13 +624,40 @@ pub fn render_trajectory(
             strip.rgb[dst..dst + 3 * tw].copy_from_slice(&img.rgb[3 * y * tw..3 * (y + 1) * tw]);
         }
         let name = format!("{} {}", k + 1, key.stage);
-        render::draw_text(&mut strip.rgb, sw, sh, x0, y0 + th + 5, &name, scale, [235, 235, 235]);
+        render::draw_text(
+            &mut strip.rgb,
+            sw,
+            sh,
+            x0,
+            y0 + th + 5,
+            &name,
+            scale,
+            [235, 235, 235],
+        );
         let t = format!("t = {}", time_label(traj.frames[key.frame].time));
-        render::draw_text(&mut strip.rgb, sw, sh, x0, y0 + th + 22, &t, scale, [235, 235, 235]);
+        render::draw_text(
+            &mut strip.rgb,
+            sw,
+            sh,
+            x0,
+            y0 + th + 22,
+            &t,
+            scale,
+            [235, 235, 235],
+        );
         if !key.reached {
-            let x = x0 + render::text_width(&t, scale) + 4 * scale;
+            let x = x0 + render::text_width(&t, scale) + 12 * scale;
             let grey = [150, 150, 150];
-            render::draw_text(&mut strip.rgb, sw, sh, x, y0 + th + 22, "not reached", scale, grey);
+            render::draw_text(
+                &mut strip.rgb,
+                sw,
+                sh,
+                x,
+                y0 + th + 22,
+                "not reached",
+                scale,
+                grey,
+            );
         }
     }
     Ok(Rendered {
@@ -643,7 +694,11 @@ fn changed_rect(prev: &[u8], cur: &[u8], w: usize, h: usize, delay: u16) -> gif:
     for y in y0..=y1 {
         for x in x0..=x1 {
             let i = y * w + x;
-            buf.push(if prev[i] == cur[i] { TRANSPARENT } else { cur[i] });
+            buf.push(if prev[i] == cur[i] {
+                TRANSPARENT
+            } else {
+                cur[i]
+            });
         }
     }
     gif::Frame {
@@ -659,12 +714,42 @@ fn changed_rect(prev: &[u8], cur: &[u8], w: usize, h: usize, delay: u16) -> gif:
     }
 }
 
+/// The controller for a title: a policy as its run folder (or file name) and iteration.
+fn short_controller(c: &str) -> String {
+    let (file, rest) = c.split_at(c.find(" (").unwrap_or(c.len()));
+    let p = Path::new(file);
+    let name = match p.file_name().and_then(|n| n.to_str()) {
+        Some("policy.safetensors") => p.parent().and_then(|d| d.file_name()),
+        _ => p.file_name(),
+    };
+    let name = name.and_then(|n| n.to_str()).unwrap_or(file);
+    format!("{name}{rest}")
+}
+
 /// White text with a dark outline at `(x, y)`.
 fn caption(img: &mut Image, x: usize, y: usize, text: &str) {
     for (dx, dy) in [(0, 1), (2, 1), (1, 0), (1, 2)] {
-        render::draw_text(&mut img.rgb, img.width, img.height, x + dx, y + dy, text, 1, [20, 20, 20]);
+        render::draw_text(
+            &mut img.rgb,
+            img.width,
+            img.height,
+            x + dx,
+            y + dy,
+            text,
+            1,
+            [20, 20, 20],
+        );
     }
-    render::draw_text(&mut img.rgb, img.width, img.height, x + 1, y + 1, text, 1, [255, 255, 255]);
+    render::draw_text(
+        &mut img.rgb,
+        img.width,
+        img.height,
+        x + 1,
+        y + 1,
+        text,
+        1,
+        [255, 255, 255],
+    );
 }
 
 /// Levels of the GIF palette per channel (6 x 7 x 6 = 252 colours).
@@ -695,8 +780,7 @@ fn quantize(img: &Image, out: &mut [u8]) {
             let t = (BAYER[y % 4][x % 4] as f32 + 0.5) / 16.0;
             let i = y * img.width + x;
             let mut idx = 0;
-            for c in 0..3 {
-                let l = LEVELS[c];
+            for (c, &l) in LEVELS.iter().enumerate() {
                 let v = img.rgb[3 * i + c] as f32 / 255.0 * (l - 1) as f32;
                 let q = ((v + t - 0.5).round() as usize).min(l - 1);
                 idx = idx * l + q;
@@ -770,9 +854,11 @@ fn write_outputs(
 pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     #[cfg(not(feature = "rerun"))]
     if args.rerun.is_some() {
-        return Err("this uprise was built without Rerun support: build it with \
+        return Err(
+            "this uprise was built without Rerun support: build it with \
                     `cargo build --release -p uprise --features rerun`"
-            .into());
+                .into(),
+        );
     }
     std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
     if let Some(file) = &args.replay {
@@ -786,7 +872,11 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     let policy = match &args.policy {
         Some(p) => {
-            let file = if p.is_dir() { p.join("policy.safetensors") } else { p.clone() };
+            let file = if p.is_dir() {
+                p.join("policy.safetensors")
+            } else {
+                p.clone()
+            };
             Some((Policy::load(&file)?, file.display().to_string()))
         }
         None => None,
@@ -832,7 +922,9 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     let world = Arc::new(spec.build());
     let mut ctrl = match policy {
         Some((p, file)) => Controller::Policy(Box::new(p), file),
-        None if args.random => Controller::Random(ChaCha8Rng::seed_from_u64(args.seed ^ 0xACE)),
+        None if args.random => {
+            Controller::Random(Box::new(ChaCha8Rng::seed_from_u64(args.seed ^ 0xACE)))
+        }
         None => Controller::Zero,
     };
     println!(
@@ -850,7 +942,11 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
         traj.header.robot_source = robot_name.clone();
         println!(
             "episode {ep}: {} (return {:.1}), drop {:.2} s, simulated in {:.1} s",
-            if traj.header.success { "recovered" } else { "not recovered" },
+            if traj.header.success {
+                "recovered"
+            } else {
+                "not recovered"
+            },
             traj.header.episode_return,
             -traj.frames[0].time,
             t.elapsed().as_secs_f64()
@@ -903,7 +999,11 @@ fn replay(file: &Path, args: &PlayArgs) -> Result<(), Box<dyn std::error::Error>
         h.robot,
         h.terrain.name(),
         traj.frames.len(),
-        if h.success { "recovered" } else { "not recovered" }
+        if h.success {
+            "recovered"
+        } else {
+            "not recovered"
+        }
     );
     write_outputs(&args.out, &stem, &traj, &robot, &world, args, false)?;
     #[cfg(feature = "rerun")]
@@ -912,6 +1012,181 @@ fn replay(file: &Path, args: &PlayArgs) -> Result<(), Box<dyn std::error::Error>
         println!("  -> {}", rrd.display());
     }
     Ok(())
+}
+
+/// The Rerun recording (feature `rerun`): the bodies' collision shapes with their poses over
+/// time, contact forces as arrows, reward terms and the base's height and uprightness as
+/// time series, on the timeline `time` (s, negative during the drop).
+#[cfg(feature = "rerun")]
+mod rrd {
+    use super::*;
+    use glam::{DMat3, DQuat};
+    use uprise_sim::Shape;
+
+    /// Newtons per metre of the contact-force arrows.
+    const FORCE_SCALE: f32 = 0.004;
+
+    fn color(c: glam::Vec3) -> rerun::Color {
+        let c = (c.clamp(glam::Vec3::ZERO, glam::Vec3::ONE) * 255.0).round();
+        rerun::Color::from_rgb(c.x as u8, c.y as u8, c.z as u8)
+    }
+
+    fn quat(r: DMat3) -> rerun::Quaternion {
+        let q = DQuat::from_mat3(&r).normalize();
+        rerun::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32])
+    }
+
+    fn v3(v: DVec3) -> [f32; 3] {
+        v.as_vec3().to_array()
+    }
+
+    /// Writes `traj` as a Rerun recording at `path`.
+    pub fn write(
+        traj: &Trajectory,
+        robot: &Robot,
+        world: &World,
+        path: &Path,
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let rec = rerun::RecordingStreamBuilder::new("uprise_play").save(path)?;
+        rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())?;
+        let grey = rerun::Color::from_rgb(150, 146, 138);
+        match world {
+            World::Flat(_) => rec.log_static(
+                "world/ground",
+                &rerun::Boxes3D::from_centers_and_half_sizes(
+                    [[0.0, 0.0, -0.005]],
+                    [[8.0, 8.0, 0.005]],
+                )
+                .with_fill_mode(rerun::FillMode::Solid)
+                .with_colors([grey]),
+            )?,
+            World::Terrain(t) => {
+                let hf = &t.field;
+                let pos: Vec<[f32; 3]> = (0..hf.ny)
+                    .flat_map(|j| {
+                        (0..hf.nx).map(move |i| {
+                            [
+                                (hf.x0 + i as f64 * hf.spacing) as f32,
+                                (hf.y0 + j as f64 * hf.spacing) as f32,
+                                hf.heights[j * hf.nx + i] as f32,
+                            ]
+                        })
+                    })
+                    .collect();
+                let nx = hf.nx as u32;
+                let mut tris = Vec::new();
+                for j in 0..hf.ny as u32 - 1 {
+                    for i in 0..nx - 1 {
+                        let a = j * nx + i;
+                        // The simulator's split: (00, 10, 11) and (00, 11, 01).
+                        tris.push([a, a + 1, a + nx + 1]);
+                        tris.push([a, a + nx + 1, a + nx]);
+                    }
+                }
+                rec.log_static(
+                    "world/ground",
+                    &rerun::Mesh3D::new(pos)
+                        .with_triangle_indices(tris)
+                        .with_albedo_factor(rerun::Rgba32::from_rgb(150, 146, 138)),
+                )?;
+            }
+        }
+        // The shapes, once, in their bodies' frames.
+        let model = &robot.model;
+        let colors = render::robot_colors(robot);
+        for (k, g) in model.geoms.iter().enumerate() {
+            let ent = format!("world/robot/{}/geom{k}", model.body_name[g.body]);
+            rec.log_static(
+                ent.as_str(),
+                &rerun::Transform3D::from_translation_rotation(v3(g.pos), quat(g.rot)),
+            )?;
+            let c = color(colors[k]);
+            let solid = rerun::FillMode::Solid;
+            match g.shape {
+                Shape::Box { half } => rec.log_static(
+                    ent.as_str(),
+                    &rerun::Boxes3D::from_half_sizes([v3(half)])
+                        .with_fill_mode(solid)
+                        .with_colors([c]),
+                )?,
+                Shape::Sphere { radius } => rec.log_static(
+                    ent.as_str(),
+                    &rerun::Ellipsoids3D::from_radii([radius as f32])
+                        .with_fill_mode(solid)
+                        .with_colors([c]),
+                )?,
+                Shape::Cylinder {
+                    radius,
+                    half_length,
+                } => rec.log_static(
+                    ent.as_str(),
+                    &rerun::Cylinders3D::from_lengths_and_radii(
+                        [2.0 * half_length as f32],
+                        [radius as f32],
+                    )
+                    .with_fill_mode(solid)
+                    .with_colors([c]),
+                )?,
+                Shape::Capsule {
+                    radius,
+                    half_length,
+                } => rec.log_static(
+                    ent.as_str(),
+                    // Rerun's capsule runs from its origin along +z: centre it.
+                    &rerun::Capsules3D::from_lengths_and_radii(
+                        [2.0 * half_length as f32],
+                        [radius as f32],
+                    )
+                    .with_translations([[0.0, 0.0, -half_length as f32]])
+                    .with_fill_mode(solid)
+                    .with_colors([c]),
+                )?,
+            }
+        }
+        let mut data = Data::new(model);
+        let names = &traj.header.term_names;
+        for f in &traj.frames {
+            rec.set_duration_secs("time", f.time);
+            for (d, &s) in data.qpos.iter_mut().zip(&f.qpos) {
+                *d = s as f64;
+            }
+            fwd_position(model, &mut data);
+            for b in 0..model.nbody() {
+                let ent = format!("world/robot/{}", model.body_name[b]);
+                rec.log(
+                    ent.as_str(),
+                    &rerun::Transform3D::from_translation_rotation(
+                        v3(data.xpos[b]),
+                        quat(data.xrot[b]),
+                    ),
+                )?;
+            }
+            let origins: Vec<[f32; 3]> = f.contacts.iter().map(|c| c.point).collect();
+            let vectors: Vec<[f32; 3]> = f
+                .contacts
+                .iter()
+                .map(|c| c.force.map(|x| x * FORCE_SCALE))
+                .collect();
+            rec.log(
+                "world/contacts",
+                &rerun::Arrows3D::from_vectors(vectors)
+                    .with_origins(origins)
+                    .with_colors([rerun::Color::from_rgb(220, 40, 40)]),
+            )?;
+            for (name, &v) in names.iter().zip(&f.terms) {
+                rec.log(
+                    format!("reward/{name}").as_str(),
+                    &rerun::Scalars::single(v as f64),
+                )?;
+            }
+            rec.log("reward/total", &rerun::Scalars::single(f.reward as f64))?;
+            let (h, u) = base_state(f, world);
+            rec.log("state/base_height", &rerun::Scalars::single(h))?;
+            rec.log("state/uprightness", &rerun::Scalars::single(u))?;
+        }
+        rec.flush_blocking()?;
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -956,6 +1231,19 @@ mod tests {
     }
 
     #[test]
+    fn titles_name_a_policy_by_its_run() {
+        assert_eq!(
+            short_controller("runs/go2w-a/policy.safetensors (iteration 200)"),
+            "go2w-a (iteration 200)"
+        );
+        assert_eq!(
+            short_controller("/x/best.safetensors (iteration 3)"),
+            "best.safetensors (iteration 3)"
+        );
+        assert_eq!(short_controller("zero"), "zero");
+    }
+
+    #[test]
     fn control_step_matches_the_environment() {
         // The final frame is the environment's last step run again on a copy: check the copy
         // against the environment itself at an ordinary step.
@@ -967,7 +1255,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut a = vec![0.0f32; env.num_actions];
         for i in 0..10 {
-            a.iter_mut().for_each(|x| *x = rng.random_range(-1.5f32..1.5));
+            a.iter_mut()
+                .for_each(|x| *x = rng.random_range(-1.5f32..1.5));
             let mut copy = env.data(0).clone();
             env.step(&a);
             control_step(&robot, &cfg, &world, &mut copy, &a);
@@ -980,7 +1269,7 @@ mod tests {
     fn filmstrip_has_six_frames_that_differ_from_start_to_end() {
         let (robot, world, spec) = setup(TerrainKind::Flat);
         let cfg = short_task();
-        let mut ctrl = Controller::Random(ChaCha8Rng::seed_from_u64(3));
+        let mut ctrl = Controller::Random(Box::new(ChaCha8Rng::seed_from_u64(3)));
         let traj = record_episode(&robot, &world, &spec, &cfg, &mut ctrl, 11, 0).unwrap();
         let h = &traj.header;
         // The drop, then 1.5 s at 50 Hz plus the start.
@@ -1004,9 +1293,15 @@ mod tests {
         // Six tiles of 160 x 120 in the layout, the first and last different.
         let f = &r.filmstrip;
         let (tw, th, gap, title, cap) = (160, 120, 6, 30, 40);
-        assert_eq!((f.width, f.height), (3 * tw + 4 * gap, title + 2 * (th + cap) + 2 * gap));
+        assert_eq!(
+            (f.width, f.height),
+            (3 * tw + 4 * gap, title + 2 * (th + cap) + 2 * gap)
+        );
         let tile = |k: usize| -> Vec<u8> {
-            let (x0, y0) = (gap + (k % 3) * (tw + gap), title + (k / 3) * (th + cap + gap));
+            let (x0, y0) = (
+                gap + (k % 3) * (tw + gap),
+                title + (k / 3) * (th + cap + gap),
+            );
             (0..th)
                 .flat_map(|y| {
                     let s = 3 * ((y0 + y) * f.width + x0);
@@ -1026,7 +1321,10 @@ mod tests {
             .filter(|(a, b)| a != b)
             .count();
         let frac = differ as f64 / (tw * th) as f64;
-        println!("first and last tiles differ in {:.1}% of pixels", 100.0 * frac);
+        println!(
+            "first and last tiles differ in {:.1}% of pixels",
+            100.0 * frac
+        );
         assert!(frac > 0.02, "{frac}");
         // The GIF holds one frame per 40 ms and the last; drawn one over the other, its
         // frames give the last frame's image.
@@ -1055,10 +1353,18 @@ mod tests {
         let mut fr = FrameRenderer::new(&robot, &world, 320, 240);
         let last = traj.frames.last().unwrap();
         let mut img = fr.half(last);
-        caption(&mut img, 6, 6, &format!("t {}  policy", time_label(last.time)));
+        caption(
+            &mut img,
+            6,
+            6,
+            &format!("t {}  policy", time_label(last.time)),
+        );
         let mut want = vec![0u8; tw * th];
         quantize(&img, &mut want);
-        assert!(canvas == want, "the composited GIF differs from the last frame");
+        assert!(
+            canvas == want,
+            "the composited GIF differs from the last frame"
+        );
     }
 
     #[test]
@@ -1095,7 +1401,43 @@ mod tests {
         c.replay = Some(traj.clone());
         c.robot = Some("kyon".into());
         let e = run(c).unwrap_err().to_string();
-        assert!(e.contains("episode-000.traj") && e.contains("'go2w'"), "{e}");
+        assert!(
+            e.contains("episode-000.traj") && e.contains("'go2w'"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[cfg(feature = "rerun")]
+    #[test]
+    fn rerun_recording_is_written_and_reads_back() {
+        let (robot, world, spec) = setup(TerrainKind::Flat);
+        let cfg = short_task();
+        let traj =
+            record_episode(&robot, &world, &spec, &cfg, &mut Controller::Zero, 5, 0).unwrap();
+        let dir = std::env::temp_dir().join(format!("uprise-rrd-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ep.rrd");
+        rrd::write(&traj, &robot, &world, &path).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        println!(
+            "{}: {} bytes for {} frames",
+            path.display(),
+            bytes.len(),
+            traj.frames.len()
+        );
+        assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
+        assert_eq!(&bytes[..4], b"RRF2");
+        // Read it back with Rerun's own decoder: every message decodes, and the data is there.
+        let file = std::io::BufReader::new(std::fs::File::open(&path).unwrap());
+        let (mut msgs, mut arrow) = (0, 0);
+        for m in re_log_encoding::DecoderApp::decode_eager(file).unwrap() {
+            let m = m.unwrap();
+            msgs += 1;
+            arrow += matches!(m, rerun::log::LogMsg::ArrowMsg(..)) as usize;
+        }
+        println!("{msgs} messages, {arrow} of them data");
+        assert!(arrow > 0 && msgs > arrow, "{msgs} messages, {arrow} data");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -216,7 +216,8 @@ impl Mesh {
                 for s in [-1.0f32, 1.0] {
                     let nz = Vec3::Z * s;
                     let c = m.vertex(nz * h, nz);
-                    let rim: Vec<u32> = (0..n).map(|k| m.vertex(ring(k) * r + nz * h, nz)).collect();
+                    let rim: Vec<u32> =
+                        (0..n).map(|k| m.vertex(ring(k) * r + nz * h, nz)).collect();
                     for k in 0..n {
                         // Alternate sectors of a wheel are lighter: the spokes show it turn.
                         let col = if spokes && (k / 3) % 2 == 0 {
@@ -692,7 +693,8 @@ impl Renderer {
                 for fan in 1..k.saturating_sub(1) {
                     let q = [clipped[0], clipped[fan], clipped[fan + 1]];
                     let s = q.map(|v| project(v.c));
-                    let (depth, labels, rgb) = (&mut self.inv_depth, &mut self.labels, &mut self.rgb);
+                    let (depth, labels, rgb) =
+                        (&mut self.inv_depth, &mut self.labels, &mut self.rgb);
                     raster(w, h, s, |i, b0, b1, b2| {
                         let iz = b0 * s[0].z + b1 * s[1].z + b2 * s[2].z;
                         if iz <= depth[i] {
@@ -721,10 +723,10 @@ pub fn downsample2(rgb: &[u8], width: usize, height: usize, out: &mut Vec<u8>) {
     for y in 0..h2 {
         for x in 0..w2 {
             for c in 0..3 {
-                let at = |dx: usize, dy: usize| {
-                    rgb[3 * ((2 * y + dy) * width + 2 * x + dx) + c] as u32
-                };
-                out[3 * (y * w2 + x) + c] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
+                let at =
+                    |dx: usize, dy: usize| rgb[3 * ((2 * y + dy) * width + 2 * x + dx) + c] as u32;
+                out[3 * (y * w2 + x) + c] =
+                    ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
             }
         }
     }
@@ -869,7 +871,12 @@ mod tests {
     fn render_at(r: &mut Renderer, robot: &Robot, world: &World, qpos: &[f64]) {
         let d = poses(robot, qpos);
         let base = d.xpos[robot.base_body];
-        let cam = Camera::follow(base, 0.0, robot.settings.standing_height, robot_extent(robot));
+        let cam = Camera::follow(
+            base,
+            0.0,
+            robot.settings.standing_height,
+            robot_extent(robot),
+        );
         r.render(&d.xpos, &d.xrot, world, &cam);
     }
 
@@ -918,7 +925,10 @@ mod tests {
             }
         }
         let own_frac = own as f64 / robot_px as f64;
-        println!("robot pixels with colours seen on neither ground nor sky: {:.1}%", 100.0 * own_frac);
+        println!(
+            "robot pixels with colours seen on neither ground nor sky: {:.1}%",
+            100.0 * own_frac
+        );
         assert!(own_frac > 0.8, "{own_frac}");
 
         // Lying on its side, the same camera rule: its box is flatter than standing.
@@ -933,7 +943,10 @@ mod tests {
         let (_, ly0, _, ly1, _) = bbox(&r, LABEL_ROBOT);
         let lying_h = (ly1 - ly0) as f64;
         println!("box height: standing {stand_h} px, lying on its side {lying_h} px");
-        assert!(stand_h > 1.2 * lying_h, "standing {stand_h}, lying {lying_h}");
+        assert!(
+            stand_h > 1.2 * lying_h,
+            "standing {stand_h}, lying {lying_h}"
+        );
     }
 
     #[test]
@@ -981,7 +994,7 @@ mod tests {
     #[test]
     fn raster_covers_a_triangle_once() {
         // Vertices off the pixel grid, so that no pixel centre lies on an edge.
-        let mut hits = vec![0u8; 100];
+        let mut hits = [0u8; 100];
         raster(
             10,
             10,

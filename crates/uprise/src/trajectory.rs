@@ -191,9 +191,17 @@ impl<'a> Reader<'a> {
     fn u32(&mut self, what: &dyn Fn() -> String) -> Result<u32, String> {
         Ok(u32::from_le_bytes(self.take(4, what)?.try_into().unwrap()))
     }
-    fn f32s(&mut self, out: &mut Vec<f32>, n: usize, what: &dyn Fn() -> String) -> Result<(), String> {
+    fn f32s(
+        &mut self,
+        out: &mut Vec<f32>,
+        n: usize,
+        what: &dyn Fn() -> String,
+    ) -> Result<(), String> {
         let b = self.take(4 * n, what)?;
-        out.extend(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())));
+        out.extend(
+            b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap())),
+        );
         Ok(())
     }
 }
@@ -286,10 +294,7 @@ impl Trajectory {
             return Err("bad end mark: the frames do not match the header".into());
         }
         if r.at != bytes.len() {
-            return Err(format!(
-                "{} bytes after the end mark",
-                bytes.len() - r.at
-            ));
+            return Err(format!("{} bytes after the end mark", bytes.len() - r.at));
         }
         Ok(Trajectory { header, frames })
     }
@@ -431,7 +436,10 @@ mod tests {
         let e = loaded.check_robot(&kyon, &path).unwrap_err().to_string();
         println!("{e}");
         assert!(e.contains(&path.display().to_string()), "{e}");
-        assert!(e.contains("recorded for robot 'go2w'") && e.contains("not for 'kyon'"), "{e}");
+        assert!(
+            e.contains("recorded for robot 'go2w'") && e.contains("not for 'kyon'"),
+            "{e}"
+        );
 
         let e = loaded.check_robot(&fixed, &path).unwrap_err().to_string();
         println!("{e}");
@@ -465,8 +473,13 @@ mod tests {
         std::fs::write(&path, b"PNG and other things that are not trajectories").unwrap();
         let e = Trajectory::load(&path).unwrap_err().to_string();
         assert!(e.contains("not an uprise trajectory"), "{e}");
-        let e = Trajectory::load(&dir.join("missing.traj")).unwrap_err().to_string();
-        assert!(e.contains("missing.traj") && e.contains("cannot read"), "{e}");
+        let e = Trajectory::load(&dir.join("missing.traj"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("missing.traj") && e.contains("cannot read"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
