@@ -25,7 +25,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use clap::Args;
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DMat3, DVec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
@@ -106,8 +106,9 @@ pub struct EvalArgs {
     pub push_interval: f64,
 }
 
+#[cfg(test)]
 impl EvalArgs {
-    /// The defaults with `policy` set (for tests and tools).
+    /// The defaults with `policy` set (for tests).
     pub fn for_policy(policy: &Path) -> EvalArgs {
         EvalArgs {
             policy: Some(policy.to_path_buf()),
@@ -692,13 +693,13 @@ pub fn evaluate(
         let mut sum_torque = vec![0.0f64; take * nj];
         let mut ends: Vec<Option<(EndState, Option<f64>)>> = vec![None; take];
         let mut open_push: Vec<Option<PushRecord>> = vec![None; take];
-        for k in 0..take {
+        for (k, init) in inits.iter().enumerate() {
             let e = batch * b + k;
-            out.base_height[e * (total_steps + 1)] = inits[k].height as f32;
+            out.base_height[e * (total_steps + 1)] = init.height as f32;
         }
         for t in 0..total_steps {
             // --- pushes at the start of each window ------------------------------------------
-            if t >= recovery_steps && (t - recovery_steps) % window == 0 {
+            if t >= recovery_steps && (t - recovery_steps).is_multiple_of(window) {
                 let i = (t - recovery_steps) / window;
                 for k in 0..take {
                     let e = batch * b + k;
@@ -780,7 +781,7 @@ pub fn evaluate(
                 let mut closed = false;
                 if let Some(p) = open_push[k].as_mut() {
                     p.min_height = p.min_height.min(s.height);
-                    if (t + 1 - recovery_steps) % window == 0 {
+                    if (t + 1 - recovery_steps).is_multiple_of(window) {
                         // The window ends: judged as the episode's end is.
                         p.recovered = s.success;
                         p.time_to_recover = if s.success {
@@ -1843,6 +1844,7 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use glam::DQuat;
     use uprise_learn::mlp::Activation;
 
     /// A fixed tiny policy for `robot` (random weights from `seed`), saved to `path`, with a
@@ -1934,8 +1936,8 @@ pub(crate) mod tests {
         assert_eq!(r.metrics.pushes.as_ref().unwrap().applied, 16);
         // The trace starts at the initial height of each episode, as episodes.csv says.
         let h0 = r.episodes.num("init_height");
-        for e in 0..16 {
-            assert!((r.base_height[e * 26] as f64 - h0[e]).abs() < 1e-4);
+        for (e, h) in h0.iter().enumerate() {
+            assert!((r.base_height[e * 26] as f64 - h).abs() < 1e-4);
         }
         // A random policy moves the joints: torque and speed were measured.
         assert!(r.metrics.mean_abs_torque > 0.0);

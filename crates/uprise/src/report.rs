@@ -117,13 +117,38 @@ fn render(
     crate::terrain_cmd::write_png(path, w, h, &buf)
 }
 
+/// One series of a bar chart: name, values, optional error bars `(low, high)`.
+type BarSeries = (String, Vec<f64>, Option<Vec<(f64, f64)>>);
+
+/// Error bars `value +- std`.
+fn pm(values: &[f64], std: &[f64]) -> Option<Vec<(f64, f64)>> {
+    Some(
+        values
+            .iter()
+            .zip(std)
+            .map(|(v, s)| (v - s, v + s))
+            .collect(),
+    )
+}
+
+/// One series of a band chart: name, x, mean, std.
+type BandSeries = (String, Vec<f64>, Vec<f64>, Vec<f64>);
+
+/// One series of a scatter plot: name, colour, points.
+type ScatterSeries = (String, RGBColor, Vec<(f64, f64)>);
+
+/// Whether `(lo, hi)` is not a usable range (empty, reversed or NaN).
+fn degenerate(lo: f64, hi: f64) -> bool {
+    hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater)
+}
+
 /// A grouped bar chart: one group per category, one bar per series (value, optional error
 /// bar), optional per-category limit marks.
 struct Bars {
     title: String,
     y_desc: String,
     categories: Vec<String>,
-    series: Vec<(String, Vec<f64>, Option<Vec<f64>>)>,
+    series: Vec<BarSeries>,
     limits: Option<(String, Vec<Option<f64>>)>,
     /// Horizontal reference lines (label, value).
     hlines: Vec<(String, f64)>,
@@ -137,9 +162,9 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
     let mut ymax: f64 = 0.0;
     for (_, v, e) in &b.series {
         for (i, x) in v.iter().enumerate() {
-            let err = e.as_ref().map(|e| e[i]).unwrap_or(0.0);
-            if (x + err).is_finite() {
-                ymax = ymax.max(x + err);
+            let top = e.as_ref().map(|e| e[i].1).unwrap_or(*x).max(*x);
+            if top.is_finite() {
+                ymax = ymax.max(top);
             }
         }
     }
@@ -201,12 +226,12 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
                         .zip(errs)
                         .enumerate()
                         .filter(|(_, (v, _))| v.is_finite())
-                        .map(|(i, (&v, &e))| {
+                        .map(|(i, (_, &(lo, hi)))| {
                             let seg = i as i32 * slots + s as i32;
                             PathElement::new(
                                 vec![
-                                    (SegmentValue::CenterOf(seg), (v - e).max(0.0)),
-                                    (SegmentValue::CenterOf(seg), v + e),
+                                    (SegmentValue::CenterOf(seg), lo.max(0.0)),
+                                    (SegmentValue::CenterOf(seg), hi),
                                 ],
                                 BLACK.stroke_width(2),
                             )
@@ -262,7 +287,7 @@ struct Bands {
     title: String,
     x_desc: String,
     y_desc: String,
-    series: Vec<(String, Vec<f64>, Vec<f64>, Vec<f64>)>,
+    series: Vec<BandSeries>,
     hlines: Vec<(String, f64)>,
     vlines: Vec<f64>,
 }
@@ -283,10 +308,10 @@ fn band_chart(path: &Path, b: &Bands) -> Result<(), String> {
         y0 = y0.min(*y);
         y1 = y1.max(*y);
     }
-    if !(x1 > x0) {
+    if degenerate(x0, x1) {
         x1 = x0 + 1.0;
     }
-    if !(y1 > y0) {
+    if degenerate(y0, y1) {
         y1 = y0 + 1.0;
     }
     let pad = 0.08 * (y1 - y0);
@@ -364,10 +389,11 @@ fn scatter_chart(
     title: &str,
     x_desc: &str,
     y_desc: &str,
-    series: &[(String, RGBColor, Vec<(f64, f64)>)],
+    series: &[ScatterSeries],
+    square: Option<f64>,
 ) -> Result<(), String> {
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for (_, _, p) in series {
+    for (_, _, p) in series.iter().filter(|_| square.is_none()) {
         for &(x, y) in p {
             if x.is_finite() && y.is_finite() {
                 x0 = x0.min(x);
@@ -377,14 +403,18 @@ fn scatter_chart(
             }
         }
     }
-    if !(x1 > x0) {
+    if degenerate(x0, x1) {
         (x0, x1) = (x0.min(0.0) - 1.0, x1.max(0.0) + 1.0);
     }
-    if !(y1 > y0) {
+    if degenerate(y0, y1) {
         (y0, y1) = (y0.min(0.0) - 1.0, y1.max(0.0) + 1.0);
     }
-    let (px, py) = (0.06 * (x1 - x0), 0.06 * (y1 - y0));
-    render(path, 820, 700, |root| {
+    let (mut px, mut py) = (0.06 * (x1 - x0), 0.06 * (y1 - y0));
+    if let Some(r) = square {
+        // A fixed square window, the same scale on both axes.
+        (x0, x1, y0, y1, px, py) = (-r, r, -r, r, 0.0, 0.0);
+    }
+    render(path, 820, 760, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(title, (FONT, 22))
             .margin(12)
@@ -652,8 +682,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     let _ = writeln!(w.md, "Criterion (Sec. IV-B): at the final step base height above the robot's success height, every leg joint within {} rad of its default, every leg joint slower than {} rad/s.\n",
         flat.first().map(|i| i.res.metrics.success_config.joint_deviation).unwrap_or(0.5),
         flat.first().map(|i| i.res.metrics.success_config.joint_speed).unwrap_or(0.1));
-    let _ = writeln!(w.md, "| robot | strategy | wheels | episodes | ours: success % | 95% interval | paper: success % (2048 falls) |");
-    let _ = writeln!(w.md, "|---|---|---|---:|---:|---|---:|");
+    let _ = writeln!(w.md, "| results | robot | strategy | wheels | episodes | ours: success % | 95% interval | paper: success % (2048 falls) |");
+    let _ = writeln!(w.md, "|---|---|---|---|---:|---:|---|---:|");
     for i in &flat {
         let m = &i.res.metrics;
         let paper = PAPER_SUCCESS
@@ -663,7 +693,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             .unwrap_or_else(|| "-".into());
         let _ = writeln!(
             w.md,
-            "| {} | {} | {} | {} | {} | {}..{} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {}..{} | {} |",
+            i.desc,
             robot_title(&m.robot),
             m.label,
             m.wheels,
@@ -684,7 +715,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         if !covered {
             let _ = writeln!(
                 w.md,
-                "| {} | {label} | active | (not evaluated) | - | - | {rate:.1} |",
+                "| (paper only) | {} | {label} | active | (not evaluated) | - | - | {rate:.1} |",
                 robot_title(robot)
             );
         }
@@ -713,9 +744,12 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             .iter()
             .map(|i| 100.0 * i.res.metrics.success_rate)
             .collect();
-        let err: Vec<f64> = flat
+        let err: Vec<(f64, f64)> = flat
             .iter()
-            .map(|i| 50.0 * (i.res.metrics.success_ci95[1] - i.res.metrics.success_ci95[0]))
+            .map(|i| {
+                let ci = i.res.metrics.success_ci95;
+                (100.0 * ci[0], 100.0 * ci[1])
+            })
             .collect();
         let paper: Vec<f64> = flat
             .iter()
@@ -730,11 +764,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                     .unwrap_or(f64::NAN)
             })
             .collect();
-        let mut series = vec![(
-            "ours (bar: 95% interval half-width)".to_string(),
-            ours,
-            Some(err),
-        )];
+        let mut series = vec![("ours (line: 95% interval)".to_string(), ours, Some(err))];
         if paper.iter().any(|p| p.is_finite()) {
             series.push(("paper".to_string(), paper, None));
         }
@@ -828,7 +858,12 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 (
                     i.desc.clone(),
                     js.iter().map(|j| j.mean_abs_torque_mean).collect(),
-                    Some(js.iter().map(|j| j.mean_abs_torque_std).collect()),
+                    pm(
+                        &js.iter()
+                            .map(|j| j.mean_abs_torque_mean)
+                            .collect::<Vec<_>>(),
+                        &js.iter().map(|j| j.mean_abs_torque_std).collect::<Vec<_>>(),
+                    ),
                 )
             })
             .collect();
@@ -975,7 +1010,10 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 (
                     i.desc.clone(),
                     js.iter().map(|j| j.peak_speed_mean).collect(),
-                    Some(js.iter().map(|j| j.peak_speed_std).collect()),
+                    pm(
+                        &js.iter().map(|j| j.peak_speed_mean).collect::<Vec<_>>(),
+                        &js.iter().map(|j| j.peak_speed_std).collect::<Vec<_>>(),
+                    ),
                 )
             })
             .collect();
@@ -1011,7 +1049,10 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 (
                     i.desc.clone(),
                     js.iter().map(|j| j.peak_torque_mean).collect(),
-                    Some(js.iter().map(|j| j.peak_torque_std).collect()),
+                    pm(
+                        &js.iter().map(|j| j.peak_torque_mean).collect::<Vec<_>>(),
+                        &js.iter().map(|j| j.peak_torque_std).collect::<Vec<_>>(),
+                    ),
                 )
             })
             .collect();
@@ -1122,6 +1163,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             "PC1",
             "PC2",
             &scatter,
+            None,
         )?;
         w.figure(
             &file,
@@ -1230,12 +1272,12 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         let _ = writeln!(w.md, "| results | pushes x speed (m/s), spin (rad/s), interval (s) | applied | standing before | recovered | ours: recovered % | 95% interval | time to recover: mean / median (s) |");
         let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---|---|");
     }
-    for (k, i) in pushed.iter().enumerate() {
+    for i in &pushed {
         let m = &i.res.metrics;
         let p = m.pushes.as_ref().expect("filtered");
         let _ = writeln!(
             w.md,
-            "| {} | {} x {}, {}, {} | {} | {} | {} | {} | {}..{} | {} / {} |",
+            "| {} | {} x {}, {}, {} | {} | {} | {} | {} | {} | {} / {} |",
             i.desc,
             p.spec.count,
             p.spec.speed,
@@ -1245,11 +1287,46 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             p.standing_before,
             p.recovered,
             p.recovered_fraction.map(pct).unwrap_or("-".into()),
-            pct(p.recovered_ci95[0]),
-            pct(p.recovered_ci95[1]),
+            if p.standing_before > 0 {
+                format!("{}..{}", pct(p.recovered_ci95[0]), pct(p.recovered_ci95[1]))
+            } else {
+                "- (it never stood before a push)".into()
+            },
             opt_num(p.time_to_recover_mean, 2),
             opt_num(p.time_to_recover_median, 2)
         );
+    }
+    // Per push index, among pushes that found it standing: recovered / standing.
+    for i in &pushed {
+        let Some(t) = &i.res.pushes else { continue };
+        let (idx, standing, rec) = (t.num("push"), t.num("standing_before"), t.num("recovered"));
+        let count = i
+            .res
+            .metrics
+            .pushes
+            .as_ref()
+            .map(|p| p.spec.count)
+            .unwrap_or(0);
+        let parts: Vec<String> = (0..count)
+            .map(|j| {
+                let mine = |v: &[f64]| {
+                    (0..idx.len())
+                        .filter(|&r| idx[r] == j as f64 && standing[r] == 1.0 && v[r] == 1.0)
+                        .count()
+                };
+                format!("push {}: {} of {}", j + 1, mine(&rec), mine(&standing))
+            })
+            .collect();
+        let _ = writeln!(
+            w.md,
+            "\n{}, recovered after each push (of those standing before it): {}.",
+            i.desc,
+            parts.join(", ")
+        );
+    }
+    for i in &pushed {
+        let m = &i.res.metrics;
+        let p = m.pushes.as_ref().expect("filtered");
         let len = m.total_steps + 1;
         let (mean, var) = trace_stats(&i.res.base_height, m.episodes, len, len);
         let t: Vec<f64> = (0..len).map(|s| s as f64 * m.control_dt).collect();
@@ -1283,7 +1360,6 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             &file,
             &format!("{}: base height through the pushes", i.desc),
         );
-        let _ = k;
     }
 
     // --- 8. failure gallery --------------------------------------------------------------------------
@@ -1400,6 +1476,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 (format!("recovered ({})", ok.len()), color(0), ok),
                 (format!("failed ({})", bad.len()), color(1), bad),
             ],
+            Some(185.0),
         )?;
         w.figure(
             &file,
@@ -1602,7 +1679,7 @@ mod tests {
         }
         let ed_metrics = crate::eval::Results::load(&folders[0]).unwrap().metrics;
         assert!(md.contains(&format!(
-            "| Go2-W | ED | active | 12 | {} |",
+            "| go2w ED active | Go2-W | ED | active | 12 | {} |",
             pct(ed_metrics.success_rate)
         )));
         assert!(

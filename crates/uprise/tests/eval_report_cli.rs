@@ -1,0 +1,170 @@
+//! `uprise eval` and `uprise report` as a person runs them: exit codes, error messages, and
+//! nothing left behind on bad input; a tiny evaluation and its report on success.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use uprise_learn::mlp::{Activation, Mlp};
+use uprise_learn::policy::{Policy, PolicyMeta};
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::model::Options;
+use uprise_sim::Plane;
+use uprise_task::{RecoveryEnv, TaskConfig, World};
+
+fn uprise(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_uprise"))
+        .args(args)
+        .output()
+        .expect("run uprise")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("uprise-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A small random Go2-W policy with short falls and episodes, saved to `path`.
+fn tiny_policy(path: &Path) {
+    let robot = Robot::load("go2w", WheelMode::Active, Options::default()).unwrap();
+    let mut task = TaskConfig::default();
+    task.episode.drop_s = 0.3;
+    task.episode.drop_max_s = 0.3;
+    task.episode.episode_s = 0.3;
+    let env = RecoveryEnv::new(
+        task.clone(),
+        Arc::new(robot),
+        Arc::new(World::Flat(Plane::flat())),
+        1,
+        0,
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let actor = Mlp::new(
+        &[env.num_obs, 8, env.num_actions],
+        Activation::Elu,
+        0.5,
+        &mut rng,
+    );
+    let meta = PolicyMeta {
+        robot: "go2w".into(),
+        wheels: WheelMode::Active,
+        task,
+        iteration: 1,
+    };
+    Policy::new(actor, Vec::new(), Vec::new(), meta)
+        .save(path)
+        .unwrap();
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+#[test]
+fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
+    let dir = scratch("bad");
+    let policy = dir.join("policy.safetensors");
+    tiny_policy(&policy);
+    let cut = dir.join("cut.safetensors");
+    let bytes = std::fs::read(&policy).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = dir.join("results");
+    let out_s = out.to_str().unwrap();
+    let p = policy.to_str().unwrap();
+    let (none, no_run) = (dir.join("none.safetensors"), dir.join("no-run"));
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["--policy", none.to_str().unwrap()], "none.safetensors"),
+        (vec!["--policy", cut.to_str().unwrap()], "cut.safetensors"),
+        (
+            vec!["--policy", p, "--robot", "go3x"],
+            "unknown robot 'go3x'",
+        ),
+        (
+            vec!["--policy", p, "--terrain", "lava"],
+            "unknown terrain 'lava'",
+        ),
+        (vec!["--policy", p, "--wheels", "fixed"], "observations"),
+        (vec!["--run", no_run.to_str().unwrap()], "no-run"),
+    ];
+    for (args, want) in cases {
+        let mut all = vec!["eval", "--episodes", "4", "--out", out_s];
+        all.extend(args.iter().copied());
+        let o = uprise(&all);
+        assert!(!o.status.success(), "{all:?} succeeded");
+        let e = stderr(&o);
+        assert!(e.contains("error:") && e.contains(want), "{all:?}: {e}");
+        assert!(!out.exists(), "{all:?} left {out_s}");
+    }
+    let o = uprise(&["report", dir.join("nope").to_str().unwrap(), "--out", out_s]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("nope"), "{}", stderr(&o));
+    assert!(!out.exists());
+    // Only the two policy files: no temporary folders either.
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_tiny_evaluation_and_its_report() {
+    let dir = scratch("ok");
+    let policy = dir.join("policy.safetensors");
+    tiny_policy(&policy);
+    let results = dir.join("results");
+    let o = uprise(&[
+        "eval",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--episodes",
+        "6",
+        "--batch",
+        "3",
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("success") && stdout.contains("of 6"),
+        "{stdout}"
+    );
+    assert!(
+        stderr(&o).contains("100%"),
+        "a progress bar: {}",
+        stderr(&o)
+    );
+    for f in [
+        "metrics.json",
+        "episodes.csv",
+        "traces.safetensors",
+        "run.txt",
+    ] {
+        assert!(results.join(f).exists(), "{f}");
+    }
+    // The same folder again: refused, the first results untouched.
+    let before = std::fs::read(results.join("metrics.json")).unwrap();
+    let o = uprise(&[
+        "eval",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success() && stderr(&o).contains("already exists"));
+    assert_eq!(std::fs::read(results.join("metrics.json")).unwrap(), before);
+    let report = dir.join("report");
+    let o = uprise(&[
+        "report",
+        results.to_str().unwrap(),
+        "--out",
+        report.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("## 1. Success rate") && md.contains("success.png"));
+    std::fs::remove_dir_all(&dir).ok();
+}
