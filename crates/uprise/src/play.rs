@@ -266,7 +266,8 @@ pub fn record_episode(
     }
     let mut frames: Vec<Frame> = drop.into_iter().map(|(_, f)| f).collect();
     let drop_frames = frames.len();
-    frames.push(frame_of(env.data(0), dt, 0.0, 0.0, &no_terms));
+    // The drop's last state (with its contacts, which the environment's copy has not).
+    frames.push(frame_of(&data, dt, 0.0, 0.0, &no_terms));
     let steps = cfg.episode_steps();
     let mut actions = vec![0.0f32; env.num_actions];
     let mut result = None;

@@ -55,16 +55,12 @@ impl Camera {
     /// The follow camera: it looks at the robot's base from a fixed direction (from the
     /// robot's front left at the default heading, 20 degrees above the horizon), from
     /// `4 extent` away, so that the world's axes stay put on screen and a turning robot is
-    /// seen turning. The target sits above the ground under the base, at half the larger of
-    /// the base height and the standing height: a standing robot is centred, a dropped one
-    /// stays in view.
+    /// seen turning. The target sits above the ground under the base at half the standing
+    /// height, or half a standing height below the base when that is higher: a standing or
+    /// lying robot is centred, a dropped one stays in view with the ground under it.
     pub fn follow(base: DVec3, ground_height: f64, standing_height: f64, extent: f64) -> Camera {
-        let h = (base.z - ground_height).max(standing_height);
-        let target = Vec3::new(
-            base.x as f32,
-            base.y as f32,
-            (ground_height + 0.5 * h) as f32,
-        );
+        let h = (base.z - ground_height - 0.5 * standing_height).max(0.5 * standing_height);
+        let target = Vec3::new(base.x as f32, base.y as f32, (ground_height + h) as f32);
         let (az, el) = (-62f32.to_radians(), 20f32.to_radians());
         let dist = 4.0 * extent as f32;
         let dir = Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
@@ -886,6 +882,12 @@ mod tests {
         let world = World::Flat(Plane::flat());
         let mut r = Renderer::for_robot(&robot, 640, 480);
         render_at(&mut r, &robot, &world, &robot.standing_qpos());
+        let extent = robot_extent(&robot);
+        println!(
+            "extent {extent:.3} m, camera distance {:.2} m",
+            4.0 * extent
+        );
+        assert!(extent > 0.3 && extent < 1.0, "{extent}");
         let (x0, y0, x1, y1, n) = bbox(&r, LABEL_ROBOT);
         let total = (r.width * r.height) as f64;
         let frac = n as f64 / total;
