@@ -5,6 +5,7 @@
 use gemm::{gemm, Parallelism};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Hidden-layer activation.
@@ -24,10 +25,11 @@ impl Activation {
     fn apply(self, x: f32) -> f32 {
         match self {
             Activation::Elu => {
+                let e = expm1_nonpositive(x.min(0.0));
                 if x > 0.0 {
                     x
                 } else {
-                    x.exp_m1()
+                    e
                 }
             }
             Activation::Relu => x.max(0.0),
@@ -35,33 +37,57 @@ impl Activation {
         }
     }
 
-    /// Derivative from the pre-activation `z` and output `y`.
-    #[inline]
-    fn grad(self, z: f32, y: f32) -> f32 {
+    /// `y = act(z)` element-wise (one loop per kind, so each vectorises).
+    fn apply_slice(self, z: &[f32], y: &mut [f32]) {
         match self {
-            Activation::Elu => {
-                if z > 0.0 {
-                    1.0
-                } else {
-                    y + 1.0
-                }
-            }
-            Activation::Relu => {
-                if z > 0.0 {
-                    1.0
-                } else {
-                    0.0
-                }
-            }
-            Activation::Tanh => 1.0 - y * y,
+            Activation::Elu => z
+                .iter()
+                .zip(y)
+                .for_each(|(z, y)| *y = Activation::Elu.apply(*z)),
+            Activation::Relu => z.iter().zip(y).for_each(|(z, y)| *y = z.max(0.0)),
+            Activation::Tanh => z.iter().zip(y).for_each(|(z, y)| *y = z.tanh()),
         }
     }
+
+    /// `d *= act'(z)` element-wise, given `y = act(z)`.
+    fn grad_slice(self, z: &[f32], y: &[f32], d: &mut [f32]) {
+        match self {
+            Activation::Elu => d
+                .iter_mut()
+                .zip(z.iter().zip(y))
+                .for_each(|(d, (z, y))| *d *= if *z > 0.0 { 1.0 } else { y + 1.0 }),
+            Activation::Relu => d
+                .iter_mut()
+                .zip(z)
+                .for_each(|(d, z)| *d *= if *z > 0.0 { 1.0 } else { 0.0 }),
+            Activation::Tanh => d.iter_mut().zip(y).for_each(|(d, y)| *d *= 1.0 - y * y),
+        }
+    }
+}
+
+/// `e^x - 1` for `x <= 0` (Cephes' `expf` reduction and polynomial, relative error about
+/// 1e-7), branch-free so the activation loops vectorise; libm's `expm1f` is a call per
+/// element and took a tenth of a training iteration.
+#[inline(always)]
+fn expm1_nonpositive(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    // x - n ln 2 in two parts, so the reduced argument stays exact.
+    let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+    let z = r * r;
+    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 0.166_666_65)
+        * r
+        + 0.5;
+    // e^x - 1 = 2^n (r + z p) + (2^n - 1): exact cancellation-free at n = 0.
+    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    (r + z * p) * two_n + (two_n - 1.0)
 }
 
 /// `dst[m x n] (+)= lhs[m x k] * rhs[k x n]`, all row-major with the given strides.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn matmul(
+pub fn matmul(
     m: usize,
     n: usize,
     k: usize,
@@ -109,6 +135,9 @@ fn matmul(
     }
 }
 
+/// Element-wise passes over at least this many entries run on the thread pool.
+const PAR_ELEMENTS: usize = 1 << 15;
+
 /// An MLP `sizes[0] -> ... -> sizes[L]`, linear output layer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
@@ -130,13 +159,6 @@ pub struct MlpCache {
     y: Vec<Vec<f32>>,
     /// Gradient scratch, two buffers of the widest layer.
     g: [Vec<f32>; 2],
-}
-
-impl MlpCache {
-    /// Largest batch this cache holds.
-    pub fn batch(&self) -> usize {
-        self.batch
-    }
 }
 
 impl Mlp {
@@ -227,16 +249,21 @@ impl Mlp {
                 (o as isize, 1),
             );
             let y = &mut rest[0][..batch * o];
-            for r in 0..batch {
-                for c in 0..o {
-                    let v = z[r * o + c] + b[c];
-                    z[r * o + c] = v;
-                    y[r * o + c] = if l == last {
-                        v
-                    } else {
-                        self.activation.apply(v)
-                    };
+            let act = self.activation;
+            let rows = |(zr, yr): (&mut [f32], &mut [f32])| {
+                for ((zv, yv), bv) in zr.iter_mut().zip(yr.iter_mut()).zip(b) {
+                    *zv += bv;
+                    *yv = *zv;
                 }
+                if l != last {
+                    act.apply_slice(zr, yr);
+                }
+            };
+            // Element-wise, so the split over threads cannot change a bit.
+            if batch * o >= PAR_ELEMENTS {
+                z.par_chunks_mut(o).zip(y.par_chunks_mut(o)).for_each(rows);
+            } else {
+                z.chunks_mut(o).zip(y.chunks_mut(o)).for_each(rows);
             }
         }
     }
@@ -268,8 +295,20 @@ impl Mlp {
             let dz = &mut ga[..batch * o];
             if l != n - 1 {
                 let (zl, yl) = (&z[l][..batch * o], &y[l][..batch * o]);
-                for k in 0..batch * o {
-                    dz[k] *= self.activation.grad(zl[k], yl[k]);
+                let act = self.activation;
+                let rows = |((d, zr), yr): ((&mut [f32], &[f32]), &[f32])| {
+                    act.grad_slice(zr, yr, d);
+                };
+                if batch * o >= PAR_ELEMENTS {
+                    dz.par_chunks_mut(o)
+                        .zip(zl.par_chunks(o))
+                        .zip(yl.par_chunks(o))
+                        .for_each(rows);
+                } else {
+                    dz.chunks_mut(o)
+                        .zip(zl.chunks(o))
+                        .zip(yl.chunks(o))
+                        .for_each(rows);
                 }
             }
             let off = self.offset(l);
@@ -323,6 +362,19 @@ impl MlpCache {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_expm1_matches_libm() {
+        let mut worst: f32 = 0.0;
+        for i in 0..=200_000 {
+            let x = -30.0 * (i as f32 / 200_000.0).powi(3);
+            let (got, want) = (expm1_nonpositive(x), x.exp_m1());
+            worst = worst.max((got - want).abs() / want.abs().max(1e-30));
+        }
+        assert!(worst < 1e-6, "relative error {worst}");
+        assert_eq!(expm1_nonpositive(0.0), 0.0);
+        assert_eq!(expm1_nonpositive(-200.0), -1.0);
+    }
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 

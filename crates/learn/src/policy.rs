@@ -95,7 +95,7 @@ impl Policy {
     /// Mean actions for the `n` observations of `obs` (`[n][num_obs]`) into `out`.
     pub fn act(&mut self, obs: &[f32], n: usize, out: &mut [f32]) {
         let d = self.num_obs();
-        if self.cache.batch() < n {
+        if self.cache.capacity() < n {
             self.cache = self.actor.cache(n);
         }
         let x = if self.obs_mean.is_empty() {

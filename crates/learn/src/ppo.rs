@@ -302,7 +302,7 @@ impl Ppo {
     /// Deterministic action (the mean) for `obs` (`[n][num_obs]`), into `out`.
     pub fn act_mean(&mut self, obs: &[f32], n: usize, out: &mut [f32]) {
         let obs = normalized(&self.obs_norm, obs, n, &mut self.norm_obs);
-        if self.actor_cache.batch() < n {
+        if self.actor_cache.capacity() < n {
             self.actor_cache = self.actor.cache(n);
         }
         self.actor.forward(obs, n, &mut self.actor_cache);

@@ -30,6 +30,19 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 50)]
         steps: usize,
     },
+    /// Samples/s of the whole training loop (rollout + update), where the time goes, and the
+    /// update's GFLOP/s against plain matrix products of the same shapes.
+    Train {
+        /// Robot.
+        #[arg(long, default_value = "go2w")]
+        robot: String,
+        /// Environments.
+        #[arg(long, default_value_t = 4096)]
+        envs: usize,
+        /// Timed iterations (after one warm-up).
+        #[arg(long, default_value_t = 3)]
+        iterations: usize,
+    },
     /// Physics steps/s per core (dt 5 ms) standing, lying and flailing, against MuJoCo.
     Sim {
         /// Robots (built-in names or settings files).
@@ -57,6 +70,11 @@ pub fn run(cmd: BenchCommand) -> Result<(), Box<dyn std::error::Error>> {
             no_mujoco,
         } => bench_sim(&robots, steps, envs, no_mujoco),
         BenchCommand::Env { robot, envs, steps } => bench_env(&robot, envs, steps),
+        BenchCommand::Train {
+            robot,
+            envs,
+            iterations,
+        } => crate::bench_train::bench_train(&robot, envs, iterations),
     }
 }
 

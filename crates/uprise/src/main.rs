@@ -1,6 +1,7 @@
 //! `uprise`: teach wheeled-legged robots to get up after a fall.
 
 mod bench;
+mod bench_train;
 mod eval;
 mod pca;
 mod play;
