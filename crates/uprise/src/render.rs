@@ -906,6 +906,31 @@ mod tests {
         let (cx, cy) = ((x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0);
         assert!((cx - 320.0).abs() < 64.0, "centre x {cx}");
         assert!((cy - 240.0).abs() < 48.0, "centre y {cy}");
+        // Where it should be: the screen box of every mesh vertex, projected here without
+        // the rasteriser, matches the robot pixels' box to within a pixel and a half.
+        let d = poses(&robot, &robot.standing_qpos());
+        let base = d.xpos[robot.base_body];
+        let cam = Camera::follow(base, 0.0, robot.settings.standing_height, extent);
+        let (right, up, fwd) = cam.basis();
+        let fy = 240.0 / (0.5 * cam.fov_y).tan();
+        let (mut px0, mut py0, mut px1, mut py1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+        for ((body, mesh), &(grot, gpos)) in r.meshes.iter().zip(&r.geom_pose) {
+            let brot = d.xrot[*body].as_mat3();
+            let pos = d.xpos[*body].as_vec3() + brot * gpos;
+            for &v in &mesh.pos {
+                let c = brot * grot * v + pos - cam.eye;
+                let (x, y, z) = (c.dot(right), c.dot(up), c.dot(fwd));
+                let (sx, sy) = (320.0 + fy * x / z, 240.0 - fy * y / z);
+                (px0, py0, px1, py1) = (px0.min(sx), py0.min(sy), px1.max(sx), py1.max(sy));
+            }
+        }
+        println!("projected vertex box x {px0:.1}..{px1:.1} y {py0:.1}..{py1:.1}");
+        for (got, want) in [(x0, px0), (x1 + 1, px1), (y0, py0), (y1 + 1, py1)] {
+            assert!(
+                (got as f32 - want).abs() < 1.5,
+                "pixel box edge {got}, vertices {want}"
+            );
+        }
         // The robot's pixels have colours of their own: none of them is a sky colour, and
         // most differ from every ground pixel's colour.
         let mut ground_colors = std::collections::HashSet::new();
