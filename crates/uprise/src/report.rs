@@ -137,6 +137,11 @@ type BandSeries = (String, Vec<f64>, Vec<f64>, Vec<f64>);
 /// One series of a scatter plot: name, colour, points.
 type ScatterSeries = (String, RGBColor, Vec<(f64, f64)>);
 
+/// Whether a y axis shows percentages.
+fn y_desc_is_percent(desc: &str) -> bool {
+    desc.contains("(%)")
+}
+
 /// Whether `(lo, hi)` is not a usable range (empty, reversed or NaN).
 fn degenerate(lo: f64, hi: f64) -> bool {
     hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater)
@@ -176,7 +181,14 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
     for (_, y) in &b.hlines {
         ymax = ymax.max(*y);
     }
-    let ymax = if ymax > 0.0 { ymax * 1.2 } else { 1.0 };
+    let ymax = if y_desc_is_percent(&b.y_desc) {
+        // Rates: always the whole 0..100 scale, so that a low rate reads as low.
+        110.0
+    } else if ymax > 0.0 {
+        ymax * 1.2
+    } else {
+        1.0
+    };
     let width = (160 + n as u32 * (g as u32 + 1) * 22).clamp(800, 1600);
     render(path, width, 560, |root| {
         let mut chart = ChartBuilder::on(root)
@@ -315,7 +327,11 @@ fn band_chart(path: &Path, b: &Bands) -> Result<(), String> {
         y1 = y0 + 1.0;
     }
     let pad = 0.08 * (y1 - y0);
-    let (y0, y1) = ((y0 - pad).min(0.0), y1 + pad);
+    let (y0, y1) = if y_desc_is_percent(&b.y_desc) {
+        (0.0, 105.0)
+    } else {
+        ((y0 - pad).min(0.0), y1 + pad)
+    };
     render(path, 1000, 560, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(&b.title, (FONT, 22))
@@ -1249,7 +1265,11 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 categories: kinds,
                 series,
                 limits: None,
-                hlines: vec![],
+                hlines: PAPER_TERRAIN
+                    .iter()
+                    .filter(|(label, _)| terr.iter().any(|i| i.res.metrics.label == *label))
+                    .map(|(label, v)| (format!("paper, KYON {label}, all five: {v}%"), *v))
+                    .collect(),
             },
         )?;
         w.figure("terrain.png", "Success rate on each terrain kind");
