@@ -10,6 +10,7 @@ pub mod adam;
 pub mod checkpoint;
 pub mod mlp;
 pub mod normalizer;
+pub mod onnx;
 pub mod policy;
 pub mod ppo;
 

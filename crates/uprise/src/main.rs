@@ -3,6 +3,7 @@
 mod bench;
 mod bench_train;
 mod eval;
+mod export;
 mod pca;
 mod play;
 mod render;
@@ -35,6 +36,8 @@ enum Command {
     Report(report::ReportArgs),
     /// Watch recoveries: GIF, filmstrip and trajectory per episode (or --replay one).
     Play(Box<play::PlayArgs>),
+    /// Export a policy for a robot: ONNX with the joint order, scales and gains as metadata.
+    Export(export::ExportArgs),
     /// Generate a terrain tile and write a shaded image of it.
     Terrain(terrain_cmd::TerrainArgs),
     /// Measure throughput.
@@ -52,6 +55,7 @@ fn main() {
         Command::Report(args) => report::run(args).map(|_| ()),
         Command::Bench { what } => bench::run(what),
         Command::Terrain(args) => terrain_cmd::run(args),
+        Command::Export(args) => export::run(args),
         Command::Play(args) => play::run(*args),
     };
     if let Err(e) = result {

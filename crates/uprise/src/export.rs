@@ -1,0 +1,229 @@
+//! `uprise export`: a trained policy out for a robot, as ONNX with everything a controller
+//! on the robot needs to use it in its metadata (joint order, default pose, action scales,
+//! PD gains, control period, observation layout and scales).
+
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+use uprise_learn::onnx::to_onnx;
+use uprise_learn::policy::Policy;
+use uprise_robot::{Robot, WheelMode};
+use uprise_sim::model::{Actuator, Options};
+use uprise_task::RecoveryEnv;
+
+/// Arguments of `uprise export`.
+#[derive(Args)]
+pub struct ExportArgs {
+    /// Policy file (`policy.safetensors` of a run).
+    #[arg(long)]
+    policy: PathBuf,
+    /// Output ONNX file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write this many observations and the policy's actions for them as JSON (for
+    /// checking the ONNX model in another runtime: tools/check_onnx.py).
+    #[arg(long, value_name = "FILE")]
+    samples: Option<PathBuf>,
+}
+
+fn join(x: impl IntoIterator<Item = impl ToString>) -> String {
+    x.into_iter()
+        .map(|v| v.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// The observation layout of one reading, in order.
+fn reading_layout(robot: &Robot, base_lin_vel: bool) -> String {
+    let mut parts = vec!["base_ang_vel[3]".to_string()];
+    if base_lin_vel {
+        parts.push("base_lin_vel[3]".into());
+    }
+    parts.push("projected_gravity[3]".into());
+    let nl = robot.leg_dofs.len();
+    parts.push(format!("leg_pos_minus_default[{nl}]"));
+    parts.push(format!("leg_vel[{nl}]"));
+    parts.push(format!("wheel_vel[{}]", robot.wheel_dofs.len()));
+    parts.join(" ")
+}
+
+/// Metadata of the exported model.
+fn metadata(policy: &Policy, robot: &Robot) -> Vec<(String, String)> {
+    let model = &robot.model;
+    let task = &policy.meta.task;
+    let obs = &task.observation;
+    let gains = |d: usize| match model.dof_actuator[d] {
+        Actuator::Position { kp, kd } => (kp, kd),
+        Actuator::Velocity { kd } => (0.0, kd),
+        _ => (0.0, 0.0),
+    };
+    let wheel_names: Vec<String> = robot
+        .wheel_dofs
+        .iter()
+        .map(|&d| model.joint_name[model.dof_body[d]].clone())
+        .collect();
+    let layout = format!(
+        "[{}] x {} readings (newest first, {} s apart), then previous_action[{}]",
+        reading_layout(robot, obs.base_lin_vel),
+        obs.history + 1,
+        obs.history_spacing_s,
+        robot.leg_dofs.len() + robot.wheel_dofs.len()
+    );
+    let wheels = match robot.wheels {
+        WheelMode::Active => "active",
+        WheelMode::Fixed => "fixed",
+    };
+    vec![
+        ("robot".into(), robot.name.clone()),
+        ("wheels".into(), wheels.into()),
+        ("iteration".into(), policy.meta.iteration.to_string()),
+        ("control_dt".into(), task.episode.control_dt.to_string()),
+        ("observation_layout".into(), layout),
+        (
+            "observation_scales".into(),
+            format!(
+                "ang_vel {}, lin_vel {}, joint_vel {} (joint positions and gravity unscaled)",
+                obs.scale_ang_vel, obs.scale_lin_vel, obs.scale_joint_vel
+            ),
+        ),
+        (
+            "action_layout".into(),
+            "leg targets then wheel velocity targets: q* = default + scale * a; qd* = scale * a"
+                .into(),
+        ),
+        ("leg_joints".into(), join(&robot.leg_names)),
+        ("leg_default_pos".into(), join(&robot.default_leg_pos)),
+        ("leg_action_scale".into(), join(&robot.leg_action_scale)),
+        (
+            "leg_kp".into(),
+            join(robot.leg_dofs.iter().map(|&d| gains(d).0)),
+        ),
+        (
+            "leg_kd".into(),
+            join(robot.leg_dofs.iter().map(|&d| gains(d).1)),
+        ),
+        ("wheel_joints".into(), join(&wheel_names)),
+        (
+            "wheel_action_scale".into(),
+            robot.settings.wheels.action_scale.to_string(),
+        ),
+        (
+            "wheel_kd".into(),
+            join(robot.wheel_dofs.iter().map(|&d| gains(d).1)),
+        ),
+        (
+            "task_config".into(),
+            toml::to_string(task).unwrap_or_default(),
+        ),
+    ]
+}
+
+/// Observations of real fallen states and the policy's actions for them, as JSON.
+fn samples_json(policy: &mut Policy, robot: Robot) -> String {
+    let n = 8;
+    let world = std::sync::Arc::new(uprise_task::World::Flat(uprise_sim::Plane::flat()));
+    let mut env = RecoveryEnv::new(
+        policy.meta.task.clone(),
+        std::sync::Arc::new(robot),
+        world,
+        n,
+        7,
+    );
+    env.training = false;
+    env.reset();
+    let mut actions = vec![0.0f32; n * policy.num_actions()];
+    policy.act(&env.obs, n, &mut actions);
+    let rows = |x: &[f32], w: usize| -> Vec<Vec<f32>> { x.chunks(w).map(|r| r.to_vec()).collect() };
+    serde_json::json!({
+        "obs": rows(&env.obs, env.num_obs),
+        "actions": rows(&actions, policy.num_actions()),
+    })
+    .to_string()
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Runs `uprise export`.
+pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let mut policy = Policy::load(&args.policy)?;
+    let robot = Robot::load(&policy.meta.robot, policy.meta.wheels, Options::default())?;
+    let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
+    if policy.num_actions() != want {
+        return Err(format!(
+            "{}: {} actions, robot '{}' has {want} actuated joints",
+            args.policy.display(),
+            policy.num_actions(),
+            robot.name
+        )
+        .into());
+    }
+    let bytes = to_onnx(&policy, &metadata(&policy, &robot));
+    write_atomic(&args.out, &bytes)?;
+    println!(
+        "{} -> {} ({} bytes, opset 17): obs [batch, {}] -> actions [batch, {}]",
+        args.policy.display(),
+        args.out.display(),
+        bytes.len(),
+        policy.num_obs(),
+        policy.num_actions()
+    );
+    if let Some(path) = &args.samples {
+        write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
+        println!("samples -> {}", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use uprise_learn::policy::PolicyMeta;
+
+    #[test]
+    fn exports_a_policy_and_refuses_a_broken_one_without_writing() {
+        let dir = std::env::temp_dir().join(format!("uprise-export-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let meta = PolicyMeta {
+            robot: "go2w".into(),
+            wheels: WheelMode::Active,
+            task: uprise_task::TaskConfig::default(),
+            iteration: 3,
+        };
+        let policy_path = dir.join("policy.safetensors");
+        Policy::zero(90, 16, meta).save(&policy_path).unwrap();
+        let out = dir.join("p.onnx");
+        run(ExportArgs {
+            policy: policy_path.clone(),
+            out: out.clone(),
+            samples: Some(dir.join("s.json")),
+        })
+        .unwrap();
+        let bytes = std::fs::read(&out).unwrap();
+        assert_eq!(&bytes[..2], &[0x08, 8], "starts with ir_version 8");
+        let text = String::from_utf8_lossy(&bytes);
+        assert!(text.contains("FL_hip_joint") && text.contains("leg_action_scale"));
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("s.json")).unwrap()).unwrap();
+        assert_eq!(s["obs"][0].as_array().unwrap().len(), 90);
+        assert_eq!(s["actions"][7].as_array().unwrap().len(), 16);
+
+        let full = std::fs::read(&policy_path).unwrap();
+        let cut = dir.join("cut.safetensors");
+        std::fs::write(&cut, &full[..full.len() / 3]).unwrap();
+        let out2 = dir.join("q.onnx");
+        let e = run(ExportArgs {
+            policy: cut,
+            out: out2.clone(),
+            samples: None,
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("cut.safetensors"), "{e}");
+        assert!(!out2.exists(), "nothing written for a broken policy");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
