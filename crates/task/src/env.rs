@@ -279,7 +279,8 @@ impl RecoveryEnv {
                 if !*stale {
                     return;
                 }
-                *slot = drop_robot(robot, world, cfg, origins[k], rng);
+                let d = drop_robot(robot, world, cfg, origins[k], rng, &mut |_, _| {});
+                *slot = (d.qpos, d.qvel);
                 *stale = false;
             });
     }
@@ -518,14 +519,19 @@ pub fn sample_fall_pose(robot: &Robot, rng: &mut ChaCha8Rng) -> (DQuat, Vec<f64>
     (quat, joints)
 }
 
-/// Simulates one fall and returns the collapsed `(qpos, qvel)`.
-fn drop_robot(
+/// One fall of the reset distribution: a random pose (uniform orientation, leg angles
+/// uniform within limits) at the drop height above `origin`, zero torque, simulated for
+/// `drop_s` (longer, up to `drop_max_s`, while the base still moves). `on_step(k, data)`
+/// sees the state before the first step (k = 0) and after each step k; a fall that went
+/// non-finite (never observed) is redrawn, starting again at k = 0. Returns the final state.
+pub fn drop_robot(
     robot: &Robot,
     world: &World,
     cfg: &TaskConfig,
     origin: (f64, f64),
     rng: &mut ChaCha8Rng,
-) -> (Vec<f64>, Vec<f64>) {
+    on_step: &mut dyn FnMut(usize, &Data),
+) -> Data {
     let model = &robot.model;
     let mut data = Data::new(model);
     for a in data.dof_actuator.iter_mut() {
@@ -542,19 +548,20 @@ fn drop_robot(
     let (h, _) = world.height_normal(origin.0, origin.1);
     let clearance = lowest_point(model, &data);
     data.qpos[2] = (h + cfg.episode.drop_height).max(h + 0.02 - clearance);
+    on_step(0, &data);
     let steps = (cfg.episode.drop_s / model.opt.dt).round() as usize;
     let max_steps = (cfg.episode.drop_max_s / model.opt.dt).round() as usize;
     for k in 0..max_steps.max(steps) {
         step(model, &mut data, world);
+        on_step(k + 1, &data);
         if k + 1 >= steps && DVec3::from_slice(&data.qvel[..3]).length() < 0.05 {
             break;
         }
     }
     if !data.is_finite() {
-        // Never observed; restart the fall rather than hand on a broken state.
-        return drop_robot(robot, world, cfg, origin, rng);
+        return drop_robot(robot, world, cfg, origin, rng, on_step);
     }
-    (data.qpos, data.qvel)
+    data
 }
 
 /// The sensors of one reading: angular velocity, linear velocity (optional), projected

@@ -14,12 +14,11 @@ use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use uprise_learn::policy::Policy;
-use uprise_robot::robot::lowest_point;
 use uprise_robot::{Robot, WheelMode};
 use uprise_sim::kinematics::{fwd_position, fwd_velocity};
-use uprise_sim::model::{free_pose, set_free_pose, Actuator, Options};
+use uprise_sim::model::{free_pose, Options};
 use uprise_sim::{step, Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
-use uprise_task::env::sample_fall_pose;
+use uprise_task::env::drop_robot;
 use uprise_task::reward::TERM_NAMES;
 use uprise_task::{RecoveryEnv, TaskConfig, World};
 
@@ -197,44 +196,23 @@ pub fn record_episode(
         }
     };
 
-    // --- the drop (the logic of the environment's private `drop_robot`) --------------------
-    let (data, drop) = loop {
-        let mut data = Data::new(model);
-        for a in data.dof_actuator.iter_mut() {
-            *a = Actuator::None;
+    // --- the drop: the environment's own fall, recorded -------------------------------------
+    let mut drop: Vec<(usize, Frame)> = Vec::new();
+    let mut taken = 0;
+    let data = drop_robot(robot, world, cfg, origin, &mut rng, &mut |k, d| {
+        if k == 0 {
+            drop.clear(); // a redrawn fall starts over
         }
-        let (quat, joints) = sample_fall_pose(robot, &mut rng);
-        for (&d, q) in robot.leg_dofs.iter().zip(joints) {
-            data.qpos[model.dof_qposadr(d)] = q;
+        taken = k;
+        if k % every == 0 {
+            drop.push((k, frame_of(d, dt, 0.0, 0.0, &no_terms)));
         }
-        set_free_pose(&mut data.qpos, DVec3::new(origin.0, origin.1, 0.0), quat);
-        fwd_position(model, &mut data);
-        let (h, _) = world.height_normal(origin.0, origin.1);
-        let clearance = lowest_point(model, &data);
-        data.qpos[2] = (h + cfg.episode.drop_height).max(h + 0.02 - clearance);
-        let steps = (cfg.episode.drop_s / dt).round() as usize;
-        let max_steps = (cfg.episode.drop_max_s / dt).round() as usize;
-        let mut drop = vec![(0usize, frame_of(&data, dt, 0.0, 0.0, &no_terms))];
-        let mut taken = 0;
-        for k in 0..max_steps.max(steps) {
-            step(model, &mut data, &**world);
-            taken = k + 1;
-            if taken % every == 0 {
-                drop.push((taken, frame_of(&data, dt, 0.0, 0.0, &no_terms)));
-            }
-            if k + 1 >= steps && DVec3::from_slice(&data.qvel[..3]).length() < 0.05 {
-                break;
-            }
-        }
-        if data.is_finite() {
-            // The final state is the episode's first frame.
-            drop.retain(|(s, _)| *s < taken);
-            for (s, f) in drop.iter_mut() {
-                f.time = (*s as f64 - taken as f64) * dt;
-            }
-            break (data, drop);
-        }
-    };
+    });
+    // The final state is the episode's first frame.
+    drop.retain(|(s, _)| *s < taken);
+    for (s, f) in drop.iter_mut() {
+        f.time = (*s as f64 - taken as f64) * dt;
+    }
 
     // --- the episode ------------------------------------------------------------------------
     let mut env = RecoveryEnv::new(cfg.clone(), robot.clone(), world.clone(), 1, seed ^ 0x5EED);
