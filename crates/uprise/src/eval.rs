@@ -31,8 +31,7 @@ use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
-use uprise_learn::mlp::Mlp;
-use uprise_learn::policy::{Policy, PolicyMeta};
+use uprise_learn::policy::Policy;
 use uprise_robot::{Robot, WheelMode};
 use uprise_sim::model::{free_pose, Options};
 use uprise_sim::{Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
@@ -135,91 +134,9 @@ impl EvalArgs {
 // Policy loading
 // ------------------------------------------------------------------------------------------
 
-/// Loads a policy file; a first-generation training checkpoint (no `format` metadata, a
-/// `config.toml` beside it, as `policies/go2w-2026-12-15/`) is read as its actor network,
-/// without observation normalisation (it had none).
+/// Loads a policy file (errors name the file and what is wrong).
 pub fn load_policy(path: &Path) -> Result<Policy, String> {
-    match Policy::load(path) {
-        Ok(p) => Ok(p),
-        Err(e) => {
-            let cfg = path.parent().map(|d| d.join("config.toml"));
-            match cfg {
-                Some(cfg) if cfg.exists() && is_legacy_checkpoint(path) => {
-                    load_legacy_checkpoint(path, &cfg)
-                }
-                _ => Err(e.to_string()),
-            }
-        }
-    }
-}
-
-fn is_legacy_checkpoint(path: &Path) -> bool {
-    let Ok(bytes) = std::fs::read(path) else {
-        return false;
-    };
-    let Ok((_, meta)) = SafeTensors::read_metadata(&bytes) else {
-        return false;
-    };
-    meta.metadata()
-        .as_ref()
-        .is_some_and(|m| !m.contains_key("format") && m.contains_key("adam_steps"))
-}
-
-fn load_legacy_checkpoint(path: &Path, cfg_path: &Path) -> Result<Policy, String> {
-    let fail = |m: String| format!("{}: {m}", path.display());
-    let text =
-        std::fs::read_to_string(cfg_path).map_err(|e| format!("{}: {e}", cfg_path.display()))?;
-    let cfg: crate::train::TrainConfig =
-        toml::from_str(&text).map_err(|e| format!("{}: {}", cfg_path.display(), e.message()))?;
-    let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(e.to_string()))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(e.to_string()))?;
-    let meta = meta.metadata().clone().unwrap_or_default();
-    let sizes: Vec<usize> = meta
-        .get("actor_sizes")
-        .ok_or_else(|| fail("metadata 'actor_sizes' is missing".into()))?
-        .trim_matches(|c| c == '[' || c == ']')
-        .split(',')
-        .map(|s| s.trim().parse::<usize>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| fail("metadata 'actor_sizes' is malformed".into()))?;
-    if sizes.len() < 2 {
-        return Err(fail("metadata 'actor_sizes' is malformed".into()));
-    }
-    let iteration = meta
-        .get("iteration")
-        .and_then(|s| s.parse().ok())
-        .ok_or_else(|| fail("metadata 'iteration' is missing".into()))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let mut actor = Mlp::new(&sizes, cfg.ppo.activation, 1.0, &mut rng);
-    for l in 0..actor.layers() {
-        let (i, o) = (sizes[l], sizes[l + 1]);
-        let off = actor.offset(l);
-        for (name, shape, at) in [
-            (format!("actor.{l}.weight"), vec![i, o], off),
-            (format!("actor.{l}.bias"), vec![o], off + i * o),
-        ] {
-            let t = st
-                .tensor(&name)
-                .map_err(|_| fail(format!("tensor '{name}' is missing")))?;
-            if t.dtype() != Dtype::F32 || t.shape() != shape.as_slice() {
-                return Err(fail(format!("tensor '{name}' has the wrong type or shape")));
-            }
-            for (p, c) in actor.params[at..at + shape.iter().product::<usize>()]
-                .iter_mut()
-                .zip(t.data().chunks_exact(4))
-            {
-                *p = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            }
-        }
-    }
-    let meta = PolicyMeta {
-        robot: cfg.robot,
-        wheels: cfg.wheels,
-        task: cfg.task,
-        iteration,
-    };
-    Ok(Policy::new(actor, Vec::new(), Vec::new(), meta))
+    Policy::load(path).map_err(|e| e.to_string())
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1844,6 +1761,8 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use uprise_learn::mlp::Mlp;
+    use uprise_learn::policy::PolicyMeta;
     use glam::DQuat;
     use uprise_learn::mlp::Activation;
 
