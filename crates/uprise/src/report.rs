@@ -1507,7 +1507,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     // --- training curves -----------------------------------------------------------------------------
     if !runs.is_empty() {
         let _ = writeln!(w.md, "\n## Training curves\n");
-        let _ = writeln!(w.md, "Success rate of the (stochastic, randomised) training episodes per iteration, from each run's metrics.csv.\n");
+        let _ = writeln!(w.md, "Success rate per iteration, from each run's metrics.csv: of the (stochastic, randomised) training episodes, and of the deterministic policy on the same fresh falls every `eval_every` iterations (the paper's measure; sampled actions rarely hold the joints still enough for its criterion).\n");
         for r in runs {
             let it = r.table.num("iteration");
             let sr = r.table.num("success_rate");
@@ -1528,9 +1528,31 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             let (t, m): (Vec<f64>, Vec<f64>) = pts.iter().cloned().unzip();
             let zero = vec![0.0; t.len()];
             let last = m.last().cloned().unwrap_or(f64::NAN);
+            let mut series = vec![("training episodes".to_string(), t, m, zero)];
+            let (et, em): (Vec<f64>, Vec<f64>) = it
+                .iter()
+                .zip(r.table.num("eval_success"))
+                .filter(|(_, s)| s.is_finite())
+                .map(|(i, s)| (*i, 100.0 * s))
+                .unzip();
+            let eval_note = match em.iter().cloned().reduce(f64::max) {
+                Some(best) => {
+                    let at = et[em.iter().position(|x| *x == best).unwrap_or(0)];
+                    format!(
+                        ", deterministic policy last {}%, best {}% (iteration {at})",
+                        num(*em.last().unwrap_or(&f64::NAN), 1),
+                        num(best, 1)
+                    )
+                }
+                None => String::new(),
+            };
+            if !em.is_empty() {
+                let zero = vec![0.0; et.len()];
+                series.push(("deterministic policy".into(), et, em, zero));
+            }
             let _ = writeln!(
                 w.md,
-                "`{}`: {} iterations logged, last success rate {}%.",
+                "`{}`: {} iterations logged, last training success rate {}%{eval_note}.",
                 r.dir.display(),
                 it.len(),
                 num(last, 1)
@@ -1542,7 +1564,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                     title: format!("{}: training success rate", r.tag),
                     x_desc: "iteration".into(),
                     y_desc: "success (%)".into(),
-                    series: vec![("training episodes".into(), t, m, zero)],
+                    series,
                     hlines: vec![],
                     vlines: vec![],
                 },

@@ -33,6 +33,12 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Checkpoint every this many iterations (and at the end).
     pub checkpoint_every: usize,
+    /// Every this many iterations, the deterministic policy's success rate on fresh falls
+    /// (the paper's measure: the sampled actions of training never hold the joints still
+    /// enough for its criterion). 0: never.
+    pub eval_every: usize,
+    /// Falls per such evaluation (always the same ones).
+    pub eval_episodes: usize,
     /// The recovery task.
     pub task: TaskConfig,
     /// The learner.
@@ -49,6 +55,8 @@ impl Default for TrainConfig {
             iterations: 1000,
             seed: 1,
             checkpoint_every: 50,
+            eval_every: 50,
+            eval_episodes: 256,
             task: TaskConfig::default(),
             // The task's returns run into the thousands, where rsl_rl's value-loss clipping
             // (0.2 per update) stalls the critic: measured on Go2-W with 1024 envs, the mean
@@ -190,6 +198,24 @@ fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
     std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// Success rate of the deterministic policy (mean actions, no noise or randomisation) on
+/// `eval_episodes` fresh falls, the same falls every time.
+fn deterministic_success(cfg: &TrainConfig, env: &RecoveryEnv, ppo: &mut Ppo) -> f64 {
+    let n = cfg.eval_episodes;
+    let (robot, world) = (env.robot.clone(), env.world.clone());
+    let mut ev = RecoveryEnv::new(cfg.task.clone(), robot, world, n, cfg.seed ^ 0xE7A1);
+    ev.training = false;
+    ev.reset();
+    let mut actions = vec![0.0f32; n * ev.num_actions];
+    let mut ok = 0;
+    for _ in 0..cfg.task.episode_steps() {
+        ppo.act_mean(&ev.obs, n, &mut actions);
+        ev.step(&actions);
+        ok += ev.finished().filter(|(_, r)| r.success).count();
+    }
+    ok as f64 / n.max(1) as f64
+}
+
 /// The iteration and environment snapshot in `path` (written by the checkpoint step).
 fn read_env_state(path: &Path) -> Result<(usize, Vec<u8>), String> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -328,7 +354,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         .open(&log_path)?;
     if new_log {
         let mut header = String::from(
-            "iteration,samples,wall_s,samples_per_s,mean_reward,episodes,success_rate,mean_return,cw,lr,kl,entropy,value_loss,surrogate,action_std,clip_fraction",
+            "iteration,samples,wall_s,samples_per_s,mean_reward,episodes,success_rate,eval_success,mean_return,cw,lr,kl,entropy,value_loss,surrogate,action_std,clip_fraction",
         );
         for t in TERM_NAMES {
             header.push_str(&format!(",term_{t}"));
@@ -376,8 +402,14 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             f64::NAN
         };
         let cw = env.curriculum_weight(0);
+        let due = |every: usize| every > 0 && ((it + 1) % every == 0 || it + 1 == cfg.iterations);
+        let eval_success = if due(cfg.eval_every) {
+            deterministic_success(&cfg, &env, &mut ppo)
+        } else {
+            f64::NAN
+        };
         let mut row = format!(
-            "{},{samples},{wall:.1},{sps:.0},{mean_reward:.4},{episodes},{success:.4},{mean_return:.2},{cw:.4},{:.3e},{:.5},{:.4},{:.4},{:.5},{:.4},{:.4}",
+            "{},{samples},{wall:.1},{sps:.0},{mean_reward:.4},{episodes},{success:.4},{eval_success:.4},{mean_return:.2},{cw:.4},{:.3e},{:.5},{:.4},{:.4},{:.5},{:.4},{:.4}",
             it + 1,
             stats.lr,
             stats.kl,
@@ -395,6 +427,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         let mut scalars: Vec<(&str, f64)> = vec![
             ("train/mean_reward", mean_reward),
             ("train/success_rate", success),
+            ("eval/success_rate", eval_success),
             ("train/mean_return", mean_return),
             ("train/samples_per_s", sps),
             ("curriculum/cw", cw),
@@ -409,7 +442,16 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         for (tag, t) in term_tags.iter().zip(terms) {
             scalars.push((tag.as_str(), t));
         }
+        scalars.retain(|(_, v)| v.is_finite());
         tb.scalars((it + 1) as u64, &scalars)?;
+        if eval_success.is_finite() {
+            println!(
+                "it {:>5}: deterministic policy recovers from {:.1}% of {} fresh falls",
+                it + 1,
+                eval_success * 100.0,
+                cfg.eval_episodes
+            );
+        }
         let done_its = it + 1 - start;
         let eta = wall / done_its as f64 * (cfg.iterations - it - 1) as f64;
         println!(
@@ -472,6 +514,8 @@ mod tests {
         let mut a = args(&[
             "envs=4",
             "checkpoint_every=2",
+            "eval_every=2",
+            "eval_episodes=3",
             "ppo.num_steps=8",
             "ppo.minibatches=2",
             "ppo.actor_hidden=[16]",
