@@ -1581,16 +1581,6 @@ impl Progress {
     }
 }
 
-fn git_commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
-}
-
 /// Runs `uprise eval`; returns the results folder.
 pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     // --- every input is checked before anything is computed or written ----------------------
@@ -1722,7 +1712,7 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         "command: {}\nwall_s: {wall:.1}\nthreads: {}\ncommit: {}\n",
         std::env::args().collect::<Vec<_>>().join(" "),
         rayon::current_num_threads(),
-        git_commit()
+        crate::train::git_commit()
     );
     write_results(&out, &metrics, &ev, &run_txt)?;
     let ci = metrics.success_ci95;
@@ -1761,10 +1751,10 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use uprise_learn::mlp::Mlp;
-    use uprise_learn::policy::PolicyMeta;
     use glam::DQuat;
     use uprise_learn::mlp::Activation;
+    use uprise_learn::mlp::Mlp;
+    use uprise_learn::policy::PolicyMeta;
 
     /// A fixed tiny policy for `robot` (random weights from `seed`), saved to `path`, with a
     /// short fall so that tests stay fast.

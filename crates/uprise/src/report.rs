@@ -22,7 +22,7 @@ use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::eval::{Results, Table};
+use crate::eval::{JointStats, Results, Table};
 use crate::pca::Pca;
 
 /// Arguments of `uprise report`.
@@ -1019,84 +1019,65 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             .iter()
             .filter(|i| i.res.metrics.joints.len() == joints.len())
             .collect();
-        let speed_series = same
-            .iter()
-            .map(|i| {
-                let js = &i.res.metrics.joints;
-                (
-                    i.desc.clone(),
-                    js.iter().map(|j| j.peak_speed_mean).collect(),
-                    pm(
-                        &js.iter().map(|j| j.peak_speed_mean).collect::<Vec<_>>(),
-                        &js.iter().map(|j| j.peak_speed_std).collect::<Vec<_>>(),
+        // (file stem, quantity, unit, limit name, mean, std, limit) per figure.
+        type Pick = fn(&JointStats) -> f64;
+        type Limit = fn(&JointStats) -> Option<f64>;
+        let figures: [(&str, &str, &str, &str, Pick, Pick, Limit); 2] = [
+            (
+                "joint_speed",
+                "speed",
+                "rad/s",
+                "velocity",
+                |j| j.peak_speed_mean,
+                |j| j.peak_speed_std,
+                |j| j.velocity_limit,
+            ),
+            (
+                "joint_torque",
+                "torque",
+                "N m",
+                "effort",
+                |j| j.peak_torque_mean,
+                |j| j.peak_torque_std,
+                |j| j.effort_limit,
+            ),
+        ];
+        for (stem, what, unit, limit, mean, std, lim) in figures {
+            let series = same
+                .iter()
+                .map(|i| {
+                    let js = &i.res.metrics.joints;
+                    let m: Vec<f64> = js.iter().map(mean).collect();
+                    let sd: Vec<f64> = js.iter().map(std).collect();
+                    (i.desc.clone(), m.clone(), pm(&m, &sd))
+                })
+                .collect();
+            let file = format!("{stem}_{}.png", sanitize(r));
+            bar_chart(
+                &w.path(&file),
+                &Bars {
+                    title: format!(
+                        "{}: peak joint {what} per episode, mean +- std",
+                        robot_title(r)
                     ),
-                )
-            })
-            .collect();
-        let file = format!("joint_speed_{}.png", sanitize(r));
-        bar_chart(
-            &w.path(&file),
-            &Bars {
-                title: format!(
-                    "{}: peak joint speed per episode, mean +- std",
+                    y_desc: format!("peak |{what}| ({unit})"),
+                    categories: joints.clone(),
+                    series,
+                    limits: Some((
+                        format!("{limit} limit (URDF)"),
+                        js.iter().map(lim).collect(),
+                    )),
+                    hlines: vec![],
+                },
+            )?;
+            w.figure(
+                &file,
+                &format!(
+                    "{}: per-joint peak {what} against the {limit} limit",
                     robot_title(r)
                 ),
-                y_desc: "peak |speed| (rad/s)".into(),
-                categories: joints.clone(),
-                series: speed_series,
-                limits: Some((
-                    "velocity limit (URDF)".into(),
-                    js.iter().map(|j| j.velocity_limit).collect(),
-                )),
-                hlines: vec![],
-            },
-        )?;
-        w.figure(
-            &file,
-            &format!(
-                "{}: per-joint peak speed against the velocity limit",
-                robot_title(r)
-            ),
-        );
-        let torque_series = same
-            .iter()
-            .map(|i| {
-                let js = &i.res.metrics.joints;
-                (
-                    i.desc.clone(),
-                    js.iter().map(|j| j.peak_torque_mean).collect(),
-                    pm(
-                        &js.iter().map(|j| j.peak_torque_mean).collect::<Vec<_>>(),
-                        &js.iter().map(|j| j.peak_torque_std).collect::<Vec<_>>(),
-                    ),
-                )
-            })
-            .collect();
-        let file = format!("joint_torque_{}.png", sanitize(r));
-        bar_chart(
-            &w.path(&file),
-            &Bars {
-                title: format!(
-                    "{}: peak joint torque per episode, mean +- std",
-                    robot_title(r)
-                ),
-                y_desc: "peak |torque| (N m)".into(),
-                categories: joints,
-                series: torque_series,
-                limits: Some((
-                    "effort limit (URDF)".into(),
-                    js.iter().map(|j| j.effort_limit).collect(),
-                )),
-                hlines: vec![],
-            },
-        )?;
-        w.figure(
-            &file,
-            &format!(
-                "{}: per-joint peak torque against the effort limit",
-                robot_title(r)
-            ),
-        );
+            );
+        }
     }
 
     // --- 5. PCA -------------------------------------------------------------------------------------

@@ -182,7 +182,8 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
-fn git_commit() -> String {
+/// The checked-out commit, or "unknown".
+pub fn git_commit() -> String {
     std::process::Command::new("git")
         .args(["rev-parse", "HEAD"])
         .output()
