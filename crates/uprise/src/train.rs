@@ -481,7 +481,12 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
                 task: cfg.task.clone(),
                 iteration: it + 1,
             };
-            Policy::from_ppo(&ppo, policy_meta).save(&dir.join("policy.safetensors"))?;
+            // The latest policy, and each checkpoint's kept (as rsl_rl keeps model_N.pt): the
+            // deterministic success is not monotone in the iteration, so the best may be
+            // an earlier one.
+            let policy = Policy::from_ppo(&ppo, policy_meta);
+            policy.save(&dir.join("policy.safetensors"))?;
+            policy.save(&dir.join(format!("policy_{}.safetensors", it + 1)))?;
         }
     }
     println!(
