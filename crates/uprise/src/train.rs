@@ -61,14 +61,16 @@ impl Default for TrainConfig {
             // The task's returns run into the thousands, where rsl_rl's value-loss clipping
             // (0.2 per update) stalls the critic: measured on Go2-W with 1024 envs, the mean
             // reward per step rose from iteration 11 to 67 by 18% with it, 41% without.
-            // Measured on Go2-W, 1024 envs (docs/training.md): with observation and value
-            // normalisation and entropy 0.005 the deterministic policy recovers from 32% of
-            // 256 falls at iteration 400; without them, 0% at 450.
+            // Measured on Go2-W, 1024 envs (docs/training.md, runs A and C): with observation
+            // and value normalisation the deterministic policy recovers from 92.6% of 256
+            // falls at iteration 200 with entropy 0.001; with 0.005 the action std grows, the
+            // mean action chatters and success peaks at 32% (iteration 400); without the
+            // normalisations, 0% at 450.
             ppo: PpoConfig {
                 clip_value_loss: false,
                 obs_normalization: true,
                 value_normalization: true,
-                entropy_coef: 0.005,
+                entropy_coef: 0.001,
                 ..PpoConfig::default()
             },
         }
