@@ -299,6 +299,17 @@ impl Ppo {
         }
     }
 
+    /// A fresh agent sized for `env`.
+    pub fn for_env(cfg: PpoConfig, env: &impl VecEnv, seed: u64) -> Ppo {
+        let (n, obs, critic, act) = (
+            env.num_envs(),
+            env.num_obs(),
+            env.num_critic_obs(),
+            env.num_actions(),
+        );
+        Ppo::new(cfg, n, obs, critic, act, seed)
+    }
+
     /// Deterministic action (the mean) for `obs` (`[n][num_obs]`), into `out`.
     pub fn act_mean(&mut self, obs: &[f32], n: usize, out: &mut [f32]) {
         let obs = normalized(&self.obs_norm, obs, n, &mut self.norm_obs);

@@ -69,14 +69,7 @@ pub fn bench_train(
     );
     let mut env = RecoveryEnv::new(cfg.task.clone(), robot, world, envs, cfg.seed);
     env.reset();
-    let mut ppo = Ppo::new(
-        cfg.ppo.clone(),
-        envs,
-        env.num_obs,
-        env.num_critic_obs,
-        env.num_actions,
-        cfg.seed,
-    );
+    let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
     let mut actions = vec![0.0f32; envs * env.num_actions];
     let (mut physics, mut inference, mut update) = (0.0, 0.0, 0.0);
     let t_all = Instant::now();

@@ -1796,6 +1796,13 @@ pub(crate) mod tests {
             .unwrap();
     }
 
+    /// Whether a half-written `.NAME.tmp-PID` folder was left in `dir`.
+    pub(crate) fn has_temp_folder(dir: &Path) -> bool {
+        dir.read_dir()
+            .unwrap()
+            .any(|e| e.unwrap().file_name().to_string_lossy().contains(".tmp"))
+    }
+
     pub(crate) fn scratch(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("uprise-eval-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
@@ -1851,11 +1858,7 @@ pub(crate) mod tests {
         // A random policy moves the joints: torque and speed were measured.
         assert!(r.metrics.mean_abs_torque > 0.0);
         assert!(r.metrics.joints.iter().all(|j| j.peak_speed_mean > 0.0));
-        assert!(!dir.read_dir().unwrap().any(|e| e
-            .unwrap()
-            .file_name()
-            .to_string_lossy()
-            .contains(".tmp")));
+        assert!(!has_temp_folder(&dir));
         std::fs::remove_dir_all(&dir).ok();
     }
 

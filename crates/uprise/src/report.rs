@@ -117,6 +117,21 @@ fn render(
     crate::terrain_cmd::write_png(path, w, h, &buf)
 }
 
+/// The legend box every chart uses, at `at`.
+fn legend<'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    at: SeriesLabelPosition,
+) -> DrawResult {
+    chart
+        .configure_series_labels()
+        .position(at)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .draw()?;
+    Ok(())
+}
+
 /// One series of a bar chart: name, values, optional error bars `(low, high)`.
 type BarSeries = (String, Vec<f64>, Option<Vec<(f64, f64)>>);
 
@@ -283,13 +298,7 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
                     PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     })
 }
@@ -388,13 +397,7 @@ fn band_chart(path: &Path, b: &Bands) -> Result<(), String> {
                 BLACK.mix(0.5).stroke_width(1),
             )))?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
     })
 }
@@ -455,13 +458,7 @@ fn scatter_chart(
                 .label(name.as_str())
                 .legend(move |(x, y)| Circle::new((x + 7, y), 4, c.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     })
 }
@@ -1592,7 +1589,7 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::tests::{scratch, tiny_policy};
+    use crate::eval::tests::{has_temp_folder, scratch, tiny_policy};
     use crate::eval::EvalArgs;
     use uprise_robot::WheelMode;
 
@@ -1736,11 +1733,7 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("not a report folder"), "{e}");
-        assert!(!dir.read_dir().unwrap().any(|e| e
-            .unwrap()
-            .file_name()
-            .to_string_lossy()
-            .contains(".tmp")));
+        assert!(!has_temp_folder(&dir));
         std::fs::remove_dir_all(&dir).ok();
     }
 

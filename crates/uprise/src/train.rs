@@ -284,14 +284,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         cfg.envs,
         t_setup.elapsed().as_secs_f64()
     );
-    let mut ppo = Ppo::new(
-        cfg.ppo.clone(),
-        cfg.envs,
-        env.num_obs,
-        env.num_critic_obs,
-        env.num_actions,
-        cfg.seed,
-    );
+    let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
     let ckpt = dir.join("checkpoint.safetensors");
     let mut start = 0;
     let env_path = dir.join("env_state.bin");
@@ -551,14 +544,7 @@ mod tests {
         let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default()).unwrap());
         let world = Arc::new(World::Flat(Plane::flat()));
         let env = RecoveryEnv::new(cfg.task.clone(), robot, world, 1, 0);
-        let mut ppo = Ppo::new(
-            cfg.ppo.clone(),
-            cfg.envs,
-            env.num_obs,
-            env.num_critic_obs,
-            env.num_actions,
-            0,
-        );
+        let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, 0);
         checkpoint::load(&mut ppo, &dir.join("checkpoint.safetensors")).unwrap();
         let mut bits: Vec<u32> = ppo
             .actor
