@@ -22,6 +22,11 @@ pub struct EpisodeConfig {
     /// The fall goes on past `drop_s` until the base is at rest (speed below 0.05 m/s), up to
     /// this long (s): a few limp robots are still folding at 2 s.
     pub drop_max_s: f64,
+    /// Episodes each pre-dropped fall starts (each with its own randomisation, noise and
+    /// curriculum weight) before its pool slot is dropped again. Every start is still a draw
+    /// from the fall distribution; 1 drops anew for every episode. The drop is 400-1200
+    /// physics steps against an episode's 1000, so reuse buys most of the reset cost back.
+    pub fall_reuse: usize,
 }
 
 impl Default for EpisodeConfig {
@@ -33,6 +38,7 @@ impl Default for EpisodeConfig {
             drop_height: 1.1,
             drop_s: 2.0,
             drop_max_s: 6.0,
+            fall_reuse: 4,
         }
     }
 }

@@ -122,7 +122,8 @@ pub struct RecoveryEnv {
     /// Pre-dropped fallen states `(qpos, qvel)`, one slot per environment.
     pool: Vec<(Vec<f64>, Vec<f64>)>,
     pool_rng: Vec<ChaCha8Rng>,
-    stale: Vec<bool>,
+    /// Episodes started from each pool slot since it was last dropped.
+    uses: Vec<usize>,
     reading_len: usize,
     /// Actor observation size.
     pub num_obs: usize,
@@ -210,7 +211,7 @@ impl RecoveryEnv {
             envs,
             pool: vec![(Vec::new(), Vec::new()); n],
             pool_rng,
-            stale: vec![true; n],
+            uses: vec![usize::MAX; n],
             reading_len,
             num_obs,
             num_critic_obs,
@@ -263,25 +264,32 @@ impl RecoveryEnv {
             .filter_map(|(k, e)| e.finished.map(|r| (k, r)))
     }
 
-    /// Drops every stale pool slot: random orientation and joint angles, zero torque, from
-    /// the configured height, for the configured time.
+    /// Drops every spent pool slot (one that started `fall_reuse` episodes): random
+    /// orientation and joint angles, zero torque, from the configured height, for the
+    /// configured time.
     fn refresh_pool(&mut self) {
         let robot = &*self.robot;
         let world = &*self.world;
         let cfg = &self.cfg;
+        // Evaluation draws a fresh fall for every episode.
+        let reuse = if self.training {
+            cfg.episode.fall_reuse.max(1)
+        } else {
+            1
+        };
         let origins: Vec<(f64, f64)> = self.envs.iter().map(|e| e.origin).collect();
         self.pool
             .par_iter_mut()
             .zip(self.pool_rng.par_iter_mut())
-            .zip(self.stale.par_iter_mut())
+            .zip(self.uses.par_iter_mut())
             .enumerate()
-            .for_each(|(k, ((slot, rng), stale))| {
-                if !*stale {
+            .for_each(|(k, ((slot, rng), uses))| {
+                if *uses < reuse {
                     return;
                 }
                 let d = drop_robot(robot, world, cfg, origins[k], rng, &mut |_, _| {});
                 *slot = (d.qpos, d.qvel);
-                *stale = false;
+                *uses = 0;
             });
     }
 
@@ -356,7 +364,7 @@ impl RecoveryEnv {
     /// Takes pool slot `k` into environment `k`, with a fresh randomisation.
     fn start_episode(&mut self, k: usize) {
         let (qpos, qvel) = &self.pool[k];
-        self.stale[k] = true;
+        self.uses[k] = self.uses[k].saturating_add(1);
         let robot = &*self.robot;
         let cfg = &self.cfg;
         let training = self.training;
@@ -911,7 +919,7 @@ impl RecoveryEnv {
             w.f64s(qpos);
             w.f64s(qvel);
             write_rng(&mut w, &self.pool_rng[k]);
-            w.u64(self.stale[k] as u64);
+            w.u64(self.uses[k] as u64);
         }
         w.f32s(&self.obs);
         w.f32s(&self.critic_obs);
@@ -968,12 +976,12 @@ impl RecoveryEnv {
         }
         let mut pool = self.pool.clone();
         let mut pool_rng = self.pool_rng.clone();
-        let mut stale = self.stale.clone();
+        let mut uses = self.uses.clone();
         for k in 0..n {
             r.f64s(&mut pool[k].0, "pool qpos")?;
             r.f64s(&mut pool[k].1, "pool qvel")?;
             pool_rng[k] = read_rng(&mut r, "pool rng")?;
-            stale[k] = r.u64("pool flag")? != 0;
+            uses[k] = r.u64("pool slot uses")? as usize;
         }
         let mut obs = self.obs.clone();
         let mut critic_obs = self.critic_obs.clone();
@@ -991,7 +999,7 @@ impl RecoveryEnv {
         self.envs = envs;
         self.pool = pool;
         self.pool_rng = pool_rng;
-        self.stale = stale;
+        self.uses = uses;
         self.obs = obs;
         self.critic_obs = critic_obs;
         self.rewards = rewards;

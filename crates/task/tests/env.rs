@@ -218,6 +218,39 @@ fn randomisation_stays_in_range_and_changes_between_episodes() {
     );
 }
 
+/// The base pose each new episode of env 0 starts from, over `episodes` episodes.
+fn episode_starts(cfg: &TaskConfig, training: bool, episodes: usize) -> Vec<Vec<f64>> {
+    let mut env = RecoveryEnv::new(cfg.clone(), go2w(), flat(), 1, 12);
+    env.training = training;
+    env.reset();
+    let zeros = vec![0.0f32; env.num_actions];
+    let mut starts = Vec::new();
+    while starts.len() < episodes {
+        env.step(&zeros);
+        if env.finished().count() > 0 {
+            starts.push(env.data(0).qpos[..7].to_vec());
+        }
+    }
+    starts
+}
+
+#[test]
+fn each_fall_starts_fall_reuse_training_episodes_and_every_evaluation_episode_is_fresh() {
+    let mut cfg = TaskConfig::default();
+    cfg.episode.episode_s = 0.1;
+    cfg.episode.fall_reuse = 2;
+    // Training: the episode that starts at the first reset used slot 0 once; then each
+    // fall serves two episodes.
+    let s = episode_starts(&cfg, true, 5);
+    assert_ne!(s[0], s[1], "the first reset's fall was used twice");
+    assert_eq!(s[1], s[2], "a fall served only one training episode");
+    assert_ne!(s[2], s[3], "a fall served more than fall_reuse episodes");
+    assert_eq!(s[3], s[4]);
+    // Evaluation: a new fall every episode.
+    let e = episode_starts(&cfg, false, 3);
+    assert!(e[0] != e[1] && e[1] != e[2], "evaluation reused a fall");
+}
+
 #[test]
 fn curriculum_weight_steps_at_each_reset() {
     let robot = go2w();

@@ -310,8 +310,14 @@ fn bench_sim(
 }
 
 /// Env steps/s of the recovery task on a pool of `threads`, resets included.
-fn time_env(robot: &Arc<Robot>, envs: usize, steps: usize, threads: usize) -> (f64, f64) {
-    use uprise_task::{RecoveryEnv, TaskConfig, World};
+fn time_env(
+    robot: &Arc<Robot>,
+    task: &uprise_task::TaskConfig,
+    envs: usize,
+    steps: usize,
+    threads: usize,
+) -> (f64, f64) {
+    use uprise_task::{RecoveryEnv, World};
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -319,7 +325,7 @@ fn time_env(robot: &Arc<Robot>, envs: usize, steps: usize, threads: usize) -> (f
     pool.install(|| {
         let t0 = Instant::now();
         let mut env = RecoveryEnv::new(
-            TaskConfig::default(),
+            task.clone(),
             robot.clone(),
             Arc::new(World::Flat(Plane::flat())),
             envs,
@@ -343,10 +349,17 @@ fn time_env(robot: &Arc<Robot>, envs: usize, steps: usize, threads: usize) -> (f
 fn bench_env(robot: &str, envs: usize, steps: usize) -> Result<(), Box<dyn std::error::Error>> {
     let robot = Arc::new(Robot::load(robot, WheelMode::Active, Options::default())?);
     println!("uprise bench env: {} recovery task, {envs} envs, {steps} control steps (4 physics steps each), random actions", robot.name);
-    let (one, setup1) = time_env(&robot, envs, steps, 1);
-    let (two, setup2) = time_env(&robot, envs, steps, 2);
+    let task = uprise_task::TaskConfig::default();
+    let (one, setup1) = time_env(&robot, &task, envs, steps, 1);
+    let (two, setup2) = time_env(&robot, &task, envs, steps, 2);
+    let reuse = task.episode.fall_reuse;
+    println!("each fall starts {reuse} episodes (the default)");
     println!("1 thread : {one:>9.0} env steps/s ({:.0} physics steps/s); initial fall pool {setup1:.1} s", one * 4.0);
     println!("2 threads: {two:>9.0} env steps/s ({:.0} physics steps/s); initial fall pool {setup2:.1} s", two * 4.0);
+    let mut fresh = task.clone();
+    fresh.episode.fall_reuse = 1;
+    let (base, _) = time_env(&robot, &fresh, envs, steps, 2);
+    println!("2 threads, a fresh fall for every episode: {base:>9.0} env steps/s; reuse {reuse} gives {:.2}x", two / base);
     println!("scaling {:.2}x", two / one);
     Ok(())
 }

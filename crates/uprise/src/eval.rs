@@ -560,6 +560,8 @@ pub fn evaluate(
     // read before any reset.
     let mut task = spec.task.clone();
     task.episode.episode_s = 1e12;
+    // Every evaluated episode starts from its own fall, stochastic or not.
+    task.episode.fall_reuse = 1;
     let b = spec.batch.clamp(1, spec.episodes);
     let mut env = RecoveryEnv::new(task, spec.robot.clone(), spec.world.clone(), b, spec.seed);
     env.training = spec.stochastic;
