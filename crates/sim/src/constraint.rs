@@ -23,17 +23,53 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f64; 4];
-    let chunks = n / 4;
-    for c in 0..chunks {
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
         for k in 0..4 {
-            acc[k] += a[4 * c + k] * b[4 * c + k];
+            acc[k] += x[k] * y[k];
         }
     }
-    let mut tail = 0.0;
-    for i in 4 * chunks..n {
-        tail += a[i] * b[i];
-    }
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// `(a . v, b . v, c . v)` in one pass over `v`, each with [`dot`]'s summation order.
+#[inline]
+fn dot3(a: &[f64], b: &[f64], c: &[f64], v: &[f64]) -> [f64; 3] {
+    let n = v.len();
+    let (a, b, c) = (&a[..n], &b[..n], &c[..n]);
+    let mut acc = [[0.0f64; 4]; 3];
+    let split = n - n % 4;
+    for i in (0..split).step_by(4) {
+        let x: &[f64; 4] = v[i..i + 4].try_into().unwrap();
+        for (acc, row) in acc.iter_mut().zip([a, b, c]) {
+            let r: &[f64; 4] = row[i..i + 4].try_into().unwrap();
+            for k in 0..4 {
+                acc[k] += r[k] * x[k];
+            }
+        }
+    }
+    let mut out = [0.0; 3];
+    for ((o, acc), row) in out.iter_mut().zip(acc).zip([a, b, c]) {
+        let tail: f64 = (split..n).map(|i| row[i] * v[i]).sum();
+        *o = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
+    }
+    out
+}
+
+/// `y += da a + db b + dc c` in one pass.
+#[inline]
+fn axpy3(y: &mut [f64], d: [f64; 3], a: &[f64], b: &[f64], c: &[f64]) {
+    let n = y.len();
+    let (a, b, c) = (&a[..n], &b[..n], &c[..n]);
+    for i in 0..n {
+        y[i] += d[0] * a[i] + d[1] * b[i] + d[2] * c[i];
+    }
 }
 
 #[inline]
@@ -57,13 +93,15 @@ fn point_row(model: &Model, data: &mut Data, r: usize, body: usize, p: DVec3, di
     }
 }
 
-/// Fills row `r` with `sign * e_d`.
-fn dof_row(model: &Model, data: &mut Data, r: usize, d: usize, sign: f64) {
+/// Fills row `r` with `sign * e_d`; `slot` says which of the dof's impulses it is (0 lower
+/// limit, 1 upper limit, 2 friction loss).
+fn dof_row(model: &Model, data: &mut Data, r: usize, d: usize, sign: f64, slot: usize) {
     let nv = model.nv;
     let row = &mut data.efc_j[r * nv..(r + 1) * nv];
     row.iter_mut().for_each(|x| *x = 0.0);
     row[d] = sign;
     data.efc_dof[r] = (d, sign);
+    data.efc_slot[r] = slot as u8;
 }
 
 /// Velocity target that closes a gap `gap` (>= 0) within the step, or pushes out a
@@ -87,7 +125,7 @@ fn add_limit_row(
     gap: f64,
     sign: f64,
 ) {
-    dof_row(model, data, r, d, sign);
+    dof_row(model, data, r, d, sign, side);
     data.efc_target[r] = gap_target(gap, model.opt.dt, model.opt.contact_erp, 0.0);
     data.efc_lo[r] = 0.0;
     data.efc_hi[r] = f64::INFINITY;
@@ -118,6 +156,7 @@ fn prepare_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
             &data.efc_w[row * nv..(row + 1) * nv],
         );
         data.efc_diag[row] = dot(j, w) * reg + 1e-14;
+        data.efc_inv_diag[row] = 1.0 / data.efc_diag[row];
     }
 }
 
@@ -141,6 +180,8 @@ fn sweeps(
         efc_lo,
         efc_hi,
         efc_t12,
+        efc_fric,
+        efc_inv_diag,
         efc_dof,
         qvel,
         contacts,
@@ -153,24 +194,26 @@ fn sweeps(
         residual = 0.0f64;
         for ci in 0..ncon {
             let r = 3 * ci;
+            let (jn, j1, j2) = (
+                &efc_j[r * nv..(r + 1) * nv],
+                &efc_j[(r + 1) * nv..(r + 2) * nv],
+                &efc_j[(r + 2) * nv..(r + 3) * nv],
+            );
+            let [vn, v1, v2] = dot3(jn, j1, j2, qvel);
             // Normal: l_n <- max(0, l_n - (J_n v - target) / A_nn).
-            let vn = dot(&efc_j[r * nv..(r + 1) * nv], qvel);
             let ln_old = efc_lambda[r];
-            let ln = (ln_old - (vn - efc_target[r]) / efc_diag[r]).max(0.0);
-            let dl = ln - ln_old;
-            if dl != 0.0 {
-                axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
-                efc_lambda[r] = ln;
-                residual = residual.max(dl.abs() * efc_diag[r]);
-            }
+            let ln = (ln_old - (vn - efc_target[r]) * efc_inv_diag[r]).max(0.0);
+            let dn = ln - ln_old;
+            residual = residual.max(dn.abs() * efc_diag[r]);
+            // The friction rows see the normal update through the block's couplings (the
+            // same velocities a fresh product would give, without a pass over v).
+            let [step, a1n, a2n] = efc_fric[ci];
+            let (v1, v2) = (v1 + a1n * dn, v2 + a2n * dn);
             // Friction: a step against the slip velocity, then projection onto the disk. The
             // step is isotropic (1 / largest eigenvalue of the 2x2 block) so that a sliding
             // contact's fixed point has its friction exactly opposite to its slip, as Coulomb's
             // law says; the block's own metric would skew it.
             let bound = contacts[ci].friction * ln;
-            let v1 = dot(&efc_j[(r + 1) * nv..(r + 2) * nv], qvel);
-            let v2 = dot(&efc_j[(r + 2) * nv..(r + 3) * nv], qvel);
-            let step = 1.0 / efc_t12[ci];
             let (o1, o2) = (efc_lambda[r + 1], efc_lambda[r + 2]);
             let (mut l1, mut l2) = (o1 - v1 * step, o2 - v2 * step);
             let norm = (l1 * l1 + l2 * l2).sqrt();
@@ -180,12 +223,16 @@ fn sweeps(
                 l2 *= s;
             }
             let (d1, d2) = (l1 - o1, l2 - o2);
-            if d1 != 0.0 {
-                axpy(qvel, d1, &efc_w[(r + 1) * nv..(r + 2) * nv]);
+            if dn != 0.0 || d1 != 0.0 || d2 != 0.0 {
+                axpy3(
+                    qvel,
+                    [dn, d1, d2],
+                    &efc_w[r * nv..(r + 1) * nv],
+                    &efc_w[(r + 1) * nv..(r + 2) * nv],
+                    &efc_w[(r + 2) * nv..(r + 3) * nv],
+                );
             }
-            if d2 != 0.0 {
-                axpy(qvel, d2, &efc_w[(r + 2) * nv..(r + 3) * nv]);
-            }
+            efc_lambda[r] = ln;
             efc_lambda[r + 1] = l1;
             efc_lambda[r + 2] = l2;
             residual = residual.max((d1.abs() + d2.abs()) * efc_t12[ci]);
@@ -195,7 +242,7 @@ fn sweeps(
             let (d, sign) = efc_dof[r];
             let v = sign * qvel[d];
             let old = efc_lambda[r];
-            let l = (old - (v - efc_target[r]) / efc_diag[r]).clamp(efc_lo[r], efc_hi[r]);
+            let l = (old - (v - efc_target[r]) * efc_inv_diag[r]).clamp(efc_lo[r], efc_hi[r]);
             let dl = l - old;
             if dl != 0.0 {
                 axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
@@ -244,7 +291,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
             }
         }
         if props.frictionloss > 0.0 && !data.dof_sliding[d] {
-            dof_row(model, data, nrow, d, 1.0);
+            dof_row(model, data, nrow, d, 1.0, 2);
             data.efc_target[nrow] = 0.0;
             data.efc_lo[nrow] = -props.frictionloss * dt;
             data.efc_hi[nrow] = props.frictionloss * dt;
@@ -255,6 +302,8 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     data.qvel.copy_from_slice(&data.qvel_free);
     if nrow == 0 {
         data.solver_iterations = 0;
+        data.solver_rows = 0;
+        data.dof_impulse.iter_mut().for_each(|i| *i = [0.0; 3]);
         data.solver_residual = 0.0;
         data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
         data.body_contact_force
@@ -274,7 +323,14 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         );
         let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
         let mean = 0.5 * (a11 + a22);
-        data.efc_t12[ci] = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
+        let t12 = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
+        data.efc_t12[ci] = t12;
+        let wn = &data.efc_w[r * nv..(r + 1) * nv];
+        data.efc_fric[ci] = [
+            1.0 / t12,
+            dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], wn),
+            dot(&data.efc_j[(r + 2) * nv..(r + 3) * nv], wn),
+        ];
     }
 
     // --- warm start from the previous step's impulses of the same (geom, feature) ---------
@@ -295,10 +351,14 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
             data.efc_lambda[3 * ci + m] = l;
         }
     }
-    data.efc_lambda[3 * ncon..nrow]
-        .iter_mut()
-        .for_each(|x| *x = 0.0);
-    for r in 0..3 * ncon {
+    // Joint rows from the same dof's impulse of the last step (a row that was not active
+    // then starts at zero), inside this step's bounds.
+    for r in 3 * ncon..nrow {
+        let (d, _) = data.efc_dof[r];
+        let l = data.dof_impulse[d][data.efc_slot[r] as usize];
+        data.efc_lambda[r] = l.clamp(data.efc_lo[r], data.efc_hi[r]);
+    }
+    for r in 0..nrow {
         let l = data.efc_lambda[r];
         if l != 0.0 {
             axpy(&mut data.qvel, l, &data.efc_w[r * nv..(r + 1) * nv]);
@@ -334,6 +394,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         residual = r;
     }
     data.solver_iterations = iters;
+    data.solver_rows = nrow;
     data.solver_residual = residual;
 
     // --- readouts ---------------------------------------------------------------------------
@@ -351,6 +412,11 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         c.impulse = lam;
         let f = (c.normal * lam[0] + c.t1 * lam[1] + c.t2 * lam[2]) / dt;
         data.body_contact_force[c.body] += f;
+    }
+    data.dof_impulse.iter_mut().for_each(|i| *i = [0.0; 3]);
+    for r in 3 * ncon..nrow {
+        let (d, _) = data.efc_dof[r];
+        data.dof_impulse[d][data.efc_slot[r] as usize] = data.efc_lambda[r];
     }
     data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
     for r in 0..nrow {

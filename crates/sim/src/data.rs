@@ -133,12 +133,25 @@ pub struct Data {
     /// Largest eigenvalue of each contact's 2x2 friction block of `J M^-1 J^T`
     /// `[MAX_CONTACTS]`.
     pub efc_t12: Vec<f64>,
+    /// Per contact: `1 / t12`, and the couplings `J_t1 W_n`, `J_t2 W_n` that carry the
+    /// normal update into the friction velocities `[MAX_CONTACTS]`.
+    pub efc_fric: Vec<[f64; 3]>,
+    /// Constraint rows scratch: `1 / diag` `[rows]`.
+    pub efc_inv_diag: Vec<f64>,
     /// Whether each dof's friction loss was applied as a sliding force this step, `[nv]`.
     pub dof_sliding: Vec<bool>,
+    /// Each dof's lower-limit, upper-limit and friction-loss impulses of the last step, for
+    /// warm starting its rows, `[nv]`.
+    pub dof_impulse: Vec<[f64; 3]>,
+    /// Constraint rows scratch: which of its dof's impulses a joint row is (0 lower limit,
+    /// 1 upper limit, 2 friction loss) `[rows]`.
+    pub efc_slot: Vec<u8>,
     /// Which limit rows of each dof are active (bit 0 lower, bit 1 upper), `[nv]`.
     pub limit_rows: Vec<u8>,
     /// Sweeps the solver used in the last step.
     pub solver_iterations: usize,
+    /// Constraint rows of the last step (contacts count three).
+    pub solver_rows: usize,
     /// Largest constraint-velocity change in the last sweep (m/s or rad/s).
     pub solver_residual: f64,
     /// Scratch vector `[nv]`.
@@ -205,9 +218,14 @@ impl Data {
             efc_dof: vec![(0, 0.0); rows],
             efc_hi: vec![0.0; rows],
             efc_t12: vec![0.0; MAX_CONTACTS],
+            efc_fric: vec![[0.0; 3]; MAX_CONTACTS],
+            efc_inv_diag: vec![0.0; rows],
             limit_rows: vec![0; nv],
             dof_sliding: vec![false; nv],
+            dof_impulse: vec![[0.0; 3]; nv],
+            efc_slot: vec![0; rows],
             solver_iterations: 0,
+            solver_rows: 0,
             solver_residual: 0.0,
             scratch: vec![0.0; nv],
             rk4: [

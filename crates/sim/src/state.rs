@@ -227,7 +227,11 @@ impl Data {
             .map(|(l, s)| l | (*s as u8) << 4)
             .collect();
         w.raw(&modes);
+        for i in &self.dof_impulse {
+            i.iter().for_each(|x| w.f64(*x));
+        }
         w.u64(self.solver_iterations as u64);
+        w.u64(self.solver_rows as u64);
         w.f64(self.solver_residual);
     }
 
@@ -284,7 +288,13 @@ impl Data {
             *l = m & 0x0f;
             *s = m >> 4 != 0;
         }
+        for i in self.dof_impulse.iter_mut() {
+            for x in i.iter_mut() {
+                *x = r.f64("dof_impulse")?;
+            }
+        }
         self.solver_iterations = r.u64("solver_iterations")? as usize;
+        self.solver_rows = r.u64("solver_rows")? as usize;
         self.solver_residual = r.f64("solver_residual")?;
         Ok(())
     }

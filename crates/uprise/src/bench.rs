@@ -124,6 +124,7 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
     let mut contacts = 0usize;
     let mut wall = 0.0;
     let mut sweeps = 0usize;
+    let mut rows = 0usize;
     for _ in 0..chunks {
         if scene == "flailing" {
             flail_targets(robot, &mut data, &mut rng);
@@ -133,6 +134,7 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
             step(&robot.model, &mut data, &ground);
             if std::env::var("UPRISE_BENCH_DEBUG").is_ok() {
                 sweeps += data.solver_iterations;
+                rows += data.solver_rows;
             }
         }
         wall += t0.elapsed().as_secs_f64();
@@ -141,8 +143,9 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
     assert!(data.is_finite(), "{scene}: state went non-finite");
     if std::env::var("UPRISE_BENCH_DEBUG").is_ok() {
         eprintln!(
-            "{scene}: mean sweeps {:.1}",
-            sweeps as f64 / (chunks * CHUNK) as f64
+            "{scene}: mean sweeps {:.1}, rows {:.1}",
+            sweeps as f64 / (chunks * CHUNK) as f64,
+            rows as f64 / (chunks * CHUNK) as f64
         );
     }
     (
