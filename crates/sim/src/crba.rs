@@ -4,37 +4,43 @@
 
 use crate::data::Data;
 use crate::model::{Model, WORLD};
+use crate::spatial::{Motion, Transform};
 
 const NONE: usize = usize::MAX;
 
 /// Joint-space inertia: `qpos` (after [`crate::kinematics::fwd_position`]) => `qm`, with
 /// armature on the diagonal. Only entries `(i, j)` where `j` is `i` or an ancestor of `i`
 /// (and their mirrors) are written; the rest of `qm` is left as is.
+///
+/// As MuJoCo's `mj_crb`, everything is expressed in one frame (world axes, origin at the
+/// root body, so magnitudes stay small wherever the robot is): composite inertias then add
+/// without transforms, and `M_ij = S_j . (I^c_i S_i)` is a 6-vector dot product per pair.
 pub fn crba(model: &Model, data: &mut Data) {
     let nv = model.nv;
+    let origin = data.xpos[0];
     for b in 0..model.nbody() {
-        data.crb[b] = data.body_inertia[b];
+        let x = Transform::from_pose(data.xrot[b], data.xpos[b] - origin);
+        data.crb[b] = data.body_inertia[b].to_parent(&x);
     }
     for b in (0..model.nbody()).rev() {
         let p = model.body_parent[b];
         if p != WORLD {
-            let ic = data.crb[b].to_parent(&data.x_parent[b]);
+            let ic = data.crb[b];
             data.crb[p] += ic;
         }
     }
+    // Each dof's motion in the common frame: its world axis, and the velocity it gives the
+    // point at the origin.
+    for d in 0..nv {
+        let arm = origin - data.xpos[model.dof_body[d]];
+        let ang = data.dof_axis[d];
+        data.dof_motion_w[d] = Motion::new(ang, data.dof_lin[d] + ang.cross(arm));
+    }
     for i in 0..nv {
-        let bi = model.dof_body[i];
-        let mut f = data.crb[bi].mul_motion(&data.cdof[i]);
-        let mut body = bi;
+        let f = data.crb[model.dof_body[i]].mul_motion(&data.dof_motion_w[i]);
         let mut j = i;
         while j != NONE {
-            // Move the force up to the frame of dof j's body.
-            let bj = model.dof_body[j];
-            while body != bj {
-                f = data.x_parent[body].inv_apply_force(&f);
-                body = model.body_parent[body];
-            }
-            let mij = data.cdof[j].dot(&f);
+            let mij = data.dof_motion_w[j].dot(&f);
             data.qm[i * nv + j] = mij;
             data.qm[j * nv + i] = mij;
             j = model.dof_parent[j];

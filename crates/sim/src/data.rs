@@ -79,8 +79,11 @@ pub struct Data {
     pub cacc: Vec<Motion>,
     /// Spatial force scratch, body frame, `[nbody]`.
     pub cfrc: Vec<Force>,
-    /// Composite rigid-body inertias (CRBA), body frame, `[nbody]`.
+    /// Composite rigid-body inertias (CRBA), world axes about the root body's origin,
+    /// `[nbody]`.
     pub crb: Vec<RigidInertia>,
+    /// Each dof's motion subspace in the CRBA's frame (world axes, root body origin), `[nv]`.
+    pub dof_motion_w: Vec<Motion>,
     /// Articulated-body inertias (ABA), body frame, `[nbody]`.
     pub ia: Vec<ArticulatedInertia>,
     /// `U = I^A S` per dof (ABA), `[nv]`.
@@ -203,6 +206,7 @@ impl Data {
             qdamp: vec![0.0; nv],
             qvel_free: vec![0.0; nv],
             cdof: model.dof_motion.clone(),
+            dof_motion_w: vec![Motion::ZERO; nv],
             dof_axis: vec![DVec3::ZERO; nv],
             dof_lin: vec![DVec3::ZERO; nv],
             contacts: Vec::with_capacity(MAX_CONTACTS),

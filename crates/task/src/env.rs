@@ -297,8 +297,13 @@ impl RecoveryEnv {
     /// spread over time, as rsl_rl's random initial episode length).
     pub fn reset(&mut self) {
         let steps = self.cfg.episode_steps();
+        let reuse = self.cfg.episode.fall_reuse.max(1);
         let stagger = self.training;
         for k in 0..self.envs.len() {
+            if stagger {
+                // Slots start part-used too, so re-drops spread evenly over time.
+                self.uses[k] = self.envs[k].rng.random_range(0..reuse);
+            }
             self.start_episode(k);
             if stagger {
                 self.envs[k].step = self.envs[k].rng.random_range(0..steps);

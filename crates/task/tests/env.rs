@@ -239,13 +239,20 @@ fn each_fall_starts_fall_reuse_training_episodes_and_every_evaluation_episode_is
     let mut cfg = TaskConfig::default();
     cfg.episode.episode_s = 0.1;
     cfg.episode.fall_reuse = 2;
-    // Training: the episode that starts at the first reset used slot 0 once; then each
-    // fall serves two episodes.
-    let s = episode_starts(&cfg, true, 5);
-    assert_ne!(s[0], s[1], "the first reset's fall was used twice");
-    assert_eq!(s[1], s[2], "a fall served only one training episode");
-    assert_ne!(s[2], s[3], "a fall served more than fall_reuse episodes");
-    assert_eq!(s[3], s[4]);
+    // Training: after the first (part-used) fall, each fall serves exactly two episodes.
+    let s = episode_starts(&cfg, true, 9);
+    let mut runs = vec![1usize];
+    for w in s.windows(2) {
+        if w[0] == w[1] {
+            *runs.last_mut().unwrap() += 1;
+        } else {
+            runs.push(1);
+        }
+    }
+    assert!(runs.len() >= 4, "runs of equal starts: {runs:?}");
+    for &r in &runs[1..runs.len() - 1] {
+        assert_eq!(r, 2, "runs of equal starts: {runs:?}");
+    }
     // Evaluation: a new fall every episode.
     let e = episode_starts(&cfg, false, 3);
     assert!(e[0] != e[1] && e[1] != e[2], "evaluation reused a fall");

@@ -1125,7 +1125,12 @@ mod rrd {
         let mut data = Data::new(model);
         let names = &traj.header.term_names;
         for f in &traj.frames {
-            rec.set_duration_secs("time", f.time);
+            // Nanoseconds, not `set_duration_secs`: the drop's frames have negative times,
+            // which a `std::time::Duration` cannot hold.
+            rec.set_time(
+                "time",
+                rerun::TimeCell::from_duration_nanos((f.time * 1e9).round() as i64),
+            );
             for (d, &s) in data.qpos.iter_mut().zip(&f.qpos) {
                 *d = s as f64;
             }
@@ -1409,14 +1414,27 @@ mod tests {
         assert_eq!(&bytes[..4], b"RRF2");
         // Read it back with Rerun's own decoder: every message decodes, and the data is there.
         let file = std::io::BufReader::new(std::fs::File::open(&path).unwrap());
-        let (mut msgs, mut arrow) = (0, 0);
+        let (mut msgs, mut arrow, mut t_min) = (0, 0, i64::MAX);
+        let time = rerun::TimelineName::from("time");
         for m in re_log_encoding::DecoderApp::decode_eager(file).unwrap() {
             let m = m.unwrap();
             msgs += 1;
-            arrow += matches!(m, rerun::log::LogMsg::ArrowMsg(..)) as usize;
+            if let rerun::log::LogMsg::ArrowMsg(_, a) = &m {
+                arrow += 1;
+                let chunk = rerun::log::Chunk::from_arrow_msg(a).unwrap();
+                if let Some(col) = chunk.timelines().get(&time) {
+                    let first = col.times_raw().iter().copied().min().unwrap_or(i64::MAX);
+                    t_min = t_min.min(first);
+                }
+            }
         }
-        println!("{msgs} messages, {arrow} of them data");
+        println!("{msgs} messages, {arrow} of them data, earliest time {t_min} ns");
         assert!(arrow > 0 && msgs > arrow, "{msgs} messages, {arrow} data");
+        // The drop (negative times) is on the timeline too.
+        assert!(
+            t_min < 0,
+            "the drop is missing from the timeline: earliest {t_min} ns"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
