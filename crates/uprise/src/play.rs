@@ -1002,6 +1002,15 @@ mod rrd {
     use glam::{DMat3, DQuat};
     use uprise_sim::Shape;
 
+    /// What the `rerun` crate's prelude gathers: the SDK (`re_sdk`) and the archetypes,
+    /// components and datatypes it logs.
+    mod rerun {
+        pub use ::rerun::*;
+        pub use re_sdk_types::archetypes::*;
+        pub use re_sdk_types::components::{Color, FillMode};
+        pub use re_sdk_types::datatypes::{Quaternion, Rgba32};
+    }
+
     /// Newtons per metre of the contact-force arrows.
     const FORCE_SCALE: f32 = 0.004;
 
