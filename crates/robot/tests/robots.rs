@@ -107,6 +107,39 @@ fn robots_stand_under_stiff_pd() {
     }
 }
 
+/// A robot at rest is one of the solver's easy cases once its rows are warm-started
+/// (contacts by geom and feature, joint rows by dof): PGS should stop at its tolerance after
+/// a sweep or two, not run to its 12-sweep limit (which it did, at rest, before joint rows
+/// were warm-started).
+#[test]
+fn resting_robots_converge_in_a_few_sweeps() {
+    for robot in [load("go2w"), load("kyon")] {
+        let model = &robot.model;
+        let mut data = Data::new(model);
+        data.qpos.copy_from_slice(&robot.standing_qpos());
+        data.qpos[2] += 0.005;
+        data.ctrl.copy_from_slice(&robot.default_ctrl());
+        let ground = Plane::flat();
+        while data.time < 3.0 {
+            step(model, &mut data, &ground);
+        }
+        let (mut sweeps, mut rows, n) = (0, 0, 200);
+        for _ in 0..n {
+            step(model, &mut data, &ground);
+            sweeps += data.solver_iterations;
+            rows += data.solver_rows;
+        }
+        let mean = sweeps as f64 / n as f64;
+        eprintln!(
+            "{}: at rest, {mean:.2} sweeps per step over {:.1} rows",
+            robot.name,
+            rows as f64 / n as f64
+        );
+        assert!(rows > 0, "{}: no constraint rows at rest", robot.name);
+        assert!(mean < 3.0, "{}: {mean} sweeps per step at rest", robot.name);
+    }
+}
+
 #[test]
 fn go2w_sags_at_the_rl_gain_without_a_policy() {
     // At kp 25 a 19.5 kg Go2-W cannot hold its pose (MuJoCo: sags to about 0.29 m).
