@@ -324,6 +324,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
 
     // --- log ----------------------------------------------------------------------------------
     let log_path = dir.join("metrics.csv");
+    // A resumed run's wall clock goes on from the checkpoint's row.
+    let mut wall_before = 0.0;
     if args.resume.is_some() && log_path.exists() {
         // Rows past the checkpoint were logged by iterations that are about to be redone.
         let text = std::fs::read_to_string(&log_path)
@@ -341,6 +343,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             })
             .map(|(_, line)| line)
             .collect();
+        wall_before = kept
+            .last()
+            .and_then(|row| row.split(',').nth(2))
+            .and_then(|x| x.parse::<f64>().ok())
+            .unwrap_or(0.0);
         write_atomic(&log_path, &(kept.join("\n") + "\n"))?;
     }
     let new_log = !log_path.exists();
@@ -385,7 +392,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         let mean_reward = mean_reward as f64;
         let step_samples = n * cfg.ppo.num_steps;
         samples += step_samples;
-        let wall = t0.elapsed().as_secs_f64();
+        let since_start = t0.elapsed().as_secs_f64();
+        let wall = wall_before + since_start;
         let sps = step_samples as f64 / t_it.elapsed().as_secs_f64();
         let success = if episodes > 0 {
             successes as f64 / episodes as f64
@@ -449,7 +457,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             );
         }
         let done_its = it + 1 - start;
-        let eta = wall / done_its as f64 * (cfg.iterations - it - 1) as f64;
+        let eta = since_start / done_its as f64 * (cfg.iterations - it - 1) as f64;
         println!(
             "it {:>5}/{} | {:>7.0} samples/s | reward/step {:>9.3} | success {:>5.1}% of {:>4} | std {:.3} | lr {:.1e} | {} elapsed, ETA {}",
             it + 1,
@@ -587,7 +595,34 @@ mod tests {
         let stray = text.lines().last().unwrap().replacen("2,", "3,", 1);
         text.push_str(&(stray + "\n"));
         std::fs::write(&log, text).unwrap();
+        // The resumed rows' wall clock goes on from the checkpoint row's (set to 1000 s here).
+        let rows: Vec<String> = std::fs::read_to_string(&log)
+            .unwrap()
+            .lines()
+            .map(|line| {
+                let mut c: Vec<&str> = line.split(',').collect();
+                if c[0] == "2" {
+                    c[2] = "1000.0";
+                }
+                c.join(",")
+            })
+            .collect();
+        std::fs::write(&log, rows.join("\n") + "\n").unwrap();
         run(tiny(&split, 4, true)).unwrap();
+        let resumed = std::fs::read_to_string(&log).unwrap();
+        let wall_at_3: f64 = resumed
+            .lines()
+            .nth(3)
+            .unwrap()
+            .split(',')
+            .nth(2)
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(
+            wall_at_3 >= 1000.0,
+            "wall clock restarted on resume: {wall_at_3} s at iteration 3"
+        );
         let (a, b) = (outcome(&whole), outcome(&split));
         assert_eq!(a.2.len(), 5, "header and 4 iterations: {:?}", a.2);
         assert_eq!(a.2, b.2, "logs differ");
