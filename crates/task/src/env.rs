@@ -277,17 +277,16 @@ impl RecoveryEnv {
         } else {
             1
         };
-        let origins: Vec<(f64, f64)> = self.envs.iter().map(|e| e.origin).collect();
         self.pool
             .par_iter_mut()
             .zip(self.pool_rng.par_iter_mut())
             .zip(self.uses.par_iter_mut())
-            .enumerate()
-            .for_each(|(k, ((slot, rng), uses))| {
+            .zip(self.envs.par_iter())
+            .for_each(|(((slot, rng), uses), e)| {
                 if *uses < reuse {
                     return;
                 }
-                let d = drop_robot(robot, world, cfg, origins[k], rng, &mut |_, _| {});
+                let d = drop_robot(robot, world, cfg, e.origin, rng, &mut |_, _| {});
                 *slot = (d.qpos, d.qvel);
                 *uses = 0;
             });
