@@ -216,10 +216,11 @@ fn fall(
 }
 
 /// The paper drops for 2 s "so that the robot fully collapses". Measured over 1000 falls
-/// per robot: on flat ground about 5% of limp robots are still folding at 2 s and about 1%
-/// at 3 s, with transient impact penetration up to 1.5 cm (wheel rims); on the terrains, sharp
-/// heightfield edges let transient penetration reach 10-14 cm and resting penetration up to
-/// 4.5 cm. The test asserts finite states everywhere and regression bounds at those figures.
+/// per robot (docs/physics.md has the table): on flat ground 4-7% of limp robots are still
+/// folding at 2 s and under 1% at 3 s, and no point goes 1 cm deep; on the terrains, impacts
+/// on steep heightfield risers still reach several centimetres for a step or two. The test
+/// asserts finite states everywhere, issue 3's 1 cm on flat ground, and regression bounds
+/// elsewhere.
 #[test]
 fn random_falls_settle_on_every_terrain() {
     let falls: usize = std::env::var("UPRISE_FALLS")
@@ -259,7 +260,7 @@ fn random_falls_settle_on_every_terrain() {
             // Regression bounds at what we measured over 1000 falls (issue 3 asks for
             // penetration < 1 cm and rest at 2 s everywhere; the gaps are in docs/physics.md).
             if kind == TerrainKind::Flat {
-                if pen >= 0.02 {
+                if pen >= 0.01 {
                     failures.push(format!("{name} on flat: penetration {pen}"));
                 }
                 if moving_3s * 50 > falls {

@@ -8,6 +8,12 @@
 //! fixed one plus twice the distance the point could close within a step at its current
 //! approach speed (speculative contacts: a falling body is caught at the surface, and points
 //! that are neither touching nor approaching cost no constraint rows).
+//!
+//! Each point also carries where the unconstrained step would take it along the integrator's
+//! real path ([`crate::kinematics::predict_poses`]): a swinging link or a tilting wheel moves
+//! on an arc, and the contact's `advance` lets the solver take up what its linear model
+//! misses. Below a heightfield a point's depth is its distance to the nearest surface point,
+//! not to the plane under it (which near a step's edge can be ten times deeper).
 //! Self-collision is off: robots here only touch the ground.
 
 use glam::{DMat3, DVec3};
@@ -17,6 +23,15 @@ use crate::model::{Model, Shape};
 
 /// Feature ids from here on are ground vertices (shape points use small ids).
 const VERTEX_FEATURE: usize = 16;
+
+/// Share of a point's speed in any direction that counts as approach when deciding whether
+/// it needs a speculative contact. 0 misses whipped links (15 mm deep over 1000 Go2-W falls);
+/// 1 doubles the rows of a flailing robot; 0.25 keeps falls under 8 mm.
+const SIDEWAYS: f64 = 0.25;
+
+/// Points deeper than this below a non-planar ground (m) get their true depth, not the
+/// distance to the plane under them.
+const DEPTH_CHECK: f64 = 0.002;
 
 /// The ground the robot stands on.
 pub trait Ground: Sync {
@@ -38,6 +53,14 @@ pub trait Ground: Sync {
     /// Whether the ground is one plane (then no point needs a second look-up).
     fn is_planar(&self) -> bool {
         false
+    }
+
+    /// For a point `p` below the surface: its true depth as a negative signed distance to the
+    /// nearest surface point, and the outward normal there. The plane under a point is a
+    /// poor measure near a step's edge, where the nearest way out is sideways through the
+    /// riser; a ground made of one plane answers `None` (its plane is exact).
+    fn depth(&self, _p: DVec3) -> Option<(f64, DVec3)> {
+        None
     }
 }
 
@@ -179,6 +202,8 @@ struct Sink<'a> {
     friction: f64,
     /// Look-ahead time: twice the step.
     horizon: f64,
+    /// The step (s).
+    dt: f64,
     /// Speed gained from gravity within one step.
     gravity_dv: f64,
     /// The ground is one plane.
@@ -190,8 +215,12 @@ struct Sink<'a> {
 }
 
 impl Sink<'_> {
-    /// Adds the contact of a shape point `p` (the shape's deepest point along the normal).
+    /// Adds the contact of a shape point `p` (the shape's deepest point along the normal),
+    /// which the unconstrained step would move to `p_next`. A rim point passes the rim's
+    /// tangent as `rim`: its normal is kept square to it, so that a push on a wheel never
+    /// spins it.
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn push<G: Ground + ?Sized>(
         &mut self,
         ground: &G,
@@ -199,13 +228,14 @@ impl Sink<'_> {
         geom: usize,
         feature: usize,
         p: DVec3,
+        p_next: DVec3,
+        rim: Option<DVec3>,
     ) {
         // The ground under the point now, and under where it will be after a step: on a
         // heightfield a point sliding over an edge meets the next triangle's plane, which the
         // current one does not know about. The nearer plane makes the contact.
-        let vp = self.v + self.w.cross(p - self.origin);
         let (mut gap, mut n) = gap_at(ground, p);
-        let ahead = p + vp * self.horizon * 0.5;
+        let ahead = p + (self.v + self.w.cross(p - self.origin)) * self.dt;
         if !self.planar && (ahead.x - p.x).abs() + (ahead.y - p.y).abs() > 1e-9 {
             let (g2, n2) = gap_to_plane_at(ground, p, ahead);
             if g2 < gap {
@@ -213,18 +243,32 @@ impl Sink<'_> {
                 n = n2;
             }
         }
-        if gap >= self.margin {
-            // Not touching: keep it only if it approaches fast enough to touch next step.
-            let approach = -vp.dot(n) + self.gravity_dv;
-            if gap >= self.margin + self.horizon * approach.max(0.0) {
+        if !self.planar && gap < -DEPTH_CHECK {
+            if let Some((g, n2)) = ground.depth(p) {
+                gap = g;
+                n = n2;
+            }
+        }
+        if let Some(t) = rim {
+            let m = n - t * n.dot(t);
+            let l = m.length();
+            if l > 0.5 {
+                n = m / l;
+            }
+        }
+        let advance = n.dot(p_next - p);
+        if gap >= self.margin && gap + advance >= self.margin {
+            // Not touching: keep it only if it could touch within two steps at its approach
+            // speed, plus a share of its speed in any direction (an impact elsewhere can whip
+            // a swinging wheel into the ground within the step).
+            let d = p_next - p;
+            let speed = ((-d.dot(n)).max(0.0) + SIDEWAYS * d.length()) / self.dt + self.gravity_dv;
+            if gap >= self.margin + self.horizon * speed {
                 return;
             }
         }
-        if self.out.len() >= MAX_CONTACTS {
-            return;
-        }
         let (t1, t2) = tangents(n);
-        self.out.push(Contact {
+        self.add(Contact {
             body,
             geom,
             feature,
@@ -236,7 +280,32 @@ impl Sink<'_> {
             gap,
             friction: self.friction,
             impulse: [0.0; 3],
+            advance: Some(advance),
         });
+    }
+
+    /// Adds `c`; when the list is full, `c` replaces the contact with the largest gap if its
+    /// own is smaller (a robot tangled on rough ground keeps its deepest points).
+    #[inline]
+    fn add(&mut self, c: Contact) {
+        if self.out.len() < MAX_CONTACTS {
+            self.out.push(c);
+            return;
+        }
+        let (k, widest) =
+            self.out
+                .iter()
+                .enumerate()
+                .fold((0, f64::NEG_INFINITY), |best, (k, o)| {
+                    if o.gap > best.1 {
+                        (k, o.gap)
+                    } else {
+                        best
+                    }
+                });
+        if c.gap < widest {
+            self.out[k] = c;
+        }
     }
 }
 
@@ -250,6 +319,7 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         margin: model.opt.contact_margin,
         friction: data.friction,
         horizon: 2.0 * dt,
+        dt,
         gravity_dv: model.gravity().length() * dt,
         planar: ground.is_planar(),
         w: DVec3::ZERO,
@@ -259,6 +329,8 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     for (gi, g) in model.geoms.iter().enumerate() {
         let rot: DMat3 = data.xrot[g.body] * g.rot;
         let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
+        let rot_next: DMat3 = data.xrot_next[g.body] * g.rot;
+        let c_next = data.xpos_next[g.body] + data.xrot_next[g.body] * g.pos;
         sink.w = data.xrot[g.body] * data.cvel[g.body].ang;
         sink.v = data.xrot[g.body] * data.cvel[g.body].lin;
         sink.origin = data.xpos[g.body];
@@ -276,7 +348,9 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         let b = g.body;
         match g.shape {
             Shape::Sphere { radius } => {
-                sink.push(ground, b, gi, 0, deepest_on_sphere(ground, c, radius, n));
+                // A sphere's deepest point moves with its centre, whatever its spin.
+                let p = deepest_on_sphere(ground, c, radius, n);
+                sink.push(ground, b, gi, 0, p, p + (c_next - c), None);
             }
             Shape::Capsule {
                 radius,
@@ -285,7 +359,9 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 let a = rot.z_axis;
                 for (k, s) in [-1.0, 1.0].into_iter().enumerate() {
                     let e = c + a * (s * half_length);
-                    sink.push(ground, b, gi, k, deepest_on_sphere(ground, e, radius, n));
+                    let e_next = c_next + rot_next.z_axis * (s * half_length);
+                    let p = deepest_on_sphere(ground, e, radius, n);
+                    sink.push(ground, b, gi, k, p, p + (e_next - e), None);
                 }
             }
             Shape::Box { half } => {
@@ -293,8 +369,9 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                     let sx = if k & 1 == 0 { -1.0 } else { 1.0 };
                     let sy = if k & 2 == 0 { -1.0 } else { 1.0 };
                     let sz = if k & 4 == 0 { -1.0 } else { 1.0 };
-                    let p = c + rot * DVec3::new(sx * half.x, sy * half.y, sz * half.z);
-                    sink.push(ground, b, gi, k, p);
+                    let corner = DVec3::new(sx * half.x, sy * half.y, sz * half.z);
+                    let p = c + rot * corner;
+                    sink.push(ground, b, gi, k, p, c_next + rot_next * corner, None);
                 }
             }
             Shape::Cylinder {
@@ -324,37 +401,47 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                     } else {
                         p
                     };
-                    sink.push(ground, b, gi, k, p);
+                    // The lowest rim point is a place on the rim, not a material point: after
+                    // the step it is the lowest point of the moved rim (spin does not move it).
+                    let a_next = rot_next.z_axis;
+                    let cap_next = c_next + a_next * (s * half_length);
+                    let r_next = n2 - a_next * n2.dot(a_next);
+                    let l_next = r_next.length();
+                    let p_next = if l_next > 1e-9 {
+                        cap_next - r_next * (radius / l_next)
+                    } else {
+                        p + (cap_next - cap)
+                    };
+                    sink.push(ground, b, gi, k, p, p_next, Some(a.cross(p - cap) / radius));
                 }
                 // The lower cap faces the ground: six rim points fixed to the cylinder, so it
                 // can rest flat and a wobbling disk keeps constraining the same material
                 // points (the lowest point alone would slide around the rim between steps).
                 if na.abs() > 0.5 {
                     let s = if na > 0.0 { -1.0 } else { 1.0 };
-                    let cap = c + a * (s * half_length);
                     for k in 0..6 {
                         let ang = k as f64 * std::f64::consts::FRAC_PI_3;
-                        let dir = rot.x_axis * ang.cos() + rot.y_axis * ang.sin();
-                        let p = cap + dir * radius;
-                        sink.push(ground, b, gi, 2 + k, p);
+                        let local =
+                            DVec3::new(radius * ang.cos(), radius * ang.sin(), s * half_length);
+                        let (p, p_next) = (c + rot * local, c_next + rot_next * local);
+                        sink.push(ground, b, gi, 2 + k, p, p_next, None);
                     }
                 }
             }
         }
         // Convex ground vertices (edges of boxes and stairs, peaks) that reach into the shape.
         let rot_t = rot.transpose();
+        let reach_vertex = radius + sink.margin;
         let mut vertex = |id: usize, v: DVec3| {
             let (dist, n_local) = shape_distance(&g.shape, rot_t * (v - c));
             // The ground pushes the body away from the vertex.
             let n = -(rot * n_local);
             let approach = -(sink.v + sink.w.cross(v - sink.origin)).dot(n) + sink.gravity_dv;
-            if dist >= sink.margin + sink.horizon * approach.max(0.0)
-                || sink.out.len() >= MAX_CONTACTS
-            {
+            if dist >= sink.margin + sink.horizon * approach.max(0.0) {
                 return;
             }
             let (t1, t2) = tangents(n);
-            sink.out.push(Contact {
+            sink.add(Contact {
                 body: b,
                 geom: gi,
                 feature: VERTEX_FEATURE + id,
@@ -365,9 +452,10 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 gap: dist,
                 friction: sink.friction,
                 impulse: [0.0; 3],
+                advance: None,
             });
         };
-        ground.for_each_vertex_near(c.x, c.y, radius + sink.margin, &mut vertex);
+        ground.for_each_vertex_near(c.x, c.y, reach_vertex, &mut vertex);
     }
     // Warm starting matches contacts by (geom, feature) in sorted order.
     data.contacts.sort_unstable_by_key(|c| (c.geom, c.feature));

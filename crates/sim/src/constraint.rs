@@ -271,7 +271,15 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         for (k, dir) in [c.normal, c.t1, c.t2].into_iter().enumerate() {
             point_row(model, data, 3 * ci + k, c.body, c.point, dir);
         }
-        data.efc_target[3 * ci] = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
+        let mut target = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
+        if let Some(advance) = c.advance {
+            // The gap changes by `advance` over the step at the unconstrained velocity, but
+            // the row sees only `dt J v`: the rest is the curvature of the path (a swinging
+            // link, a tilting wheel), which the target takes up.
+            let jv = dot(&data.efc_j[3 * ci * nv..(3 * ci + 1) * nv], &data.qvel_free);
+            target -= advance / dt - jv;
+        }
+        data.efc_target[3 * ci] = target;
         data.efc_target[3 * ci + 1] = 0.0;
         data.efc_target[3 * ci + 2] = 0.0;
     }

@@ -32,6 +32,10 @@ pub struct Contact {
     pub friction: f64,
     /// Impulse on the body over the step `(normal, t1, t2)`, N s.
     pub impulse: [f64; 3],
+    /// How much the gap changes over the step along the integrator's true (curved) path at
+    /// the unconstrained velocity, m; `None` where not predicted (ground vertices). The
+    /// solver takes the part its linear model `dt J v` misses as a correction.
+    pub advance: Option<f64>,
 }
 
 /// Everything that changes as an environment runs. Create with [`Data::new`].
@@ -73,6 +77,10 @@ pub struct Data {
     pub xrot: Vec<DMat3>,
     /// Body origin in the world, `[nbody]`.
     pub xpos: Vec<DVec3>,
+    /// Body orientation after the step at the unconstrained velocity `qvel_free`, `[nbody]`.
+    pub xrot_next: Vec<DMat3>,
+    /// Body origin after the step at `qvel_free`, `[nbody]`.
+    pub xpos_next: Vec<DVec3>,
     /// Spatial velocity of each body, body frame, `[nbody]`.
     pub cvel: Vec<Motion>,
     /// Spatial acceleration scratch, body frame, `[nbody]`.
@@ -193,6 +201,8 @@ impl Data {
             x_parent: vec![Transform::IDENTITY; nb],
             xrot: vec![DMat3::IDENTITY; nb],
             xpos: vec![DVec3::ZERO; nb],
+            xrot_next: vec![DMat3::IDENTITY; nb],
+            xpos_next: vec![DVec3::ZERO; nb],
             cvel: vec![Motion::ZERO; nb],
             cacc: vec![Motion::ZERO; nb],
             cfrc: vec![Force::ZERO; nb],

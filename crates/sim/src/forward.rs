@@ -7,7 +7,7 @@ use crate::collision::{collide, Ground};
 use crate::constraint::fwd_constraint;
 use crate::data::Data;
 use crate::integrate::{integrate, rk4_step};
-use crate::kinematics::{fwd_position, fwd_velocity};
+use crate::kinematics::{fwd_position, fwd_velocity, predict_poses};
 use crate::model::{Integrator, Model};
 use crate::{crba, rnea};
 
@@ -21,6 +21,7 @@ pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     fwd_velocity(model, data);
     fwd_actuation(model, data);
     fwd_smooth(model, data);
+    predict_poses(model, data);
     collide(model, data, ground);
     fwd_constraint(model, data);
     let dt = model.opt.dt;

@@ -23,15 +23,8 @@ pub fn integrate(model: &Model, data: &mut Data) {
                 q[0] += dt * v[0];
                 q[1] += dt * v[1];
                 q[2] += dt * v[2];
-                // Body-frame angular velocity: q <- q * exp(dt w / 2).
                 let w = DVec3::new(v[3], v[4], v[5]);
-                let angle = w.length() * dt;
-                let dq = if angle > 1e-12 {
-                    DQuat::from_axis_angle(w / w.length(), angle)
-                } else {
-                    DQuat::IDENTITY
-                };
-                let nq = (quat * dq).normalize();
+                let nq = (quat * rotation_step(w, dt)).normalize();
                 q[3] = nq.w;
                 q[4] = nq.x;
                 q[5] = nq.y;
@@ -40,6 +33,17 @@ pub fn integrate(model: &Model, data: &mut Data) {
             JointKind::Revolute { .. } => data.qpos[qa] += dt * data.qvel[da],
             JointKind::Fixed => {}
         }
+    }
+}
+
+/// The rotation a body-frame angular velocity `w` makes over `dt`: `exp(dt w / 2)`.
+#[inline]
+pub(crate) fn rotation_step(w: DVec3, dt: f64) -> DQuat {
+    let angle = w.length() * dt;
+    if angle > 1e-12 {
+        DQuat::from_axis_angle(w / w.length(), angle)
+    } else {
+        DQuat::IDENTITY
     }
 }
 

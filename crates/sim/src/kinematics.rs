@@ -6,27 +6,30 @@ use crate::data::Data;
 use crate::model::{JointKind, Model, WORLD};
 use crate::spatial::{Motion, Transform};
 
+/// A body's pose relative to its parent at joint coordinates `q` (the body's slice of
+/// `qpos`).
+#[inline]
+fn joint_pose(model: &Model, b: usize, q: &[f64]) -> (DMat3, DVec3) {
+    match model.body_joint[b] {
+        JointKind::Free => {
+            let quat = DQuat::from_xyzw(q[4], q[5], q[6], q[3]);
+            // Renormalise here too: a user may write an unnormalised quaternion.
+            let quat = quat.normalize();
+            (DMat3::from_quat(quat), DVec3::new(q[0], q[1], q[2]))
+        }
+        JointKind::Revolute { axis } => (
+            model.body_rot[b] * DMat3::from_axis_angle(axis, q[0]),
+            model.body_pos[b],
+        ),
+        JointKind::Fixed => (model.body_rot[b], model.body_pos[b]),
+    }
+}
+
 /// Position stage: `qpos` => `x_parent`, `xrot`, `xpos`, `dof_axis`, `dof_lin`.
 pub fn fwd_position(model: &Model, data: &mut Data) {
     for b in 0..model.nbody() {
         let qa = model.body_qposadr[b];
-        let (rot_rel, pos_rel) = match model.body_joint[b] {
-            JointKind::Free => {
-                let q = &data.qpos[qa..qa + 7];
-                let quat = DQuat::from_xyzw(q[4], q[5], q[6], q[3]);
-                // Renormalise here too: a user may write an unnormalised quaternion.
-                let quat = quat.normalize();
-                (DMat3::from_quat(quat), DVec3::new(q[0], q[1], q[2]))
-            }
-            JointKind::Revolute { axis } => {
-                let angle = data.qpos[qa];
-                (
-                    model.body_rot[b] * DMat3::from_axis_angle(axis, angle),
-                    model.body_pos[b],
-                )
-            }
-            JointKind::Fixed => (model.body_rot[b], model.body_pos[b]),
-        };
+        let (rot_rel, pos_rel) = joint_pose(model, b, &data.qpos[qa..]);
         data.x_parent[b] = Transform::from_pose(rot_rel, pos_rel);
         let p = model.body_parent[b];
         if p == WORLD {
@@ -47,6 +50,39 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
             data.cdof[d] = s;
             data.dof_axis[d] = data.xrot[b] * s.ang;
             data.dof_lin[d] = data.xrot[b] * s.lin;
+        }
+    }
+}
+
+/// Predicted poses: where the semi-implicit step would put every body if no constraint
+/// acted, `qpos (+) dt qvel_free` => `xrot_next`, `xpos_next`. Collision compares them with
+/// the linear prediction `dt J v` to see the curvature of fast-swinging links.
+pub fn predict_poses(model: &Model, data: &mut Data) {
+    let dt = model.opt.dt;
+    for b in 0..model.nbody() {
+        let qa = model.body_qposadr[b];
+        let da = model.body_dofadr[b];
+        let v = &data.qvel_free[da..];
+        let (rot_rel, pos_rel) = match model.body_joint[b] {
+            JointKind::Free => {
+                let q = &data.qpos[qa..qa + 7];
+                let quat = DQuat::from_xyzw(q[4], q[5], q[6], q[3]).normalize();
+                let w = DVec3::new(v[3], v[4], v[5]);
+                (
+                    DMat3::from_quat(quat * crate::integrate::rotation_step(w, dt)),
+                    DVec3::new(q[0] + dt * v[0], q[1] + dt * v[1], q[2] + dt * v[2]),
+                )
+            }
+            JointKind::Revolute { .. } => joint_pose(model, b, &[data.qpos[qa] + dt * v[0]]),
+            JointKind::Fixed => joint_pose(model, b, &[]),
+        };
+        let p = model.body_parent[b];
+        if p == WORLD {
+            data.xrot_next[b] = rot_rel;
+            data.xpos_next[b] = pos_rel;
+        } else {
+            data.xrot_next[b] = data.xrot_next[p] * rot_rel;
+            data.xpos_next[b] = data.xpos_next[p] + data.xrot_next[p] * pos_rel;
         }
     }
 }

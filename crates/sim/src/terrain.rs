@@ -111,6 +111,51 @@ impl Ground for Heightfield {
         }
     }
 
+    fn depth(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        let (z, _) = self.height_normal(p.x, p.y);
+        // Straight up is one way out, so the nearest surface point is within this radius.
+        let r = z - p.z;
+        if r <= 0.0 {
+            return None;
+        }
+        let h = self.spacing;
+        let cell = |v: f64, n: usize| (((v / h).floor()).max(0.0) as usize).min(n - 2);
+        let (i0, i1) = (
+            cell(p.x - r - self.x0, self.nx),
+            cell(p.x + r - self.x0, self.nx),
+        );
+        let (j0, j1) = (
+            cell(p.y - r - self.y0, self.ny),
+            cell(p.y + r - self.y0, self.ny),
+        );
+        let mut best = (r * r, DVec3::new(p.x, p.y, z));
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let corner = |di: usize, dj: usize| {
+                    DVec3::new(
+                        self.x0 + (i + di) as f64 * h,
+                        self.y0 + (j + dj) as f64 * h,
+                        self.at(i + di, j + dj),
+                    )
+                };
+                let (a, c) = (corner(0, 0), corner(1, 1));
+                for b in [corner(1, 0), corner(0, 1)] {
+                    let q = closest_on_triangle(p, a, b, c);
+                    let d2 = (q - p).length_squared();
+                    if d2 < best.0 {
+                        best = (d2, q);
+                    }
+                }
+            }
+        }
+        let (d2, q) = best;
+        let d = d2.sqrt();
+        if d < 1e-9 {
+            return None;
+        }
+        Some((-d, (q - p) / d))
+    }
+
     fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
         let h = self.spacing;
         let i0 = (((x - radius - self.x0) / h).ceil().max(0.0)) as usize;
@@ -145,6 +190,40 @@ impl Ground for Heightfield {
             }
         }
     }
+}
+
+/// The point of triangle `(a, b, c)` nearest to `p` (Ericson, Real-Time Collision
+/// Detection, 5.1.5).
+fn closest_on_triangle(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> DVec3 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    a + ab * (vb * denom) + ac * (vc * denom)
 }
 
 /// The terrains of the paper's evaluation (Sec. IV-E), plus flat.
@@ -386,6 +465,10 @@ impl Ground for Terrain {
     fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
         self.field.for_each_vertex_near(x, y, radius, f)
     }
+
+    fn depth(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        self.field.depth(p)
+    }
 }
 
 #[cfg(test)]
@@ -462,5 +545,50 @@ mod tests {
         let (z_next, _) = t.height_normal(-3.65, 0.0);
         assert!(z_outer.abs() < 1e-9 && n_outer.z > 0.999);
         assert!((z_next - 0.23).abs() < 0.003, "second step at {z_next}");
+    }
+
+    #[test]
+    fn depth_below_a_step_edge_is_the_way_out_through_the_riser() {
+        // A step of 0.14 m whose riser spans the cell x in [1.0, 1.1].
+        let mut f = Heightfield::flat(0.0, 0.0, 0.1, 30, 10);
+        for j in 0..10 {
+            for i in 11..30 {
+                f.heights[j * 30 + i] = 0.14;
+            }
+        }
+        // Just behind the edge, 40 mm below the tread: the plane under it says 40 mm, the
+        // nearest surface is the riser, 5 mm horizontally and 40 mm down its slope.
+        let p = DVec3::new(1.105, 0.45, 0.10);
+        let (z, _) = f.height_normal(p.x, p.y);
+        assert!((z - 0.14).abs() < 1e-12);
+        let (d, n) = f.depth(p).unwrap();
+        // Distance in the xz-plane to the line through (1.0, 0) and (1.1, 0.14).
+        let (ux, uz) = (0.1 / 0.1f64.hypot(0.14), 0.14 / 0.1f64.hypot(0.14));
+        let (rx, rz) = (p.x - 1.0, p.z);
+        let expect = (rx * uz - rz * ux).abs();
+        assert!((d + expect).abs() < 1e-9, "depth {d}, expected -{expect}");
+        assert!(expect < 0.03, "the riser should be nearer than the tread");
+        assert!(n.x < -0.5 && n.z > 0.5 && n.y.abs() < 1e-9, "normal {n}");
+        // Above the surface there is no depth; on a flat part it is the vertical distance.
+        assert!(f.depth(DVec3::new(0.5, 0.45, 0.01)).is_none());
+        let (d, n) = f.depth(DVec3::new(0.5, 0.45, -0.01)).unwrap();
+        assert!((d + 0.01).abs() < 1e-12 && (n.z - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn closest_point_on_a_triangle_in_each_region() {
+        let (a, b, c) = (DVec3::ZERO, DVec3::X, DVec3::Y);
+        for (p, q) in [
+            (DVec3::new(0.2, 0.2, 1.0), DVec3::new(0.2, 0.2, 0.0)), // face
+            (DVec3::new(-1.0, -1.0, 0.5), a),                       // vertex a
+            (DVec3::new(2.0, -0.5, 0.0), b),                        // vertex b
+            (DVec3::new(-0.5, 2.0, 0.0), c),                        // vertex c
+            (DVec3::new(0.5, -1.0, 0.0), DVec3::new(0.5, 0.0, 0.0)), // edge ab
+            (DVec3::new(-1.0, 0.5, 0.0), DVec3::new(0.0, 0.5, 0.0)), // edge ac
+            (DVec3::new(1.0, 1.0, 0.0), DVec3::new(0.5, 0.5, 0.0)), // edge bc
+        ] {
+            let got = closest_on_triangle(p, a, b, c);
+            assert!((got - q).length() < 1e-12, "{p}: {got} instead of {q}");
+        }
     }
 }
