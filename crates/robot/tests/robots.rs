@@ -232,6 +232,12 @@ fn random_falls_settle_on_every_terrain() {
     for name in ["go2w", "kyon"] {
         let robot = load(name);
         for kind in TerrainKind::ALL {
+            // UPRISE_FALL_TERRAINS=flat,stairs narrows a manual run to some terrains.
+            if let Ok(only) = std::env::var("UPRISE_FALL_TERRAINS") {
+                if !only.split(',').any(|k| k == kind.name()) {
+                    continue;
+                }
+            }
             let terrain = Terrain::generate(&[kind], 0.5, 1, 1, 11, &cfg);
             let results: Vec<(bool, f64, f64, f64, f64)> = (0..falls)
                 .into_par_iter()

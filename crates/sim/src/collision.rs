@@ -24,10 +24,11 @@ use crate::model::{Model, Shape};
 /// Feature ids from here on are ground vertices (shape points use small ids).
 const VERTEX_FEATURE: usize = 16;
 
-/// Share of a point's speed in any direction that counts as approach when deciding whether
-/// it needs a speculative contact. 0 misses whipped links (15 mm deep over 1000 Go2-W falls);
-/// 1 doubles the rows of a flailing robot; 0.25 keeps falls under 8 mm.
-const SIDEWAYS: f64 = 0.25;
+/// Share of a wheel's lowest point's speed in any direction that counts as approach when
+/// deciding whether it needs a speculative contact. Measured over 1000 Go2-W falls and the
+/// flailing benchmark: 0 misses whipped wheels (14.8 mm deep); 0.1 keeps every fall under
+/// 8 mm for 6% more contacts when flailing; the same share on every point costs 30% more.
+const SIDEWAYS: f64 = 0.1;
 
 /// Points deeper than this below a non-planar ground (m) get their true depth, not the
 /// distance to the plane under them.
@@ -259,10 +260,11 @@ impl Sink<'_> {
         let advance = n.dot(p_next - p);
         if gap >= self.margin && gap + advance >= self.margin {
             // Not touching: keep it only if it could touch within two steps at its approach
-            // speed, plus a share of its speed in any direction (an impact elsewhere can whip
-            // a swinging wheel into the ground within the step).
+            // speed (for a wheel's lowest point, plus a share of its speed in any direction:
+            // an impact elsewhere can whip a swinging wheel into the ground within the step).
             let d = p_next - p;
-            let speed = ((-d.dot(n)).max(0.0) + SIDEWAYS * d.length()) / self.dt + self.gravity_dv;
+            let sideways = if rim.is_some() { SIDEWAYS } else { 0.0 };
+            let speed = ((-d.dot(n)).max(0.0) + sideways * d.length()) / self.dt + self.gravity_dv;
             if gap >= self.margin + self.horizon * speed {
                 return;
             }

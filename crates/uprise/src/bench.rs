@@ -125,6 +125,7 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
     let mut wall = 0.0;
     let mut sweeps = 0usize;
     let mut rows = 0usize;
+    let debug = std::env::var("UPRISE_BENCH_DEBUG").is_ok();
     for _ in 0..chunks {
         if scene == "flailing" {
             flail_targets(robot, &mut data, &mut rng);
@@ -132,7 +133,7 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
         let t0 = Instant::now();
         for _ in 0..CHUNK {
             step(&robot.model, &mut data, &ground);
-            if std::env::var("UPRISE_BENCH_DEBUG").is_ok() {
+            if debug {
                 sweeps += data.solver_iterations;
                 rows += data.solver_rows;
             }
@@ -141,7 +142,16 @@ fn time_scene(robot: &Robot, scene: &str, steps: usize) -> (f64, f64) {
         contacts += data.contacts.len();
     }
     assert!(data.is_finite(), "{scene}: state went non-finite");
-    if std::env::var("UPRISE_BENCH_DEBUG").is_ok() {
+    if debug {
+        for c in &data.contacts {
+            eprintln!(
+                "  {} feature {} gap {:.2} mm impulse {:.3}",
+                robot.model.body_name[c.body],
+                c.feature,
+                c.gap * 1e3,
+                c.impulse[0]
+            );
+        }
         eprintln!(
             "{scene}: mean sweeps {:.1}, rows {:.1}",
             sweeps as f64 / (chunks * CHUNK) as f64,
