@@ -25,20 +25,39 @@ fn joint_pose(model: &Model, b: usize, q: &[f64]) -> (DMat3, DVec3) {
     }
 }
 
+/// World pose of body `b` from its parent's (already placed) and its pose relative to it.
+#[inline]
+fn place(
+    xrot: &mut [DMat3],
+    xpos: &mut [DVec3],
+    b: usize,
+    parent: usize,
+    rot_rel: DMat3,
+    pos_rel: DVec3,
+) {
+    if parent == WORLD {
+        xrot[b] = rot_rel;
+        xpos[b] = pos_rel;
+    } else {
+        xrot[b] = xrot[parent] * rot_rel;
+        xpos[b] = xpos[parent] + xrot[parent] * pos_rel;
+    }
+}
+
 /// Position stage: `qpos` => `x_parent`, `xrot`, `xpos`, `dof_axis`, `dof_lin`.
 pub fn fwd_position(model: &Model, data: &mut Data) {
     for b in 0..model.nbody() {
         let qa = model.body_qposadr[b];
         let (rot_rel, pos_rel) = joint_pose(model, b, &data.qpos[qa..]);
         data.x_parent[b] = Transform::from_pose(rot_rel, pos_rel);
-        let p = model.body_parent[b];
-        if p == WORLD {
-            data.xrot[b] = rot_rel;
-            data.xpos[b] = pos_rel;
-        } else {
-            data.xrot[b] = data.xrot[p] * rot_rel;
-            data.xpos[b] = data.xpos[p] + data.xrot[p] * pos_rel;
-        }
+        place(
+            &mut data.xrot,
+            &mut data.xpos,
+            b,
+            model.body_parent[b],
+            rot_rel,
+            pos_rel,
+        );
         let dofs = model.body_dofadr[b]..model.body_dofadr[b] + model.body_joint[b].nv();
         for d in dofs {
             let s = if model.body_joint[b] == JointKind::Free && d - model.body_dofadr[b] < 3 {
@@ -77,13 +96,14 @@ pub fn predict_poses(model: &Model, data: &mut Data) {
             JointKind::Fixed => joint_pose(model, b, &[]),
         };
         let p = model.body_parent[b];
-        if p == WORLD {
-            data.xrot_next[b] = rot_rel;
-            data.xpos_next[b] = pos_rel;
-        } else {
-            data.xrot_next[b] = data.xrot_next[p] * rot_rel;
-            data.xpos_next[b] = data.xpos_next[p] + data.xrot_next[p] * pos_rel;
-        }
+        place(
+            &mut data.xrot_next,
+            &mut data.xpos_next,
+            b,
+            p,
+            rot_rel,
+            pos_rel,
+        );
     }
 }
 
