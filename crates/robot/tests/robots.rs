@@ -218,9 +218,9 @@ fn fall(
 /// The paper drops for 2 s "so that the robot fully collapses". Measured over 1000 falls
 /// per robot (docs/physics.md has the table): on flat ground 4-7% of limp robots are still
 /// folding at 2 s and under 1% at 3 s, and no point goes 1 cm deep; on the terrains, impacts
-/// on steep heightfield risers still reach several centimetres for a step or two. The test
-/// asserts finite states everywhere, issue 3's 1 cm on flat ground, and regression bounds
-/// elsewhere.
+/// on steep heightfield risers still reach 2-3 cm for a step or two. The test asserts finite
+/// states everywhere, issue 3's 1 cm on flat ground and at rest on every terrain, and a
+/// regression bound (4 cm) on the terrains' impacts.
 #[test]
 fn random_falls_settle_on_every_terrain() {
     let falls: usize = std::env::var("UPRISE_FALLS")
@@ -263,8 +263,8 @@ fn random_falls_settle_on_every_terrain() {
             if !finite {
                 failures.push(format!("{name} on {}: non-finite state", kind.name()));
             }
-            // Regression bounds at what we measured over 1000 falls (issue 3 asks for
-            // penetration < 1 cm and rest at 2 s everywhere; the gaps are in docs/physics.md).
+            // Issue 3 asks for penetration < 1 cm and rest at 2 s everywhere; where that is not
+            // met yet, the bounds are regression bounds (the gaps are in docs/physics.md).
             if kind == TerrainKind::Flat {
                 if pen >= 0.01 {
                     failures.push(format!("{name} on flat: penetration {pen}"));
@@ -274,11 +274,16 @@ fn random_falls_settle_on_every_terrain() {
                         "{name} on flat: {moving_3s} of {falls} falls not at rest after 3 s"
                     ));
                 }
-            } else if end_pen >= 0.06 {
-                failures.push(format!(
-                    "{name} on {}: resting penetration {end_pen}",
-                    kind.name()
-                ));
+            } else {
+                if end_pen >= 0.01 {
+                    failures.push(format!(
+                        "{name} on {}: resting penetration {end_pen}",
+                        kind.name()
+                    ));
+                }
+                if pen >= 0.04 {
+                    failures.push(format!("{name} on {}: penetration {pen}", kind.name()));
+                }
             }
         }
     }

@@ -2,8 +2,10 @@
 //!
 //! The ground is anything that answers "height and normal at (x, y)" ([`Ground`]), so a
 //! plane and a heightfield share every shape routine. Each shape yields its candidate deepest
-//! points (sphere: one; capsule: two; box: eight corners; cylinder: the lowest rim point of
-//! each cap, plus six rim points fixed on the lower cap when it faces the ground); a point
+//! points: for each distinct normal of the ground's faces under it, its deepest point along
+//! that normal (sphere: one; capsule: one per end; cylinder: one per cap's rim), which counts
+//! only where it meets a face of that normal; a box yields its eight corners, and a cylinder
+//! six rim points fixed on a cap that faces the ground. A point
 //! becomes a contact when its gap to the ground's tangent plane is below a margin: a small
 //! fixed one plus twice the distance the point could close within a step at its current
 //! approach speed (speculative contacts: a falling body is caught at the surface, and points
@@ -23,6 +25,23 @@ use crate::model::{Model, Shape};
 
 /// Feature ids from here on are ground vertices (shape points use small ids).
 const VERTEX_FEATURE: usize = 16;
+
+/// Feature ids from here on are a shape's deepest points along one ground normal (the id
+/// encodes the normal, so a contact keeps its id, and its warm start, while that face is
+/// near).
+const NORMAL_FEATURE: usize = 1 << 40;
+
+/// At most this many distinct ground normals near one shape are used (rough ground near a
+/// wheel has up to about 30; the first ones, scanned from the shape's centre cell outwards,
+/// are kept).
+const MAX_NORMALS: usize = 12;
+
+/// The feature id of a shape's `k`-th deepest point along the ground normal `m`.
+#[inline]
+fn normal_feature(m: DVec3, k: usize) -> usize {
+    let q = |x: f64| ((x + 1.0) * 1e4).round() as usize;
+    NORMAL_FEATURE + ((q(m.x) * 20_001 + q(m.y)) * 2 + k)
+}
 
 /// Share of a wheel's lowest point's speed in any direction that counts as approach when
 /// deciding whether it needs a speculative contact. Measured over 1000 Go2-W falls and the
@@ -49,6 +68,21 @@ pub trait Ground: Sync {
         _radius: f64,
         _f: &mut dyn FnMut(usize, DVec3),
     ) {
+    }
+
+    /// Calls `f(normal)` once for each distinct face normal of the ground within `radius` of
+    /// `(x, y)`, in a fixed order. A shape's deepest point depends on the face it meets: a
+    /// wheel resting against a stair's riser presses into the riser with the rim point that
+    /// faces it, not with its lowest point. A plane has one normal.
+    fn for_each_normal_near(&self, x: f64, y: f64, _radius: f64, f: &mut dyn FnMut(DVec3)) {
+        f(self.height_normal(x, y).1)
+    }
+
+    /// The highest the ground reaches within the square of half-side `half_side` around
+    /// `(x, y)`: a shape whose bounding sphere is above it cannot touch (the plane under a
+    /// shape's centre says nothing of the riser beside it). The default knows nothing.
+    fn max_height_near(&self, _x: f64, _y: f64, _half_side: f64) -> f64 {
+        f64::INFINITY
     }
 
     /// Whether the ground is one plane (then no point needs a second look-up).
@@ -180,15 +214,6 @@ fn gap_to_plane_at<G: Ground + ?Sized>(ground: &G, p: DVec3, q: DVec3) -> (f64, 
     ((p - DVec3::new(q.x, q.y, h)).dot(n), n)
 }
 
-/// Deepest point of a sphere against the ground: along the normal under the centre, refined
-/// once with the normal under that first guess.
-#[inline]
-fn deepest_on_sphere<G: Ground + ?Sized>(ground: &G, c: DVec3, radius: f64, n: DVec3) -> DVec3 {
-    let p = c - n * radius;
-    let (_, n2) = ground.height_normal(p.x, p.y);
-    c - n2 * radius
-}
-
 /// Tangent basis for a normal, chosen deterministically.
 #[inline]
 pub fn tangents(n: DVec3) -> (DVec3, DVec3) {
@@ -216,10 +241,12 @@ struct Sink<'a> {
 }
 
 impl Sink<'_> {
-    /// Adds the contact of a shape point `p` (the shape's deepest point along the normal),
-    /// which the unconstrained step would move to `p_next`. A rim point passes the rim's
-    /// tangent as `rim`: its normal is kept square to it, so that a push on a wheel never
-    /// spins it.
+    /// Adds the contact of a shape point `p`, which the unconstrained step would move to
+    /// `p_next`. A rim point passes the rim's tangent as `rim`: its normal is kept square to
+    /// it, so that a push on a wheel never spins it. A shape's deepest point along a ground
+    /// face's normal passes that normal as `face`: it only makes a contact where it meets
+    /// that face (or is below the surface), since beyond the face's edges another face, with
+    /// its own deepest point, is the one it meets.
     #[inline]
     #[allow(clippy::too_many_arguments)]
     fn push<G: Ground + ?Sized>(
@@ -231,6 +258,7 @@ impl Sink<'_> {
         p: DVec3,
         p_next: DVec3,
         rim: Option<DVec3>,
+        face: Option<DVec3>,
     ) {
         // The ground under the point now, and under where it will be after a step: on a
         // heightfield a point sliding over an edge meets the next triangle's plane, which the
@@ -248,6 +276,11 @@ impl Sink<'_> {
             if let Some((g, n2)) = ground.depth(p) {
                 gap = g;
                 n = n2;
+            }
+        }
+        if let Some(m) = face {
+            if gap >= 0.0 && n.dot(m) < 1.0 - 1e-9 {
+                return;
             }
         }
         if let Some(t) = rim {
@@ -337,22 +370,41 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         sink.v = data.xrot[g.body] * data.cvel[g.body].lin;
         sink.origin = data.xpos[g.body];
         // Cheap rejection: the bounding sphere is clear of the ground even at full speed.
-        let (gap_c, n) = gap_at(ground, c);
         let radius = g.shape.bounding_radius();
         let reach = sink.margin
             + sink.horizon
                 * ((sink.v + sink.w.cross(c - sink.origin)).length()
                     + sink.w.length() * radius
                     + sink.gravity_dv);
-        if gap_c > radius + reach {
+        let clear = if sink.planar {
+            gap_at(ground, c).0 > radius + reach
+        } else {
+            c.z - (radius + reach) > ground.max_height_near(c.x, c.y, radius + reach)
+        };
+        if clear {
             continue;
         }
         let b = g.body;
+        // The distinct normals of the ground's faces under the shape.
+        let mut normals = [DVec3::ZERO; MAX_NORMALS];
+        let mut count = 0;
+        if !matches!(g.shape, Shape::Box { .. }) {
+            ground.for_each_normal_near(c.x, c.y, radius + reach, &mut |m| {
+                if count < MAX_NORMALS && !normals[..count].iter().any(|o| o.dot(m) > 1.0 - 1e-9) {
+                    normals[count] = m;
+                    count += 1;
+                }
+            });
+        }
+        let normals = &normals[..count];
         match g.shape {
             Shape::Sphere { radius } => {
                 // A sphere's deepest point moves with its centre, whatever its spin.
-                let p = deepest_on_sphere(ground, c, radius, n);
-                sink.push(ground, b, gi, 0, p, p + (c_next - c), None);
+                for &m in normals {
+                    let p = c - m * radius;
+                    let f = normal_feature(m, 0);
+                    sink.push(ground, b, gi, f, p, p + (c_next - c), None, Some(m));
+                }
             }
             Shape::Capsule {
                 radius,
@@ -362,8 +414,11 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 for (k, s) in [-1.0, 1.0].into_iter().enumerate() {
                     let e = c + a * (s * half_length);
                     let e_next = c_next + rot_next.z_axis * (s * half_length);
-                    let p = deepest_on_sphere(ground, e, radius, n);
-                    sink.push(ground, b, gi, k, p, p + (e_next - e), None);
+                    for &m in normals {
+                        let p = e - m * radius;
+                        let f = normal_feature(m, k);
+                        sink.push(ground, b, gi, f, p, p + (e_next - e), None, Some(m));
+                    }
                 }
             }
             Shape::Box { half } => {
@@ -373,52 +428,52 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                     let sz = if k & 4 == 0 { -1.0 } else { 1.0 };
                     let corner = DVec3::new(sx * half.x, sy * half.y, sz * half.z);
                     let p = c + rot * corner;
-                    sink.push(ground, b, gi, k, p, c_next + rot_next * corner, None);
+                    let p_next = c_next + rot_next * corner;
+                    sink.push(ground, b, gi, k, p, p_next, None, None);
                 }
             }
             Shape::Cylinder {
                 radius,
                 half_length,
             } => {
-                let a = rot.z_axis;
-                let na = n.dot(a);
-                let radial = n - a * na;
-                let len = radial.length();
-                // Direction from the axis to the lowest rim point.
-                let down = if len > 1e-9 {
-                    -radial / len
-                } else {
-                    rot.x_axis
-                };
+                let (a, a_next) = (rot.z_axis, rot_next.z_axis);
                 for (k, s) in [-1.0, 1.0].into_iter().enumerate() {
                     let cap = c + a * (s * half_length);
-                    // Refine once with the ground normal under the first guess: over a terrain
-                    // edge the normal under the centre is not the one under the rim.
-                    let p = cap + down * radius;
-                    let (_, n2) = ground.height_normal(p.x, p.y);
-                    let r2 = n2 - a * n2.dot(a);
-                    let l2 = r2.length();
-                    let p = if l2 > 1e-9 {
-                        cap - r2 * (radius / l2)
-                    } else {
-                        p
-                    };
-                    // The lowest rim point is a place on the rim, not a material point: after
-                    // the step it is the lowest point of the moved rim (spin does not move it).
-                    let a_next = rot_next.z_axis;
                     let cap_next = c_next + a_next * (s * half_length);
-                    let r_next = n2 - a_next * n2.dot(a_next);
-                    let l_next = r_next.length();
-                    let p_next = if l_next > 1e-9 {
-                        cap_next - r_next * (radius / l_next)
-                    } else {
-                        p + (cap_next - cap)
-                    };
-                    sink.push(ground, b, gi, k, p, p_next, Some(a.cross(p - cap) / radius));
+                    for &m in normals {
+                        // The rim point deepest along -m; a cap square to m has none (its
+                        // fixed rim points below hold it).
+                        let r = m - a * m.dot(a);
+                        let l = r.length();
+                        if l < 1e-9 {
+                            continue;
+                        }
+                        let p = cap - r * (radius / l);
+                        // The lowest rim point is a place on the rim, not a material point:
+                        // after the step it is the deepest point of the moved rim (spin does
+                        // not move it).
+                        let r_next = m - a_next * m.dot(a_next);
+                        let l_next = r_next.length();
+                        let p_next = if l_next > 1e-9 {
+                            cap_next - r_next * (radius / l_next)
+                        } else {
+                            p + (cap_next - cap)
+                        };
+                        let tangent = a.cross(p - cap) / radius;
+                        let f = normal_feature(m, k);
+                        sink.push(ground, b, gi, f, p, p_next, Some(tangent), Some(m));
+                    }
                 }
-                // The lower cap faces the ground: six rim points fixed to the cylinder, so it
-                // can rest flat and a wobbling disk keeps constraining the same material
-                // points (the lowest point alone would slide around the rim between steps).
+                // A cap faces a ground face: six rim points fixed to the cylinder, so it can
+                // rest flat and a wobbling disk keeps constraining the same material points
+                // (the deepest point alone would slide around the rim between steps).
+                let na = normals.iter().map(|m| m.dot(a)).fold(0.0, |best: f64, x| {
+                    if x.abs() > best.abs() {
+                        x
+                    } else {
+                        best
+                    }
+                });
                 if na.abs() > 0.5 {
                     let s = if na > 0.0 { -1.0 } else { 1.0 };
                     for k in 0..6 {
@@ -426,7 +481,7 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                         let local =
                             DVec3::new(radius * ang.cos(), radius * ang.sin(), s * half_length);
                         let (p, p_next) = (c + rot * local, c_next + rot_next * local);
-                        sink.push(ground, b, gi, 2 + k, p, p_next, None);
+                        sink.push(ground, b, gi, 2 + k, p, p_next, None, None);
                     }
                 }
             }

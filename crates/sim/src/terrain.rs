@@ -156,6 +156,59 @@ impl Ground for Heightfield {
         Some((-d, (q - p) / d))
     }
 
+    /// The triangle under `(x, y)` first, then every triangle of the cells the square of
+    /// half-side `radius` touches, row by row (repeats included: the caller keeps distinct
+    /// ones); beyond the border, the flat border's normal.
+    fn for_each_normal_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(DVec3)) {
+        f(self.height_normal(x, y).1);
+        let h = self.spacing;
+        let (u0, u1) = (x - radius - self.x0, x + radius - self.x0);
+        let (v0, v1) = (y - radius - self.y0, y + radius - self.y0);
+        let (max_x, max_y) = ((self.nx - 1) as f64 * h, (self.ny - 1) as f64 * h);
+        if u0 < 0.0 || v0 < 0.0 || u1 > max_x || v1 > max_y {
+            f(DVec3::Z);
+        }
+        let cell = |v: f64, n: usize| ((v / h).floor().clamp(0.0, (n - 2) as f64)) as usize;
+        for j in cell(v0, self.ny)..=cell(v1, self.ny) {
+            for i in cell(u0, self.nx)..=cell(u1, self.nx) {
+                let z00 = self.at(i, j);
+                let z10 = self.at(i + 1, j);
+                let z01 = self.at(i, j + 1);
+                let z11 = self.at(i + 1, j + 1);
+                if z00 == z10 && z00 == z01 && z00 == z11 {
+                    f(DVec3::Z);
+                    continue;
+                }
+                // The two triangles' slopes, as in `height_normal`.
+                for (a, b) in [(z10 - z00, z11 - z10), (z11 - z01, z01 - z00)] {
+                    f(DVec3::new(-a / h, -b / h, 1.0).normalize());
+                }
+            }
+        }
+    }
+
+    /// The highest sample of the cells the square touches (the triangles interpolate
+    /// between samples, so none rises above them).
+    fn max_height_near(&self, x: f64, y: f64, half_side: f64) -> f64 {
+        let h = self.spacing;
+        let sample = |v: f64, n: usize| ((v / h).floor().clamp(0.0, (n - 1) as f64)) as usize;
+        let (i0, i1) = (
+            sample(x - half_side - self.x0, self.nx),
+            (sample(x + half_side - self.x0, self.nx) + 1).min(self.nx - 1),
+        );
+        let (j0, j1) = (
+            sample(y - half_side - self.y0, self.ny),
+            (sample(y + half_side - self.y0, self.ny) + 1).min(self.ny - 1),
+        );
+        let mut top = f64::NEG_INFINITY;
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                top = top.max(self.at(i, j));
+            }
+        }
+        top
+    }
+
     fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
         let h = self.spacing;
         let i0 = (((x - radius - self.x0) / h).ceil().max(0.0)) as usize;
@@ -464,6 +517,14 @@ impl Ground for Terrain {
 
     fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
         self.field.for_each_vertex_near(x, y, radius, f)
+    }
+
+    fn for_each_normal_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(DVec3)) {
+        self.field.for_each_normal_near(x, y, radius, f)
+    }
+
+    fn max_height_near(&self, x: f64, y: f64, half_side: f64) -> f64 {
+        self.field.max_height_near(x, y, half_side)
     }
 
     fn depth(&self, p: DVec3) -> Option<(f64, DVec3)> {

@@ -88,3 +88,68 @@ fn sphere_rolls_down_a_generated_slope_at_the_analytic_rate() {
         "rolling acceleration {a} vs {want}"
     );
 }
+
+#[test]
+fn wheel_rolled_into_a_stair_riser_stays_out_of_it() {
+    let cfg = TerrainConfig::default();
+    let terrain = Terrain::generate(&[TerrainKind::Stairs], 0.5, 1, 1, 0, &cfg);
+    // The step at x = -3.4 rises 0.14 m over its riser cell x in [-3.5, -3.4]; a wheel on
+    // the lower tread rolls into it at 1 m/s, axis along y. Its rim meets the riser's steep
+    // face, which is under neither its centre nor its lowest point (before the narrow phase
+    // looked for each face's deepest point, it rolled 38 mm into the riser); it then rolls
+    // back and over the lower step's edge.
+    let (z_low, n_low) = terrain.height_normal(-3.6, 0.0);
+    let (_, n_riser) = terrain.height_normal(-3.45, 0.0);
+    assert!(n_low.z > 0.999 && n_riser.z < 0.7, "no riser: {n_riser:?}");
+    let (r, len, m) = (0.08, 0.04, 0.5);
+    let b = body(
+        "wheel",
+        uprise_sim::model::WORLD,
+        uprise_sim::model::JointKind::Free,
+        DVec3::ZERO,
+        uprise_sim::spatial::RigidInertia::from_com(m, DVec3::ZERO, cylinder_y_inertia(m, r, len)),
+    );
+    let shape = uprise_sim::model::Shape::Cylinder {
+        radius: r,
+        half_length: 0.5 * len,
+    };
+    let geom = uprise_sim::model::Geom {
+        body: 0,
+        shape,
+        pos: DVec3::ZERO,
+        rot: z_to_y(),
+    };
+    let model = uprise_sim::model::Model::new(vec![b], vec![geom], Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(-3.65, 0.0, z_low + r),
+        DQuat::IDENTITY,
+    );
+    data.qvel[0] = 1.0;
+    data.qvel[4] = 1.0 / r;
+    // The deepest of the wheel's tread and rim samples below the surface (its distance to the
+    // nearest surface point).
+    let mut worst: f64 = 0.0;
+    let mut reached: f64 = f64::NEG_INFINITY;
+    while data.time < 1.0 {
+        step(&model, &mut data, &terrain);
+        let (rot, c) = (data.xrot[0] * z_to_y(), data.xpos[0]);
+        reached = reached.max(c.x);
+        for k in 0..72 {
+            let ang = k as f64 * std::f64::consts::TAU / 72.0;
+            for u in [-0.5, -0.25, 0.0, 0.25, 0.5] {
+                let p = c + rot * DVec3::new(r * ang.cos(), r * ang.sin(), u * len);
+                if let Some((d, _)) = terrain.depth(p) {
+                    worst = worst.max(-d);
+                }
+            }
+        }
+    }
+    eprintln!(
+        "wheel into a riser: front of the wheel reached x {:.4} (riser foot -3.5), worst depth {:.2} mm",
+        reached + r,
+        worst * 1e3
+    );
+    assert!(worst < 0.003, "wheel {worst} m deep in the riser");
+}

@@ -44,6 +44,27 @@ impl Ground for World {
         }
     }
 
+    fn for_each_normal_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(DVec3)) {
+        match self {
+            World::Flat(p) => p.for_each_normal_near(x, y, radius, f),
+            World::Terrain(t) => t.for_each_normal_near(x, y, radius, f),
+        }
+    }
+
+    fn max_height_near(&self, x: f64, y: f64, half_side: f64) -> f64 {
+        match self {
+            World::Flat(p) => p.max_height_near(x, y, half_side),
+            World::Terrain(t) => t.max_height_near(x, y, half_side),
+        }
+    }
+
+    fn depth(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        match self {
+            World::Flat(_) => None,
+            World::Terrain(t) => t.depth(p),
+        }
+    }
+
     fn is_planar(&self) -> bool {
         matches!(self, World::Flat(_))
     }
