@@ -26,6 +26,9 @@ use crate::model::{Model, Shape};
 /// Feature ids from here on are ground vertices (shape points use small ids).
 const VERTEX_FEATURE: usize = 16;
 
+/// Feature ids from here on are ground ridges (edges), after the vertices.
+const EDGE_FEATURE: usize = 1 << 39;
+
 /// Feature ids from here on are a shape's deepest points along one ground normal (the id
 /// encodes the normal, so a contact keeps its id, and its warm start, while that face is
 /// near).
@@ -48,6 +51,25 @@ fn normal_feature(m: DVec3, k: usize) -> usize {
 /// flailing benchmark: 0 misses whipped wheels (14.8 mm deep); 0.1 keeps every fall under
 /// 8 mm for 6% more contacts when flailing; the same share on every point costs 30% more.
 const SIDEWAYS: f64 = 0.1;
+
+/// Cosine and sine of the six fixed rim points' angles, 60 degrees apart.
+const RIM_SIX: [(f64, f64); 6] = [
+    (1.0, 0.0),
+    (0.5, 0.866_025_403_784_438_6),
+    (-0.5, 0.866_025_403_784_438_6),
+    (-1.0, 0.0),
+    (-0.5, -0.866_025_403_784_438_6),
+    (0.5, -0.866_025_403_784_438_6),
+];
+
+/// The golden ratio's inverse, for the search along a ridge.
+const GOLDEN: f64 = 0.618_033_988_749_895;
+
+/// Golden-section steps along a ridge: 0.618^12 of a 0.1 m edge is 0.3 mm.
+const EDGE_SEARCH: usize = 12;
+
+/// A ridge's deepest point this near an end (as a share of its length) is the end vertex's.
+const EDGE_END: f64 = 0.05;
 
 /// Points deeper than this below a non-planar ground (m) get their true depth, not the
 /// distance to the plane under them.
@@ -83,6 +105,19 @@ pub trait Ground: Sync {
     /// shape's centre says nothing of the riser beside it). The default knows nothing.
     fn max_height_near(&self, _x: f64, _y: f64, _half_side: f64) -> f64 {
         f64::INFINITY
+    }
+
+    /// Calls `f(id, a, b)` for the ground's ridges (edges where the surface folds down on
+    /// both sides: a stair's top edge) in the square of half-side `half_side` around
+    /// `(x, y)`, in increasing `id`. A ridge crosses a thin shape (a thigh, a wheel's tread)
+    /// between the convex vertices at its ends; these catch it. A plane has none.
+    fn for_each_edge_near(
+        &self,
+        _x: f64,
+        _y: f64,
+        _half_side: f64,
+        _f: &mut dyn FnMut(usize, DVec3, DVec3),
+    ) {
     }
 
     /// Whether the ground is one plane (then no point needs a second look-up).
@@ -267,7 +302,9 @@ impl Sink<'_> {
         let ahead = p + (self.v + self.w.cross(p - self.origin)) * self.dt;
         if !self.planar && (ahead.x - p.x).abs() + (ahead.y - p.y).abs() > 1e-9 {
             let (g2, n2) = gap_to_plane_at(ground, p, ahead);
-            if g2 < gap {
+            // A point above its face but below the next face's plane is below a ridge it
+            // cannot reach without crossing its own face first: that plane is not in its way.
+            if g2 < gap && (g2 >= 0.0 || gap < 0.0) {
                 gap = g2;
                 n = n2;
             }
@@ -476,32 +513,40 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 });
                 if na.abs() > 0.5 {
                     let s = if na > 0.0 { -1.0 } else { 1.0 };
-                    for k in 0..6 {
-                        let ang = k as f64 * std::f64::consts::FRAC_PI_3;
-                        let local =
-                            DVec3::new(radius * ang.cos(), radius * ang.sin(), s * half_length);
+                    for (k, (cos, sin)) in RIM_SIX.into_iter().enumerate() {
+                        let local = DVec3::new(radius * cos, radius * sin, s * half_length);
                         let (p, p_next) = (c + rot * local, c_next + rot_next * local);
                         sink.push(ground, b, gi, 2 + k, p, p_next, None, None);
                     }
                 }
             }
         }
-        // Convex ground vertices (edges of boxes and stairs, peaks) that reach into the shape.
-        let rot_t = rot.transpose();
-        let reach_vertex = radius + sink.margin;
-        let mut vertex = |id: usize, v: DVec3| {
+        // Convex ground vertices (edges of boxes and stairs, peaks) and the ridges between
+        // them that reach into the shape: the ground pushes the body away from the shape's
+        // surface point nearest to them.
+        let (rot_t, rot_next_t) = (rot.transpose(), rot_next.transpose());
+        let reach_feature = radius + reach;
+        // A ground feature point `v` in the shape now and after the unconstrained step: like
+        // a shape point, it carries the gap change along the real path, and it is kept if it
+        // touches now or then, or could close the gap within two steps.
+        let mut feature_contact = |feature: usize, v: DVec3| {
             let (dist, n_local) = shape_distance(&g.shape, rot_t * (v - c));
-            // The ground pushes the body away from the vertex.
+            let dist_next = shape_distance(&g.shape, rot_next_t * (v - c_next)).0;
             let n = -(rot * n_local);
-            let approach = -(sink.v + sink.w.cross(v - sink.origin)).dot(n) + sink.gravity_dv;
-            if dist >= sink.margin + sink.horizon * approach.max(0.0) {
+            let approach = (-(sink.v + sink.w.cross(v - sink.origin)).dot(n))
+                .max((dist - dist_next) / sink.dt)
+                + sink.gravity_dv;
+            if dist >= sink.margin
+                && dist_next >= sink.margin
+                && dist >= sink.margin + sink.horizon * approach.max(0.0)
+            {
                 return;
             }
             let (t1, t2) = tangents(n);
             sink.add(Contact {
                 body: b,
                 geom: gi,
-                feature: VERTEX_FEATURE + id,
+                feature,
                 point: v,
                 normal: n,
                 t1,
@@ -509,10 +554,45 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 gap: dist,
                 friction: sink.friction,
                 impulse: [0.0; 3],
-                advance: None,
+                advance: Some(dist_next - dist),
             });
         };
-        ground.for_each_vertex_near(c.x, c.y, reach_vertex, &mut vertex);
+        ground.for_each_vertex_near(c.x, c.y, reach_feature, &mut |id, v| {
+            feature_contact(VERTEX_FEATURE + id, v);
+        });
+        ground.for_each_edge_near(c.x, c.y, reach_feature, &mut |id, a, e| {
+            // The edge's point that will be deepest in (or nearest to) the shape after the
+            // step: the signed distance to a convex shape is convex along a line, so a
+            // golden-section search finds it. Ends are the vertices' contacts.
+            let d = e - a;
+            let (a_next, d_next) = (rot_next_t * (a - c_next), rot_next_t * d);
+            let t0 = (-a_next.dot(d_next) / d_next.length_squared()).clamp(0.0, 1.0);
+            if (a_next + d_next * t0).length() > reach_feature {
+                return;
+            }
+            let dist_at = |t: f64| shape_distance(&g.shape, a_next + d_next * t).0;
+            let (mut lo, mut hi) = (0.0, 1.0);
+            let mut x1 = hi - GOLDEN * (hi - lo);
+            let mut x2 = lo + GOLDEN * (hi - lo);
+            let (mut f1, mut f2) = (dist_at(x1), dist_at(x2));
+            for _ in 0..EDGE_SEARCH {
+                if f1 < f2 {
+                    hi = x2;
+                    (x2, f2) = (x1, f1);
+                    x1 = hi - GOLDEN * (hi - lo);
+                    f1 = dist_at(x1);
+                } else {
+                    lo = x1;
+                    (x1, f1) = (x2, f2);
+                    x2 = lo + GOLDEN * (hi - lo);
+                    f2 = dist_at(x2);
+                }
+            }
+            let t = 0.5 * (lo + hi);
+            if (EDGE_END..=1.0 - EDGE_END).contains(&t) {
+                feature_contact(EDGE_FEATURE + id, a + d * t);
+            }
+        });
     }
     // Warm starting matches contacts by (geom, feature) in sorted order.
     data.contacts.sort_unstable_by_key(|c| (c.geom, c.feature));

@@ -13,6 +13,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::collision::Ground;
 
+/// How far (m) the faces beside an edge must fold down for it to be a ridge.
+const RIDGE: f64 = 0.002;
+
 /// A regular grid of heights; cell `(i, j)` spans `[x0 + i h, x0 + (i + 1) h]` in x.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Heightfield {
@@ -76,10 +79,12 @@ impl Ground for Heightfield {
         let max_y = (self.ny - 1) as f64 * h;
         let u = (x - self.x0).clamp(0.0, max_x);
         let v = (y - self.y0).clamp(0.0, max_y);
-        let i = ((u / h) as usize).min(self.nx - 2);
-        let j = ((v / h) as usize).min(self.ny - 2);
-        let fx = u / h - i as f64;
-        let fy = v / h - j as f64;
+        let inv = 1.0 / h;
+        let (su, sv) = (u * inv, v * inv);
+        let i = (su as usize).min(self.nx - 2);
+        let j = (sv as usize).min(self.ny - 2);
+        let fx = su - i as f64;
+        let fy = sv - j as f64;
         let z00 = self.at(i, j);
         let z10 = self.at(i + 1, j);
         let z01 = self.at(i, j + 1);
@@ -100,7 +105,7 @@ impl Ground for Heightfield {
                 z01 - z00,
             )
         };
-        let n = DVec3::new(-a / h, -b / h, 1.0).normalize();
+        let n = face_normal(a, b, h);
         // Beyond the border the surface is flat at the border height.
         let outside =
             x - self.x0 < 0.0 || x - self.x0 > max_x || y - self.y0 < 0.0 || y - self.y0 > max_y;
@@ -181,7 +186,7 @@ impl Ground for Heightfield {
                 }
                 // The two triangles' slopes, as in `height_normal`.
                 for (a, b) in [(z10 - z00, z11 - z10), (z11 - z01, z01 - z00)] {
-                    f(DVec3::new(-a / h, -b / h, 1.0).normalize());
+                    f(face_normal(a, b, h));
                 }
             }
         }
@@ -207,6 +212,70 @@ impl Ground for Heightfield {
             }
         }
         top
+    }
+
+    /// The grid's x edges `(i, j)-(i+1, j)`, y edges `(i, j)-(i, j+1)` and cell diagonals
+    /// `(i, j)-(i+1, j+1)` (ids `3 (j nx + i) + 0, 1, 2`) that are ridges: the triangles on
+    /// their two sides fold down by more than 2 mm, as at a stair's or box's top edge.
+    fn for_each_edge_near(
+        &self,
+        x: f64,
+        y: f64,
+        half_side: f64,
+        f: &mut dyn FnMut(usize, DVec3, DVec3),
+    ) {
+        let h = self.spacing;
+        let cell = |v: f64, n: usize| ((v / h).floor().clamp(0.0, (n - 1) as f64)) as usize;
+        let (i0, i1) = (
+            cell(x - half_side - self.x0, self.nx),
+            cell(x + half_side - self.x0, self.nx),
+        );
+        let (j0, j1) = (
+            cell(y - half_side - self.y0, self.ny),
+            cell(y + half_side - self.y0, self.ny),
+        );
+        let point = |i: usize, j: usize| {
+            DVec3::new(
+                self.x0 + i as f64 * h,
+                self.y0 + j as f64 * h,
+                self.at(i, j),
+            )
+        };
+        // Edge a-b with the triangles (a, b, c) and (a, b, d) on its sides: a ridge when d
+        // is below the plane of (a, b, c).
+        let ridge = |a: DVec3, b: DVec3, c: DVec3, d: DVec3| {
+            // Most edges lie in flat ground.
+            if a.z == b.z && a.z == c.z && a.z == d.z {
+                return false;
+            }
+            let n = (b - a).cross(c - a);
+            let n = if n.z < 0.0 { -n } else { n };
+            n.dot(d - a) < -RIDGE * n.length()
+        };
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let id = 3 * (j * self.nx + i);
+                let a = point(i, j);
+                if i + 1 < self.nx && j >= 1 && j + 1 < self.ny {
+                    let b = point(i + 1, j);
+                    if ridge(a, b, point(i + 1, j + 1), point(i, j - 1)) {
+                        f(id, a, b);
+                    }
+                }
+                if j + 1 < self.ny && i >= 1 && i + 1 < self.nx {
+                    let b = point(i, j + 1);
+                    if ridge(a, b, point(i + 1, j + 1), point(i - 1, j)) {
+                        f(id + 1, a, b);
+                    }
+                }
+                if i + 1 < self.nx && j + 1 < self.ny {
+                    let b = point(i + 1, j + 1);
+                    if ridge(a, b, point(i + 1, j), point(i, j + 1)) {
+                        f(id + 2, a, b);
+                    }
+                }
+            }
+        }
     }
 
     fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
@@ -243,6 +312,15 @@ impl Ground for Heightfield {
             }
         }
     }
+}
+
+/// Unit normal of a face rising by `a` along x and `b` along y over one cell of side `h`.
+#[inline]
+fn face_normal(a: f64, b: f64, h: f64) -> DVec3 {
+    if a == 0.0 && b == 0.0 {
+        return DVec3::Z;
+    }
+    DVec3::new(-a, -b, h) * (1.0 / (a * a + b * b + h * h).sqrt())
 }
 
 /// The point of triangle `(a, b, c)` nearest to `p` (Ericson, Real-Time Collision
@@ -527,6 +605,16 @@ impl Ground for Terrain {
         self.field.max_height_near(x, y, half_side)
     }
 
+    fn for_each_edge_near(
+        &self,
+        x: f64,
+        y: f64,
+        half_side: f64,
+        f: &mut dyn FnMut(usize, DVec3, DVec3),
+    ) {
+        self.field.for_each_edge_near(x, y, half_side, f)
+    }
+
     fn depth(&self, p: DVec3) -> Option<(f64, DVec3)> {
         self.field.depth(p)
     }
@@ -634,6 +722,46 @@ mod tests {
         assert!(f.depth(DVec3::new(0.5, 0.45, 0.01)).is_none());
         let (d, n) = f.depth(DVec3::new(0.5, 0.45, -0.01)).unwrap();
         assert!((d + 0.01).abs() < 1e-12 && (n.z - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_step_has_ridges_along_its_top_edge_only_and_two_faces_beside_it() {
+        // The step of the test above: riser over x in [1.0, 1.1], top edge at x = 1.1.
+        let mut f = Heightfield::flat(0.0, 0.0, 0.1, 30, 10);
+        for j in 0..10 {
+            for i in 11..30 {
+                f.heights[j * 30 + i] = 0.14;
+            }
+        }
+        let mut edges = Vec::new();
+        f.for_each_edge_near(1.05, 0.45, 0.5, &mut |id, a, b| edges.push((id, a, b)));
+        // The y edges of the top row within the square, y from 0 to 0.9 in steps of 0.1.
+        assert_eq!(edges.len(), 9, "{edges:?}");
+        for (id, a, b) in &edges {
+            assert_eq!(id % 3, 1, "not a y edge: {id}");
+            for p in [a, b] {
+                assert!(
+                    (p.x - 1.1).abs() < 1e-12 && (p.z - 0.14).abs() < 1e-12,
+                    "{p}"
+                );
+            }
+        }
+        // Flat ground has none.
+        let mut none = 0;
+        f.for_each_edge_near(2.0, 0.45, 0.3, &mut |_, _, _| none += 1);
+        assert_eq!(none, 0);
+        // Beside the riser: the tread's normal and the riser's.
+        let mut normals: Vec<DVec3> = Vec::new();
+        f.for_each_normal_near(0.95, 0.45, 0.1, &mut |n| {
+            if !normals.iter().any(|o| o.dot(n) > 1.0 - 1e-9) {
+                normals.push(n)
+            }
+        });
+        let riser = DVec3::new(-0.14, 0.0, 0.1).normalize();
+        assert_eq!(normals.len(), 2, "{normals:?}");
+        assert!(normals[0] == DVec3::Z && (normals[1] - riser).length() < 1e-12);
+        assert_eq!(f.max_height_near(0.95, 0.45, 0.1), 0.14);
+        assert_eq!(f.max_height_near(0.85, 0.45, 0.04), 0.0);
     }
 
     #[test]

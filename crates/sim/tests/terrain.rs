@@ -97,7 +97,7 @@ fn wheel_rolled_into_a_stair_riser_stays_out_of_it() {
     // the lower tread rolls into it at 1 m/s, axis along y. Its rim meets the riser's steep
     // face, which is under neither its centre nor its lowest point (before the narrow phase
     // looked for each face's deepest point, it rolled 38 mm into the riser); it then rolls
-    // back and over the lower step's edge.
+    // back and over the lower step's edge (1.8 mm into that riser without ridge contacts).
     let (z_low, n_low) = terrain.height_normal(-3.6, 0.0);
     let (_, n_riser) = terrain.height_normal(-3.45, 0.0);
     assert!(n_low.z > 0.999 && n_riser.z < 0.7, "no riser: {n_riser:?}");
@@ -151,5 +151,45 @@ fn wheel_rolled_into_a_stair_riser_stays_out_of_it() {
         reached + r,
         worst * 1e3
     );
-    assert!(worst < 0.003, "wheel {worst} m deep in the riser");
+    assert!(worst < 0.001, "wheel {worst} m deep in the riser");
+}
+
+#[test]
+fn thin_bar_resting_on_a_stair_edge_between_its_vertices_stays_level() {
+    let cfg = TerrainConfig::default();
+    let terrain = Terrain::generate(&[TerrainKind::Stairs], 0.5, 1, 1, 0, &cfg);
+    // A thigh-sized bar across the tread's outer edge (x = -3.4, samples every 0.1 m along
+    // y), centred at y = 0.05 so that no edge vertex is under it: its tread-side corners and
+    // the edge's ridge between the vertices carry it, its centre 2 cm in from the edge
+    // (without ridge contacts it tips 0.45 rad and its centre sinks 45 mm).
+    let (z_top, _) = terrain.height_normal(-3.3, 0.05);
+    let half = DVec3::new(0.1, 0.0125, 0.017);
+    let model = free_box(0.5, half, Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(-3.38, 0.05, z_top + half.z + 0.001),
+        DQuat::IDENTITY,
+    );
+    while data.time < 1.0 {
+        step(&model, &mut data, &terrain);
+    }
+    let rest = DVec3::from_slice(&data.qpos[..3]);
+    while data.time < 6.0 {
+        step(&model, &mut data, &terrain);
+    }
+    let moved = (DVec3::from_slice(&data.qpos[..3]) - rest).length();
+    let tilt = (data.xrot[0].z_axis.z).acos();
+    eprintln!(
+        "bar on the stair edge: rests at z {:.4} (step top {z_top:.3}), tilt {tilt:.4} rad, moved {:.3} mm in 5 s",
+        rest.z,
+        moved * 1e3
+    );
+    assert!(
+        (rest.z - (z_top + half.z)).abs() < 0.003,
+        "bar not on the step: {}",
+        rest.z
+    );
+    assert!(tilt < 0.01, "bar tipped by {tilt} rad");
+    assert!(moved < 0.001, "bar moved {moved} m");
 }

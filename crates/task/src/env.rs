@@ -51,6 +51,18 @@ impl Ground for World {
         }
     }
 
+    fn for_each_edge_near(
+        &self,
+        x: f64,
+        y: f64,
+        half_side: f64,
+        f: &mut dyn FnMut(usize, DVec3, DVec3),
+    ) {
+        if let World::Terrain(t) = self {
+            t.for_each_edge_near(x, y, half_side, f)
+        }
+    }
+
     fn max_height_near(&self, x: f64, y: f64, half_side: f64) -> f64 {
         match self {
             World::Flat(p) => p.max_height_near(x, y, half_side),
