@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use uprise_robot::robot::lowest_point;
 use uprise_robot::{Robot, RobotSettings, WheelMode};
 use uprise_sim::kinematics::fwd_position;
-use uprise_sim::model::{set_free_pose, Actuator, Options};
+use uprise_sim::model::{set_free_pose, Actuator, Model, Options, Shape};
 use uprise_sim::{step, Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
 
 fn load(name: &str) -> Robot {
@@ -153,7 +153,7 @@ fn go2w_sags_at_the_rl_gain_without_a_policy() {
 
 /// Drops `robot` from 1.1 m with random orientation and joints, zero torque, for 3 s.
 /// Returns (finite, worst penetration, base speed at 2 s, base speed at 3 s, penetration at
-/// the end).
+/// the end, by the contacts and by sampling the shapes' surfaces).
 fn fall(
     robot: &Robot,
     ground: &(impl Ground + ?Sized),
@@ -205,7 +205,11 @@ fn fall(
             speed_2s = DVec3::from_slice(&data.qvel[..3]).length();
         }
     }
-    let end_pen = data.contacts.iter().map(|c| -c.gap).fold(0.0, f64::max);
+    let end_pen = data
+        .contacts
+        .iter()
+        .map(|c| -c.gap)
+        .fold(sampled_depth(model, &data, ground), f64::max);
     (
         true,
         worst_pen,
@@ -215,12 +219,82 @@ fn fall(
     )
 }
 
+/// The deepest of points sampled over every collision shape's surface below the ground:
+/// a check of the contacts' own gaps that does not rely on them (a shape point that makes no
+/// contact is still seen).
+fn sampled_depth(model: &Model, data: &Data, ground: &(impl Ground + ?Sized)) -> f64 {
+    let mut deepest: f64 = 0.0;
+    for g in &model.geoms {
+        let rot = data.xrot[g.body] * g.rot;
+        let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
+        let mut probe = |q: DVec3| {
+            let p = c + rot * q;
+            let (h, _) = ground.height_normal(p.x, p.y);
+            if p.z < h {
+                deepest = deepest.max(ground.depth(p).map_or(h - p.z, |(d, _)| -d));
+            }
+        };
+        let ring = |k: usize| {
+            let a = k as f64 * std::f64::consts::TAU / 24.0;
+            (a.cos(), a.sin())
+        };
+        match g.shape {
+            Shape::Box { half } => {
+                // Corners, edge midpoints and face centres.
+                for i in 0..27 {
+                    let s = DVec3::new((i % 3) as f64, ((i / 3) % 3) as f64, (i / 9) as f64);
+                    if s != DVec3::ONE {
+                        probe((s - DVec3::ONE) * half);
+                    }
+                }
+            }
+            Shape::Cylinder {
+                radius,
+                half_length,
+            } => {
+                for k in 0..24 {
+                    let (x, y) = ring(k);
+                    for z in [-half_length, 0.0, half_length] {
+                        probe(DVec3::new(radius * x, radius * y, z));
+                    }
+                }
+            }
+            Shape::Sphere { radius } | Shape::Capsule { radius, .. } => {
+                let half_length = match g.shape {
+                    Shape::Capsule { half_length, .. } => half_length,
+                    _ => 0.0,
+                };
+                for k in 0..24 {
+                    let (x, y) = ring(k);
+                    // The end spheres' equators and their outer halves at 45 degrees.
+                    for (r, z, end) in [
+                        (1.0, 0.0, 1.0),
+                        (1.0, 0.0, -1.0),
+                        (0.7, 0.7, 1.0),
+                        (0.7, -0.7, -1.0),
+                    ] {
+                        probe(DVec3::new(
+                            radius * r * x,
+                            radius * r * y,
+                            radius * z + end * half_length,
+                        ));
+                    }
+                }
+                probe(DVec3::new(0.0, 0.0, -radius - half_length));
+                probe(DVec3::new(0.0, 0.0, radius + half_length));
+            }
+        }
+    }
+    deepest
+}
+
 /// The paper drops for 2 s "so that the robot fully collapses". Measured over 1000 falls
 /// per robot (docs/physics.md has the table): on flat ground 4-7% of limp robots are still
-/// folding at 2 s and under 1% at 3 s, and no point goes 1 cm deep; on the terrains, impacts
-/// on steep heightfield risers still reach 2-3 cm for a step or two. The test asserts finite
-/// states everywhere, issue 3's 1 cm on flat ground and at rest on every terrain, and a
-/// regression bound (4 cm) on the terrains' impacts.
+/// folding at 2 s and under 2% at 3 s, and no point goes 1 cm deep; on the terrains, impacts
+/// at stair and box edges still reach 1-2.5 cm for a step or two. The test asserts finite
+/// states everywhere, issue 3's 1 cm on flat ground and at rest on every terrain (by the
+/// contacts and by sampling the shapes' surfaces), and a regression bound (4 cm) on the
+/// terrains' impacts.
 #[test]
 fn random_falls_settle_on_every_terrain() {
     let falls: usize = std::env::var("UPRISE_FALLS")

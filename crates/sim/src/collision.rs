@@ -257,6 +257,72 @@ pub fn tangents(n: DVec3) -> (DVec3, DVec3) {
     (t1, n.cross(t1))
 }
 
+/// The ground's upward direction at a vertex or ridge point `v`: the mean of the normals of
+/// the faces around it.
+fn ground_up<G: Ground + ?Sized>(ground: &G, v: DVec3) -> DVec3 {
+    let mut sum = DVec3::ZERO;
+    ground.for_each_normal_near(v.x, v.y, 1e-3, &mut |m| sum += m);
+    sum.try_normalize().unwrap_or(DVec3::Z)
+}
+
+/// How far a shape must move along the unit direction `dir` (shape frame) for the point
+/// `q` inside it to leave it: the ray from `q` along `-dir` to the shape's surface.
+pub fn exit_along(shape: &Shape, q: DVec3, dir: DVec3) -> Option<f64> {
+    let u = -dir;
+    // The ray's exit from a sphere of `radius` centred at `s`.
+    let sphere = |s: DVec3, radius: f64| {
+        let p = q - s;
+        let b = p.dot(u);
+        let disc = b * b - (p.length_squared() - radius * radius);
+        (disc >= 0.0).then(|| -b + disc.sqrt())
+    };
+    // The ray's exit from the infinite cylinder of `radius` about the z axis.
+    let tube = |radius: f64| {
+        let a = u.x * u.x + u.y * u.y;
+        if a < 1e-12 {
+            return f64::INFINITY;
+        }
+        let b = q.x * u.x + q.y * u.y;
+        let c = q.x * q.x + q.y * q.y - radius * radius;
+        let disc = b * b - a * c;
+        if disc < 0.0 {
+            return f64::INFINITY;
+        }
+        (-b + disc.sqrt()) / a
+    };
+    let slab = |x: f64, ux: f64, half: f64| {
+        if ux.abs() < 1e-12 {
+            f64::INFINITY
+        } else {
+            (half * ux.signum() - x) / ux
+        }
+    };
+    let t = match *shape {
+        Shape::Sphere { radius } => sphere(DVec3::ZERO, radius)?,
+        Shape::Box { half } => slab(q.x, u.x, half.x)
+            .min(slab(q.y, u.y, half.y))
+            .min(slab(q.z, u.z, half.z)),
+        Shape::Cylinder {
+            radius,
+            half_length,
+        } => tube(radius).min(slab(q.z, u.z, half_length)),
+        Shape::Capsule {
+            radius,
+            half_length,
+        } => {
+            let t = tube(radius);
+            let z = q.z + t * u.z;
+            if t.is_finite() && z.abs() <= half_length {
+                t
+            } else {
+                let end = if t.is_finite() { z } else { u.z };
+                sphere(DVec3::new(0.0, 0.0, half_length.copysign(end)), radius)?
+            }
+        }
+    };
+    (t.is_finite() && t >= 0.0).then_some(t)
+}
+
 struct Sink<'a> {
     out: &'a mut Vec<Contact>,
     margin: f64,
@@ -530,9 +596,31 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         // a shape point, it carries the gap change along the real path, and it is kept if it
         // touches now or then, or could close the gap within two steps.
         let mut feature_contact = |feature: usize, v: DVec3| {
-            let (dist, n_local) = shape_distance(&g.shape, rot_t * (v - c));
-            let dist_next = shape_distance(&g.shape, rot_next_t * (v - c_next)).0;
-            let n = -(rot * n_local);
+            let (q, q_next) = (rot_t * (v - c), rot_next_t * (v - c_next));
+            let (mut dist, n_local) = shape_distance(&g.shape, q);
+            let mut dist_next = shape_distance(&g.shape, q_next).0;
+            let mut n = -(rot * n_local);
+            // The ground is below its surface: a push from a ground feature must not drive
+            // the body into it. A shape pierced deep by a ridge can have its nearest face on
+            // the far side (a thin thigh once sank onto a stair's edge that way, its nearest
+            // face then the top one); it leaves the ground along the ground's normal there.
+            if n.z < 0.9 {
+                let up = ground_up(ground, v);
+                if n.dot(up) <= 0.0 {
+                    if dist >= 0.0 {
+                        return;
+                    }
+                    let Some(t) = exit_along(&g.shape, q, rot_t * up) else {
+                        return;
+                    };
+                    (dist, n) = (-t, up);
+                    if dist_next < 0.0 {
+                        if let Some(t) = exit_along(&g.shape, q_next, rot_next_t * up) {
+                            dist_next = -t;
+                        }
+                    }
+                }
+            }
             let approach = (-(sink.v + sink.w.cross(v - sink.origin)).dot(n))
                 .max((dist - dist_next) / sink.dt)
                 + sink.gravity_dv;

@@ -193,3 +193,109 @@ fn thin_bar_resting_on_a_stair_edge_between_its_vertices_stays_level() {
     assert!(tilt < 0.01, "bar tipped by {tilt} rad");
     assert!(moved < 0.001, "bar moved {moved} m");
 }
+
+#[test]
+fn exit_along_a_direction_matches_the_geometry() {
+    use uprise_sim::collision::exit_along;
+    use uprise_sim::model::Shape;
+    let cases = [
+        (
+            Shape::Box {
+                half: DVec3::new(1.0, 2.0, 3.0),
+            },
+            DVec3::new(0.5, 0.0, 0.0),
+            DVec3::X,
+            1.5,
+        ),
+        (
+            Shape::Sphere { radius: 1.0 },
+            DVec3::new(0.0, 0.0, 0.5),
+            DVec3::Z,
+            1.5,
+        ),
+        (
+            Shape::Cylinder {
+                radius: 1.0,
+                half_length: 0.5,
+            },
+            DVec3::ZERO,
+            DVec3::X,
+            1.0,
+        ),
+        (
+            Shape::Cylinder {
+                radius: 1.0,
+                half_length: 0.5,
+            },
+            DVec3::ZERO,
+            DVec3::new(1.0, 0.0, 1.0).normalize(),
+            0.5 * std::f64::consts::SQRT_2,
+        ),
+        (
+            Shape::Capsule {
+                radius: 0.5,
+                half_length: 1.0,
+            },
+            DVec3::new(0.0, 0.0, 0.9),
+            -DVec3::Z,
+            0.6,
+        ),
+        (
+            Shape::Capsule {
+                radius: 0.5,
+                half_length: 1.0,
+            },
+            DVec3::ZERO,
+            DVec3::X,
+            0.5,
+        ),
+    ];
+    for (shape, q, dir, want) in cases {
+        let t = exit_along(&shape, q, dir).unwrap();
+        assert!(
+            (t - want).abs() < 1e-12,
+            "{shape:?} from {q} along {dir}: {t}, want {want}"
+        );
+    }
+}
+
+#[test]
+fn thin_bar_pierced_by_a_stair_edge_is_pushed_out_upwards() {
+    let cfg = TerrainConfig::default();
+    let terrain = Terrain::generate(&[TerrainKind::Stairs], 0.5, 1, 1, 0, &cfg);
+    // A thigh-sized bar along the tread's outer edge (x = -3.4), its centre 10 mm below the
+    // edge: the edge is inside it, nearer its top face than its bottom one. Pushed away from
+    // its nearest face, it was driven down into the step (and its state went non-finite
+    // within the second); it must come out.
+    let (z_top, _) = terrain.height_normal(-3.3, 0.05);
+    let half = DVec3::new(0.1, 0.0125, 0.017);
+    let model = free_box(0.5, half, Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(-3.4, 0.05, z_top - 0.010),
+        DQuat::from_rotation_z(std::f64::consts::FRAC_PI_2),
+    );
+    while data.time < 1.0 {
+        step(&model, &mut data, &terrain);
+    }
+    let mut deepest: f64 = 0.0;
+    for i in 0..5 {
+        for j in 0..5 {
+            for k in 0..5 {
+                let s = DVec3::new(i as f64, j as f64, k as f64) / 2.0 - DVec3::ONE;
+                let p = data.xpos[0] + data.xrot[0] * (s * half);
+                if let Some((d, _)) = terrain.depth(p) {
+                    deepest = deepest.max(-d);
+                }
+            }
+        }
+    }
+    eprintln!(
+        "bar pierced by a stair edge: after 1 s centre z {:.4} (step top {z_top:.3}), deepest point {:.2} mm",
+        data.xpos[0].z,
+        deepest * 1e3
+    );
+    assert!(data.is_finite(), "non-finite state");
+    assert!(deepest < 0.002, "bar still {deepest} m deep");
+}
