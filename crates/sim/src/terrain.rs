@@ -696,15 +696,20 @@ mod tests {
         assert!((z_next - 0.23).abs() < 0.003, "second step at {z_next}");
     }
 
-    #[test]
-    fn depth_below_a_step_edge_is_the_way_out_through_the_riser() {
-        // A step of 0.14 m whose riser spans the cell x in [1.0, 1.1].
+    /// A step of 0.14 m whose riser spans the cell x in [1.0, 1.1].
+    fn step_field() -> Heightfield {
         let mut f = Heightfield::flat(0.0, 0.0, 0.1, 30, 10);
         for j in 0..10 {
             for i in 11..30 {
                 f.heights[j * 30 + i] = 0.14;
             }
         }
+        f
+    }
+
+    #[test]
+    fn depth_below_a_step_edge_is_the_way_out_through_the_riser() {
+        let f = step_field();
         // Just behind the edge, 40 mm below the tread: the plane under it says 40 mm, the
         // nearest surface is the riser, 5 mm horizontally and 40 mm down its slope.
         let p = DVec3::new(1.105, 0.45, 0.10);
@@ -726,13 +731,8 @@ mod tests {
 
     #[test]
     fn a_step_has_ridges_along_its_top_edge_only_and_two_faces_beside_it() {
-        // The step of the test above: riser over x in [1.0, 1.1], top edge at x = 1.1.
-        let mut f = Heightfield::flat(0.0, 0.0, 0.1, 30, 10);
-        for j in 0..10 {
-            for i in 11..30 {
-                f.heights[j * 30 + i] = 0.14;
-            }
-        }
+        // Top edge at x = 1.1.
+        let f = step_field();
         let mut edges = Vec::new();
         f.for_each_edge_near(1.05, 0.45, 0.5, &mut |id, a, b| edges.push((id, a, b)));
         // The y edges of the top row within the square, y from 0 to 0.9 in steps of 0.1.

@@ -7,22 +7,20 @@ use scenes::*;
 use uprise_sim::model::{set_free_pose, Options};
 use uprise_sim::{step, Data, Ground, Terrain, TerrainConfig, TerrainKind};
 
-#[test]
-fn box_resting_across_a_stair_edge_stays_put() {
+/// A free box of `half` extents placed level on the stairs' second tread (x from -3.4 to
+/// -3.1, 0.28 m high) with its centre at `(x, y)`: after 1 s it must rest on the tread,
+/// level, and move under 1 mm in the next 5 s.
+fn rests_level_on_the_tread(what: &str, mass: f64, half: DVec3, x: f64, y: f64) {
     let cfg = TerrainConfig::default();
     let terrain = Terrain::generate(&[TerrainKind::Stairs], 0.5, 1, 1, 0, &cfg);
-    // The tread from x = -3.4 to -3.1 (the second step, 0.3 m wide): a 0.3 m box whose centre
-    // is 5 cm inside the tread's outer edge (x = -3.4) rests on the tread and on that edge,
-    // overhanging the lower step by 0.1 m.
-    let (z_top, _) = terrain.height_normal(-3.3, 0.0);
-    let (z_low, _) = terrain.height_normal(-3.55, 0.0);
+    let (z_top, _) = terrain.height_normal(-3.3, y);
+    let (z_low, _) = terrain.height_normal(-3.55, y);
     assert!(z_top - z_low > 0.1, "no step there: {z_low} .. {z_top}");
-    let half = DVec3::new(0.15, 0.1, 0.05);
-    let model = free_box(2.0, half, Options::default());
+    let model = free_box(mass, half, Options::default());
     let mut data = Data::new(&model);
     set_free_pose(
         &mut data.qpos,
-        DVec3::new(-3.35, 0.0, z_top + half.z + 0.001),
+        DVec3::new(x, y, z_top + half.z + 0.001),
         DQuat::IDENTITY,
     );
     while data.time < 1.0 {
@@ -35,17 +33,24 @@ fn box_resting_across_a_stair_edge_stays_put() {
     let moved = (DVec3::from_slice(&data.qpos[..3]) - rest).length();
     let tilt = (data.xrot[0].z_axis.z).acos();
     eprintln!(
-        "box on the stair edge: rests at z {:.4} (step top {z_top:.3}), tilt {tilt:.4} rad, moved {:.3} mm in 5 s",
+        "{what} on the stair edge: rests at z {:.4} (step top {z_top:.3}), tilt {tilt:.4} rad, moved {:.3} mm in 5 s",
         rest.z,
         moved * 1e3
     );
     assert!(
         (rest.z - (z_top + half.z)).abs() < 0.003,
-        "box not on the step: {}",
+        "{what} not on the step: {}",
         rest.z
     );
-    assert!(tilt < 0.01, "box tipped by {tilt} rad");
-    assert!(moved < 0.001, "box moved {moved} m");
+    assert!(tilt < 0.01, "{what} tipped by {tilt} rad");
+    assert!(moved < 0.001, "{what} moved {moved} m");
+}
+
+#[test]
+fn box_resting_across_a_stair_edge_stays_put() {
+    // A 0.3 m box whose centre is 5 cm inside the tread's outer edge (x = -3.4) rests on the
+    // tread and on that edge, overhanging the lower step by 0.1 m.
+    rests_level_on_the_tread("box", 2.0, DVec3::new(0.15, 0.1, 0.05), -3.35, 0.0);
 }
 
 #[test]
@@ -156,42 +161,11 @@ fn wheel_rolled_into_a_stair_riser_stays_out_of_it() {
 
 #[test]
 fn thin_bar_resting_on_a_stair_edge_between_its_vertices_stays_level() {
-    let cfg = TerrainConfig::default();
-    let terrain = Terrain::generate(&[TerrainKind::Stairs], 0.5, 1, 1, 0, &cfg);
     // A thigh-sized bar across the tread's outer edge (x = -3.4, samples every 0.1 m along
     // y), centred at y = 0.05 so that no edge vertex is under it: its tread-side corners and
     // the edge's ridge between the vertices carry it, its centre 2 cm in from the edge
     // (without ridge contacts it tips 0.45 rad and its centre sinks 45 mm).
-    let (z_top, _) = terrain.height_normal(-3.3, 0.05);
-    let half = DVec3::new(0.1, 0.0125, 0.017);
-    let model = free_box(0.5, half, Options::default());
-    let mut data = Data::new(&model);
-    set_free_pose(
-        &mut data.qpos,
-        DVec3::new(-3.38, 0.05, z_top + half.z + 0.001),
-        DQuat::IDENTITY,
-    );
-    while data.time < 1.0 {
-        step(&model, &mut data, &terrain);
-    }
-    let rest = DVec3::from_slice(&data.qpos[..3]);
-    while data.time < 6.0 {
-        step(&model, &mut data, &terrain);
-    }
-    let moved = (DVec3::from_slice(&data.qpos[..3]) - rest).length();
-    let tilt = (data.xrot[0].z_axis.z).acos();
-    eprintln!(
-        "bar on the stair edge: rests at z {:.4} (step top {z_top:.3}), tilt {tilt:.4} rad, moved {:.3} mm in 5 s",
-        rest.z,
-        moved * 1e3
-    );
-    assert!(
-        (rest.z - (z_top + half.z)).abs() < 0.003,
-        "bar not on the step: {}",
-        rest.z
-    );
-    assert!(tilt < 0.01, "bar tipped by {tilt} rad");
-    assert!(moved < 0.001, "bar moved {moved} m");
+    rests_level_on_the_tread("bar", 0.5, DVec3::new(0.1, 0.0125, 0.017), -3.38, 0.05);
 }
 
 #[test]
