@@ -5,11 +5,12 @@
 //! points: for each distinct normal of the ground's faces under it, its deepest point along
 //! that normal (sphere: one; capsule: one per end; cylinder: one per cap's rim), which counts
 //! only where it meets a face of that normal; a box yields its eight corners, and a cylinder
-//! six rim points fixed on a cap that faces the ground. A point
-//! becomes a contact when its gap to the ground's tangent plane is below a margin: a small
-//! fixed one plus twice the distance the point could close within a step at its current
-//! approach speed (speculative contacts: a falling body is caught at the surface, and points
-//! that are neither touching nor approaching cost no constraint rows).
+//! six rim points fixed on a cap that faces the ground. On a heightfield the ground's own
+//! sharp features (convex vertices, and ridges between them) that reach into a shape are
+//! points too. A point becomes a contact when its gap to the ground's tangent plane is below
+//! a margin: a small fixed one plus twice the distance the point could close within a step
+//! at its current approach speed (speculative contacts: a falling body is caught at the
+//! surface, and points that are neither touching nor approaching cost no constraint rows).
 //!
 //! Each point also carries where the unconstrained step would take it along the integrator's
 //! real path ([`crate::kinematics::predict_poses`]): a swinging link or a tilting wheel moves
@@ -35,8 +36,8 @@ const EDGE_FEATURE: usize = 1 << 39;
 const NORMAL_FEATURE: usize = 1 << 40;
 
 /// At most this many distinct ground normals near one shape are used (rough ground near a
-/// wheel has up to about 30; the first ones, scanned from the shape's centre cell outwards,
-/// are kept).
+/// wheel has up to about 30; the face under the shape's centre comes first, then the cells
+/// row by row, and the first ones are kept).
 const MAX_NORMALS: usize = 12;
 
 /// The feature id of a shape's `k`-th deepest point along the ground normal `m`.
