@@ -31,6 +31,8 @@ fn robot(name: &str) -> Model {
 /// Without the torque-speed line, free-flying legs reached 100-400 rad/s, and KYON's
 /// state once diverged at such speeds (fifth session, not traced).
 #[test]
+// One index runs over the model's dof table, the state and the test's own signs.
+#[allow(clippy::needless_range_loop)]
 fn joint_limits_hold_under_full_torque_flailing() {
     for name in ["go2w.urdf", "kyon.urdf"] {
         let mut model = robot(name);
