@@ -59,6 +59,27 @@ impl Heightfield {
         self.at(i, j)
     }
 
+    /// Grid indices `(i0, i1, j0, j1)` whose spacing-wide intervals hold the corners of the
+    /// square of half-side `half` around `(x, y)`, clamped to `0..=last_i` and `0..=last_j`
+    /// (the last cell is `n - 2`, the last sample `n - 1`).
+    fn span(
+        &self,
+        x: f64,
+        y: f64,
+        half: f64,
+        last_i: usize,
+        last_j: usize,
+    ) -> (usize, usize, usize, usize) {
+        let index =
+            |v: f64, last: usize| ((v / self.spacing).floor().clamp(0.0, last as f64)) as usize;
+        (
+            index(x - half - self.x0, last_i),
+            index(x + half - self.x0, last_i),
+            index(y - half - self.y0, last_j),
+            index(y + half - self.y0, last_j),
+        )
+    }
+
     /// Lowest and highest sample.
     pub fn range(&self) -> (f64, f64) {
         self.heights
@@ -124,15 +145,7 @@ impl Ground for Heightfield {
             return None;
         }
         let h = self.spacing;
-        let cell = |v: f64, n: usize| (((v / h).floor()).max(0.0) as usize).min(n - 2);
-        let (i0, i1) = (
-            cell(p.x - r - self.x0, self.nx),
-            cell(p.x + r - self.x0, self.nx),
-        );
-        let (j0, j1) = (
-            cell(p.y - r - self.y0, self.ny),
-            cell(p.y + r - self.y0, self.ny),
-        );
+        let (i0, i1, j0, j1) = self.span(p.x, p.y, r, self.nx - 2, self.ny - 2);
         let mut best = (r * r, DVec3::new(p.x, p.y, z));
         for j in j0..=j1 {
             for i in i0..=i1 {
@@ -173,9 +186,9 @@ impl Ground for Heightfield {
         if u0 < 0.0 || v0 < 0.0 || u1 > max_x || v1 > max_y {
             f(DVec3::Z);
         }
-        let cell = |v: f64, n: usize| ((v / h).floor().clamp(0.0, (n - 2) as f64)) as usize;
-        for j in cell(v0, self.ny)..=cell(v1, self.ny) {
-            for i in cell(u0, self.nx)..=cell(u1, self.nx) {
+        let (i0, i1, j0, j1) = self.span(x, y, radius, self.nx - 2, self.ny - 2);
+        for j in j0..=j1 {
+            for i in i0..=i1 {
                 let z00 = self.at(i, j);
                 let z10 = self.at(i + 1, j);
                 let z01 = self.at(i, j + 1);
@@ -195,16 +208,8 @@ impl Ground for Heightfield {
     /// The highest sample of the cells the square touches (the triangles interpolate
     /// between samples, so none rises above them).
     fn max_height_near(&self, x: f64, y: f64, half_side: f64) -> f64 {
-        let h = self.spacing;
-        let sample = |v: f64, n: usize| ((v / h).floor().clamp(0.0, (n - 1) as f64)) as usize;
-        let (i0, i1) = (
-            sample(x - half_side - self.x0, self.nx),
-            (sample(x + half_side - self.x0, self.nx) + 1).min(self.nx - 1),
-        );
-        let (j0, j1) = (
-            sample(y - half_side - self.y0, self.ny),
-            (sample(y + half_side - self.y0, self.ny) + 1).min(self.ny - 1),
-        );
+        let (i0, i1, j0, j1) = self.span(x, y, half_side, self.nx - 1, self.ny - 1);
+        let (i1, j1) = ((i1 + 1).min(self.nx - 1), (j1 + 1).min(self.ny - 1));
         let mut top = f64::NEG_INFINITY;
         for j in j0..=j1 {
             for i in i0..=i1 {
@@ -225,15 +230,7 @@ impl Ground for Heightfield {
         f: &mut dyn FnMut(usize, DVec3, DVec3),
     ) {
         let h = self.spacing;
-        let cell = |v: f64, n: usize| ((v / h).floor().clamp(0.0, (n - 1) as f64)) as usize;
-        let (i0, i1) = (
-            cell(x - half_side - self.x0, self.nx),
-            cell(x + half_side - self.x0, self.nx),
-        );
-        let (j0, j1) = (
-            cell(y - half_side - self.y0, self.ny),
-            cell(y + half_side - self.y0, self.ny),
-        );
+        let (i0, i1, j0, j1) = self.span(x, y, half_side, self.nx - 1, self.ny - 1);
         let point = |i: usize, j: usize| {
             DVec3::new(
                 self.x0 + i as f64 * h,
