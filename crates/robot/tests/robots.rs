@@ -151,9 +151,11 @@ fn go2w_sags_at_the_rl_gain_without_a_policy() {
     assert!(z < 0.36, "base held at {z}: gains too stiff for kp 25?");
 }
 
-/// Drops `robot` from 1.1 m with random orientation and joints, zero torque, for 3 s.
-/// Returns (finite, worst penetration, base speed at 2 s, base speed at 3 s, penetration at
-/// the end, by the contacts and by sampling the shapes' surfaces).
+/// Drops `robot` from 1.1 m with random orientation and joints, zero torque, for 2 s, and
+/// for a third second if it still moves then (a fall at rest at 2 s ends there, which keeps
+/// the 12,000-fall test inside CI's time). Returns (finite, worst penetration, base speed at
+/// 2 s, base speed at the end, penetration at the end, by the contacts and by sampling the
+/// shapes' surfaces).
 fn fall(
     robot: &Robot,
     ground: &(impl Ground + ?Sized),
@@ -203,6 +205,9 @@ fn fall(
         }
         if k + 1 == steps_2s {
             speed_2s = DVec3::from_slice(&data.qvel[..3]).length();
+            if speed_2s < 0.05 {
+                break;
+            }
         }
     }
     let end_pen = data
@@ -329,7 +334,7 @@ fn random_falls_settle_on_every_terrain() {
             let fastest = results.iter().map(|r| r.3).fold(0.0, f64::max);
             let end_pen = results.iter().map(|r| r.4).fold(0.0, f64::max);
             eprintln!(
-                "{name} {:<10} {falls} falls: worst penetration {:.2} mm (at rest {:.2} mm), moving at 2 s {moving_2s}, at 3 s {moving_3s} (fastest {fastest:.3} m/s)",
+                "{name} {:<10} {falls} falls: worst penetration {:.2} mm (at rest {:.2} mm), moving at 2 s {moving_2s}, still at 3 s {moving_3s} (fastest {fastest:.3} m/s)",
                 kind.name(),
                 pen * 1e3,
                 end_pen * 1e3
