@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use uprise_robot::robot::lowest_point;
 use uprise_robot::{Robot, RobotSettings, WheelMode};
 use uprise_sim::kinematics::fwd_position;
-use uprise_sim::model::{set_free_pose, Actuator, Model, Options, Shape};
+use uprise_sim::model::{set_free_pose, Actuator, Model, Options, Shape, SolverSpace};
 use uprise_sim::{step, Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
 
 fn load(name: &str) -> Robot {
@@ -367,6 +367,67 @@ fn random_falls_settle_on_every_terrain() {
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// The solver's two spaces (row velocities through the Delassus matrix, or the generalized
+/// velocity through `M^-1 J^T`) run the same Gauss-Seidel iterates: from the same state, a
+/// step in each gives the same velocity up to rounding, with few rows (in the air, a wheel
+/// down) and with many (lying on the ground, every joint's friction-loss row).
+#[test]
+fn both_solver_spaces_take_the_same_step() {
+    for name in ["go2w", "kyon"] {
+        let robot = load(name);
+        let in_space = |space| {
+            let mut m = robot.model.clone();
+            m.opt.solver_space = space;
+            m
+        };
+        let (constraint, velocity) = (
+            in_space(SolverSpace::Constraint),
+            in_space(SolverSpace::Velocity),
+        );
+        let ground = Plane::flat();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut few, mut many, mut worst) = (0, 0, 0.0f64);
+        for _ in 0..4 {
+            let mut data = Data::new(&robot.model);
+            let quat = DQuat::from_xyzw(
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+            );
+            set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.6), quat.normalize());
+            for k in 0..300 {
+                let (mut a, mut b) = (data.clone(), data.clone());
+                step(&constraint, &mut a, &ground);
+                step(&velocity, &mut b, &ground);
+                let scale = a.qvel.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for (x, y) in a.qvel.iter().zip(&b.qvel) {
+                    worst = worst.max((x - y).abs() / scale);
+                }
+                if a.solver_rows > 0 && a.solver_rows <= robot.model.nv {
+                    few += 1;
+                } else if a.solver_rows > robot.model.nv {
+                    many += 1;
+                }
+                if k % 40 == 0 {
+                    // New leg targets keep the legs moving against the ground.
+                    for &d in &robot.leg_dofs {
+                        let (lo, hi) = robot.model.dof[d].range.unwrap();
+                        data.ctrl[d] = rng.random_range(lo..hi);
+                    }
+                }
+                step(&robot.model, &mut data, &ground);
+            }
+        }
+        eprintln!("{name}: {few} steps with few rows, {many} with many; worst relative difference {worst:.2e}");
+        assert!(
+            few > 50 && many > 5,
+            "{name}: {few} / {many} steps per regime"
+        );
+        assert!(worst < 1e-9, "{name}: the spaces differ by {worst}");
+    }
 }
 
 fn settings_error(edit: impl Fn(String) -> String) -> String {

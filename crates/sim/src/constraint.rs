@@ -4,15 +4,17 @@
 //! Each constraint row `r` has a Jacobian `J_r` and asks for a next velocity `J_r v'` that
 //! meets a target (contacts: no approach beyond the gap, push-out of deep penetration;
 //! friction: no slip; limits: no crossing), with the impulse in a set (normal `>= 0`,
-//! friction inside the cone disk `|l_t| <= mu l_n`, friction loss in a box). With
-//! `W_r = M^-1 J_r^T` from the sparse factorisation, a sweep updates each row in turn and
-//! keeps `v' = v_free + sum_r W_r l_r` current (see docs/physics.md for the equations).
+//! friction inside the cone disk `|l_t| <= mu l_n`, friction loss in a box). With the
+//! sparse factor `M = L^T D L`, each row's `z_r = D^-1/2 L^-T J_r^T` lives on its dof's path
+//! to the root. A sweep updates each row in turn and keeps either the rows' velocities
+//! `u = J v` current through the Delassus matrix `A = Z Z^T` (few rows), or the velocity
+//! `v' = v_free + sum_r W_r l_r` through `W_r = M^-1 J_r^T` (many rows); see docs/physics.md.
 
 use glam::DVec3;
 
 use crate::crba;
-use crate::data::Data;
-use crate::model::Model;
+use crate::data::{Contact, Data};
+use crate::model::{Model, SolverSpace};
 
 const NONE: usize = usize::MAX;
 
@@ -36,30 +38,6 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
         }
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
-}
-
-/// `(a . v, b . v, c . v)` in one pass over `v`, each with [`dot`]'s summation order.
-#[inline]
-fn dot3(a: &[f64], b: &[f64], c: &[f64], v: &[f64]) -> [f64; 3] {
-    let n = v.len();
-    let (a, b, c) = (&a[..n], &b[..n], &c[..n]);
-    let mut acc = [[0.0f64; 4]; 3];
-    let split = n - n % 4;
-    for i in (0..split).step_by(4) {
-        let x: &[f64; 4] = v[i..i + 4].try_into().unwrap();
-        for (acc, row) in acc.iter_mut().zip([a, b, c]) {
-            let r: &[f64; 4] = row[i..i + 4].try_into().unwrap();
-            for k in 0..4 {
-                acc[k] += r[k] * x[k];
-            }
-        }
-    }
-    let mut out = [0.0; 3];
-    for ((o, acc), row) in out.iter_mut().zip(acc).zip([a, b, c]) {
-        let tail: f64 = (split..n).map(|i| row[i] * v[i]).sum();
-        *o = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
-    }
-    out
 }
 
 /// `y += da a + db b + dc c` in one pass.
@@ -86,6 +64,7 @@ fn point_row(model: &Model, data: &mut Data, r: usize, body: usize, p: DVec3, di
     let row = &mut data.efc_j[r * nv..(r + 1) * nv];
     row.iter_mut().for_each(|x| *x = 0.0);
     let mut d = model.body_lastdof[body];
+    data.efc_leaf[r] = d;
     while d != NONE {
         let arm = p - data.xpos[model.dof_body[d]];
         row[d] = data.dof_axis[d].dot(arm.cross(dir)) + data.dof_lin[d].dot(dir);
@@ -100,6 +79,7 @@ fn dof_row(model: &Model, data: &mut Data, r: usize, d: usize, sign: f64, slot: 
     let row = &mut data.efc_j[r * nv..(r + 1) * nv];
     row.iter_mut().for_each(|x| *x = 0.0);
     row[d] = sign;
+    data.efc_leaf[r] = d;
     data.efc_dof[r] = (d, sign);
     data.efc_slot[r] = slot as u8;
 }
@@ -132,48 +112,320 @@ fn add_limit_row(
     data.limit_rows[d] |= 1 << side;
 }
 
-/// `W_r = M^-1 J_r^T` and the regularised diagonal `J_r W_r` for rows `from..to`, all
-/// right-hand sides solved together (dof-major scratch, then transposed into `efc_w`).
-fn prepare_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
+/// Rows `from..to` of `Z = D^-1/2 L^-T J^T`. A row's Jacobian lives on its leaf dof's path
+/// to the root, and so does its solve: the cost is the path's length squared, not `nv`
+/// times the tree's depth. Consecutive rows on the same path (a contact's three) are solved
+/// together.
+fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
     let nv = model.nv;
-    let n = to - from;
-    let stride = n;
-    let x = &mut data.efc_scratch[..nv * stride];
-    for r in 0..n {
-        for d in 0..nv {
-            x[d * stride + r] = data.efc_j[(from + r) * nv + d];
+    let parent = &model.dof_parent;
+    let mut r = from;
+    while r < to {
+        let leaf = data.efc_leaf[r];
+        if r + 3 <= to && data.efc_leaf[r + 1] == leaf && data.efc_leaf[r + 2] == leaf {
+            let (z0, rest) = data.efc_z[r * nv..(r + 3) * nv].split_at_mut(nv);
+            let (z1, z2) = rest.split_at_mut(nv);
+            z0.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
+            z1.copy_from_slice(&data.efc_j[(r + 1) * nv..(r + 2) * nv]);
+            z2.copy_from_slice(&data.efc_j[(r + 2) * nv..(r + 3) * nv]);
+            let mut i = leaf;
+            while i != NONE {
+                let (a, b, c) = (z0[i], z1[i], z2[i]);
+                let mut j = parent[i];
+                while j != NONE {
+                    let l = data.qld[i * nv + j];
+                    z0[j] -= l * a;
+                    z1[j] -= l * b;
+                    z2[j] -= l * c;
+                    j = parent[j];
+                }
+                let s = data.qld_isqrt[i];
+                (z0[i], z1[i], z2[i]) = (a * s, b * s, c * s);
+                i = parent[i];
+            }
+            r += 3;
+            continue;
         }
-    }
-    crba::solve_many(model, &data.qld, x, n, stride);
-    let reg = 1.0 + model.opt.regularization;
-    for r in 0..n {
-        let row = from + r;
-        for d in 0..nv {
-            data.efc_w[row * nv + d] = x[d * stride + r];
+        let z = &mut data.efc_z[r * nv..(r + 1) * nv];
+        z.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
+        let mut i = leaf;
+        while i != NONE {
+            let zi = z[i];
+            let mut j = parent[i];
+            while j != NONE {
+                z[j] -= data.qld[i * nv + j] * zi;
+                j = parent[j];
+            }
+            z[i] = zi * data.qld_isqrt[i];
+            i = parent[i];
         }
-        let (j, w) = (
-            &data.efc_j[row * nv..(row + 1) * nv],
-            &data.efc_w[row * nv..(row + 1) * nv],
-        );
-        data.efc_diag[row] = dot(j, w) * reg + 1e-14;
-        data.efc_inv_diag[row] = 1.0 / data.efc_diag[row];
+        r += 1;
     }
 }
 
-/// Projected Gauss-Seidel sweeps over `nrow` rows (the first `3 ncon` are contacts), keeping
-/// `qvel = qvel_free + W lambda` current. Returns the sweeps used and the last residual: the
-/// largest velocity change (m/s or rad/s) any row's update made in the last sweep.
+/// Where the sweeps keep the rows' velocities current. With few rows (a flailing robot)
+/// the Delassus matrix is small and a row's update touches `nrow` numbers; with many (a
+/// robot lying on its joints' friction rows and a dozen contacts) building it costs more than
+/// the sweeps it saves, and the generalized velocity, `nv` numbers, is the cheaper state.
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Space {
+    /// `u = J v` over the rows, updated through `A = J M^-1 J^T`.
+    Constraint,
+    /// `v` itself, updated through `W = M^-1 J^T`.
+    Velocity,
+}
+
+impl Space {
+    fn for_rows(choice: SolverSpace, nrow: usize, nv: usize) -> Space {
+        match choice {
+            SolverSpace::Constraint => Space::Constraint,
+            SolverSpace::Velocity => Space::Velocity,
+            SolverSpace::Auto if nrow <= nv => Space::Constraint,
+            SolverSpace::Auto => Space::Velocity,
+        }
+    }
+}
+
+/// Rows `from..nrow`: their `Z` rows, regularised diagonals `|z_r|^2`, and (for contacts
+/// among them) the friction block's step and couplings; then what `space` needs: the whole
+/// `A` (stride `nrow`), or the new rows' `W`.
+fn prepare_rows(
+    model: &Model,
+    data: &mut Data,
+    space: Space,
+    ncon: usize,
+    from: usize,
+    nrow: usize,
+) {
+    let nv = model.nv;
+    factor_rows(model, data, from, nrow);
+    let reg = 1.0 + model.opt.regularization;
+    for r in from..nrow {
+        let m = data.efc_leaf[r] + 1;
+        let z = &data.efc_z[r * nv..r * nv + m];
+        data.efc_diag[r] = dot(z, z) * reg + 1e-14;
+        data.efc_inv_diag[r] = 1.0 / data.efc_diag[r];
+    }
+    for ci in (from.div_ceil(3))..ncon {
+        // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
+        let r = 3 * ci;
+        let m = data.efc_leaf[r] + 1;
+        let z = |k: usize| &data.efc_z[(r + k) * nv..(r + k) * nv + m];
+        let (a12, a1n, a2n) = (dot(z(1), z(2)), dot(z(1), z(0)), dot(z(2), z(0)));
+        let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
+        let mean = 0.5 * (a11 + a22);
+        let t12 = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
+        data.efc_t12[ci] = t12;
+        data.efc_fric[ci] = [1.0 / t12, a1n, a2n];
+    }
+    match space {
+        Space::Constraint => delassus(model, data, nrow),
+        Space::Velocity => mobility_rows(model, data, from, nrow),
+    }
+}
+
+/// `Z` transposed into `efc_zt` (dof-major, stride `n`) for rows `from..from + n`, scaled
+/// per dof by `scale`.
+fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize, scaled: bool) {
+    let nv = model.nv;
+    let zt = &mut data.efc_zt[..nv * n];
+    zt.iter_mut().for_each(|x| *x = 0.0);
+    for r in 0..n {
+        let row = from + r;
+        let mut k = data.efc_leaf[row];
+        while k != NONE {
+            let s = if scaled { data.qld_isqrt[k] } else { 1.0 };
+            zt[k * n + r] = data.efc_z[row * nv + k] * s;
+            k = model.dof_parent[k];
+        }
+    }
+}
+
+/// The Delassus matrix `A = J M^-1 J^T = Z Z^T` of rows `0..nrow`, stride `nrow`.
+fn delassus(model: &Model, data: &mut Data, nrow: usize) {
+    let nv = model.nv;
+    if data.efc_a.len() < nrow * nrow {
+        data.efc_a.resize(nrow * nrow, 0.0);
+    }
+    // With Z dof-major, a row of A is a sum over the row's path of contiguous, vectorised
+    // passes over the rows.
+    transpose_z(model, data, 0, nrow, false);
+    let Data {
+        efc_z,
+        efc_zt,
+        efc_leaf,
+        efc_a,
+        ..
+    } = data;
+    // The lower triangle, then its mirror (A is symmetric).
+    for r in 0..nrow {
+        let a = &mut efc_a[r * nrow..r * nrow + r + 1];
+        a.iter_mut().for_each(|x| *x = 0.0);
+        let mut k = efc_leaf[r];
+        while k != NONE {
+            let zk = efc_z[r * nv + k];
+            for (a, z) in a.iter_mut().zip(&efc_zt[k * nrow..k * nrow + r + 1]) {
+                *a += zk * z;
+            }
+            k = model.dof_parent[k];
+        }
+    }
+    for r in 0..nrow {
+        for s in r + 1..nrow {
+            efc_a[r * nrow + s] = efc_a[s * nrow + r];
+        }
+    }
+}
+
+/// `W_r = M^-1 J_r^T = L^-1 D^-1/2 z_r` for rows `from..nrow`: the root-down half of the
+/// solve, all rows at once (dof-major, so the inner loops run over rows and vectorise).
+fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
+    let nv = model.nv;
+    let n = nrow - from;
+    transpose_z(model, data, from, n, true);
+    let x = &mut data.efc_zt[..nv * n];
+    for i in 0..nv {
+        let mut j = model.dof_parent[i];
+        while j != NONE {
+            let l = data.qld[i * nv + j];
+            let (lo, hi) = x.split_at_mut(i * n);
+            for (xi, xj) in hi[..n].iter_mut().zip(&lo[j * n..(j + 1) * n]) {
+                *xi -= l * xj;
+            }
+            j = model.dof_parent[j];
+        }
+    }
+    for r in 0..n {
+        for d in 0..nv {
+            data.efc_w[(from + r) * nv + d] = x[d * n + r];
+        }
+    }
+}
+
+/// The sweeps' view of the rows' velocities (see [`Space`]).
+trait RowVelocities {
+    /// `J_r v` of row `r`.
+    fn get(&self, r: usize) -> f64;
+    /// The velocities of rows `r..r + 3` (a contact's normal and friction rows).
+    fn get3(&self, r: usize) -> [f64; 3] {
+        [self.get(r), self.get(r + 1), self.get(r + 2)]
+    }
+    /// Row `r`'s impulse changed by `dl`.
+    fn add(&mut self, r: usize, dl: f64);
+    /// The impulses of rows `r..r + 3` changed by `dl`.
+    fn add3(&mut self, r: usize, dl: [f64; 3]);
+}
+
+/// Constraint space: `u = J v`, moved along the columns of `A`.
+struct ConstraintVelocities<'a> {
+    a: &'a [f64],
+    u: &'a mut [f64],
+}
+
+impl RowVelocities for ConstraintVelocities<'_> {
+    #[inline]
+    fn get(&self, r: usize) -> f64 {
+        self.u[r]
+    }
+    #[inline]
+    fn add(&mut self, r: usize, dl: f64) {
+        let n = self.u.len();
+        axpy(self.u, dl, &self.a[r * n..(r + 1) * n]);
+    }
+    #[inline]
+    fn add3(&mut self, r: usize, dl: [f64; 3]) {
+        // A is symmetric: its rows r..r+3 are the columns the update moves u along.
+        let n = self.u.len();
+        let a = self.a;
+        axpy3(
+            self.u,
+            dl,
+            &a[r * n..(r + 1) * n],
+            &a[(r + 1) * n..(r + 2) * n],
+            &a[(r + 2) * n..(r + 3) * n],
+        );
+    }
+}
+
+/// Velocity space: `v`, moved along `W`; a row's velocity is a dot product over its path.
+struct GeneralizedVelocities<'a> {
+    j: &'a [f64],
+    w: &'a [f64],
+    leaf: &'a [usize],
+    v: &'a mut [f64],
+}
+
+impl RowVelocities for GeneralizedVelocities<'_> {
+    #[inline]
+    fn get(&self, r: usize) -> f64 {
+        let (nv, m) = (self.v.len(), self.leaf[r] + 1);
+        dot(&self.j[r * nv..r * nv + m], &self.v[..m])
+    }
+    #[inline]
+    fn add(&mut self, r: usize, dl: f64) {
+        let nv = self.v.len();
+        axpy(self.v, dl, &self.w[r * nv..(r + 1) * nv]);
+    }
+    #[inline]
+    fn add3(&mut self, r: usize, dl: [f64; 3]) {
+        let nv = self.v.len();
+        let w = self.w;
+        axpy3(
+            self.v,
+            dl,
+            &w[r * nv..(r + 1) * nv],
+            &w[(r + 1) * nv..(r + 2) * nv],
+            &w[(r + 2) * nv..(r + 3) * nv],
+        );
+    }
+}
+
+/// Sets the sweeps' state from the impulses: `u = J v_free + A lambda` (constraint space)
+/// or `v = v_free + W lambda` (velocity space).
+fn warm_start(model: &Model, data: &mut Data, space: Space, nrow: usize) {
+    let nv = model.nv;
+    match space {
+        Space::Constraint => {
+            for r in 0..nrow {
+                let m = data.efc_leaf[r] + 1;
+                let jv = dot(&data.efc_j[r * nv..r * nv + m], &data.qvel_free[..m]);
+                let al = dot(
+                    &data.efc_a[r * nrow..(r + 1) * nrow],
+                    &data.efc_lambda[..nrow],
+                );
+                data.efc_u[r] = jv + al;
+            }
+        }
+        Space::Velocity => {
+            data.qvel.copy_from_slice(&data.qvel_free);
+            for r in 0..nrow {
+                let l = data.efc_lambda[r];
+                if l != 0.0 {
+                    axpy(&mut data.qvel, l, &data.efc_w[r * nv..(r + 1) * nv]);
+                }
+            }
+        }
+    }
+}
+
+/// Projected Gauss-Seidel sweeps over `nrow` rows (the first `3 ncon` are contacts) in
+/// `space`. Returns the sweeps used and the last residual: the largest velocity change
+/// (m/s or rad/s) any row's update made in the last sweep.
 fn sweeps(
     model: &Model,
     data: &mut Data,
+    space: Space,
     ncon: usize,
     nrow: usize,
     max_sweeps: usize,
 ) -> (usize, f64) {
-    let nv = model.nv;
     let Data {
         efc_j,
         efc_w,
+        efc_a,
+        efc_u,
+        efc_leaf,
+        qvel,
         efc_diag,
         efc_lambda,
         efc_target,
@@ -182,11 +434,73 @@ fn sweeps(
         efc_t12,
         efc_fric,
         efc_inv_diag,
-        efc_dof,
-        qvel,
         contacts,
         ..
     } = data;
+    let rows = Rows {
+        diag: efc_diag,
+        inv_diag: efc_inv_diag,
+        lambda: efc_lambda,
+        target: efc_target,
+        lo: efc_lo,
+        hi: efc_hi,
+        t12: efc_t12,
+        fric: efc_fric,
+        contacts,
+    };
+    let tolerance = model.opt.solver_tolerance;
+    match space {
+        Space::Constraint => {
+            let mut vel = ConstraintVelocities {
+                a: &efc_a[..nrow * nrow],
+                u: &mut efc_u[..nrow],
+            };
+            sweep_rows(rows, &mut vel, ncon, nrow, max_sweeps, tolerance)
+        }
+        Space::Velocity => {
+            let mut vel = GeneralizedVelocities {
+                j: efc_j,
+                w: efc_w,
+                leaf: efc_leaf,
+                v: qvel,
+            };
+            sweep_rows(rows, &mut vel, ncon, nrow, max_sweeps, tolerance)
+        }
+    }
+}
+
+/// What the sweeps read and write of the rows.
+struct Rows<'a> {
+    diag: &'a [f64],
+    inv_diag: &'a [f64],
+    lambda: &'a mut [f64],
+    target: &'a [f64],
+    lo: &'a [f64],
+    hi: &'a [f64],
+    t12: &'a [f64],
+    fric: &'a [[f64; 3]],
+    contacts: &'a [Contact],
+}
+
+fn sweep_rows(
+    rows: Rows,
+    vel: &mut impl RowVelocities,
+    ncon: usize,
+    nrow: usize,
+    max_sweeps: usize,
+    tolerance: f64,
+) -> (usize, f64) {
+    let Rows {
+        diag,
+        inv_diag,
+        lambda,
+        target,
+        lo,
+        hi,
+        t12,
+        fric,
+        contacts,
+    } = rows;
     let mut iters = 0;
     let mut residual = 0.0;
     for _ in 0..max_sweeps.max(1) {
@@ -194,27 +508,22 @@ fn sweeps(
         residual = 0.0f64;
         for ci in 0..ncon {
             let r = 3 * ci;
-            let (jn, j1, j2) = (
-                &efc_j[r * nv..(r + 1) * nv],
-                &efc_j[(r + 1) * nv..(r + 2) * nv],
-                &efc_j[(r + 2) * nv..(r + 3) * nv],
-            );
-            let [vn, v1, v2] = dot3(jn, j1, j2, qvel);
+            let [vn, v1, v2] = vel.get3(r);
             // Normal: l_n <- max(0, l_n - (J_n v - target) / A_nn).
-            let ln_old = efc_lambda[r];
-            let ln = (ln_old - (vn - efc_target[r]) * efc_inv_diag[r]).max(0.0);
+            let ln_old = lambda[r];
+            let ln = (ln_old - (vn - target[r]) * inv_diag[r]).max(0.0);
             let dn = ln - ln_old;
-            residual = residual.max(dn.abs() * efc_diag[r]);
+            residual = residual.max(dn.abs() * diag[r]);
             // The friction rows see the normal update through the block's couplings (the
-            // same velocities a fresh product would give, without a pass over v).
-            let [step, a1n, a2n] = efc_fric[ci];
+            // same velocities a fresh product would give, without a pass over the state).
+            let [step, a1n, a2n] = fric[ci];
             let (v1, v2) = (v1 + a1n * dn, v2 + a2n * dn);
             // Friction: a step against the slip velocity, then projection onto the disk. The
             // step is isotropic (1 / largest eigenvalue of the 2x2 block) so that a sliding
             // contact's fixed point has its friction exactly opposite to its slip, as Coulomb's
             // law says; the block's own metric would skew it.
             let bound = contacts[ci].friction * ln;
-            let (o1, o2) = (efc_lambda[r + 1], efc_lambda[r + 2]);
+            let (o1, o2) = (lambda[r + 1], lambda[r + 2]);
             let (mut l1, mut l2) = (o1 - v1 * step, o2 - v2 * step);
             let norm = (l1 * l1 + l2 * l2).sqrt();
             if norm > bound {
@@ -224,37 +533,52 @@ fn sweeps(
             }
             let (d1, d2) = (l1 - o1, l2 - o2);
             if dn != 0.0 || d1 != 0.0 || d2 != 0.0 {
-                axpy3(
-                    qvel,
-                    [dn, d1, d2],
-                    &efc_w[r * nv..(r + 1) * nv],
-                    &efc_w[(r + 1) * nv..(r + 2) * nv],
-                    &efc_w[(r + 2) * nv..(r + 3) * nv],
-                );
+                vel.add3(r, [dn, d1, d2]);
             }
-            efc_lambda[r] = ln;
-            efc_lambda[r + 1] = l1;
-            efc_lambda[r + 2] = l2;
-            residual = residual.max((d1.abs() + d2.abs()) * efc_t12[ci]);
+            lambda[r] = ln;
+            lambda[r + 1] = l1;
+            lambda[r + 2] = l2;
+            residual = residual.max((d1.abs() + d2.abs()) * t12[ci]);
         }
         for r in 3 * ncon..nrow {
-            // Joint rows: J = sign * e_d, so J v needs one entry.
-            let (d, sign) = efc_dof[r];
-            let v = sign * qvel[d];
-            let old = efc_lambda[r];
-            let l = (old - (v - efc_target[r]) * efc_inv_diag[r]).clamp(efc_lo[r], efc_hi[r]);
+            let old = lambda[r];
+            let l = (old - (vel.get(r) - target[r]) * inv_diag[r]).clamp(lo[r], hi[r]);
             let dl = l - old;
             if dl != 0.0 {
-                axpy(qvel, dl, &efc_w[r * nv..(r + 1) * nv]);
-                efc_lambda[r] = l;
-                residual = residual.max(dl.abs() * efc_diag[r]);
+                vel.add(r, dl);
+                lambda[r] = l;
+                residual = residual.max(dl.abs() * diag[r]);
             }
         }
-        if residual < model.opt.solver_tolerance {
+        if residual < tolerance {
             break;
         }
     }
     (iters, residual)
+}
+
+/// `qfrc_constraint = J^T lambda / dt`, and in constraint space the constrained next
+/// velocity `qvel = qvel_free + M^-1 J^T lambda` (velocity space keeps `qvel` current).
+fn constrained_velocity(model: &Model, data: &mut Data, space: Space, nrow: usize) {
+    let nv = model.nv;
+    let f = &mut data.qfrc_constraint;
+    f.iter_mut().for_each(|x| *x = 0.0);
+    for r in 0..nrow {
+        let l = data.efc_lambda[r];
+        if l != 0.0 {
+            let m = data.efc_leaf[r] + 1;
+            axpy(&mut f[..m], l, &data.efc_j[r * nv..r * nv + m]);
+        }
+    }
+    if space == Space::Constraint {
+        data.qvel.copy_from_slice(f);
+        crba::solve(model, &data.qld, &mut data.qvel);
+        for d in 0..nv {
+            data.qvel[d] += data.qvel_free[d];
+        }
+    }
+    let dt = model.opt.dt;
+    f.iter_mut().for_each(|x| *x /= dt);
 }
 
 /// Constraint stage: `contacts`, limits, `qvel_free`, factor `qld` => `qvel` (the
@@ -320,26 +644,12 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         return;
     }
 
-    // --- W = M^-1 J^T, the diagonal of J M^-1 J^T, friction block eigenvalues -----------
-    prepare_rows(model, data, 0, nrow);
-    for ci in 0..ncon {
-        // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
-        let r = 3 * ci;
-        let a12 = dot(
-            &data.efc_j[(r + 1) * nv..(r + 2) * nv],
-            &data.efc_w[(r + 2) * nv..(r + 3) * nv],
-        );
-        let (a11, a22) = (data.efc_diag[r + 1], data.efc_diag[r + 2]);
-        let mean = 0.5 * (a11 + a22);
-        let t12 = mean + (0.25 * (a11 - a22) * (a11 - a22) + a12 * a12).sqrt();
-        data.efc_t12[ci] = t12;
-        let wn = &data.efc_w[r * nv..(r + 1) * nv];
-        data.efc_fric[ci] = [
-            1.0 / t12,
-            dot(&data.efc_j[(r + 1) * nv..(r + 2) * nv], wn),
-            dot(&data.efc_j[(r + 2) * nv..(r + 3) * nv], wn),
-        ];
+    // --- the Delassus matrix in constraint space ------------------------------------------
+    for d in 0..nv {
+        data.qld_isqrt[d] = 1.0 / data.qld[d * nv + d].sqrt();
     }
+    let space = Space::for_rows(opt.solver_space, nrow, nv);
+    prepare_rows(model, data, space, ncon, 0, nrow);
 
     // --- warm start from the previous step's impulses of the same (geom, feature) ---------
     let mut k = 0;
@@ -366,15 +676,11 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         let l = data.dof_impulse[d][data.efc_slot[r] as usize];
         data.efc_lambda[r] = l.clamp(data.efc_lo[r], data.efc_hi[r]);
     }
-    for r in 0..nrow {
-        let l = data.efc_lambda[r];
-        if l != 0.0 {
-            axpy(&mut data.qvel, l, &data.efc_w[r * nv..(r + 1) * nv]);
-        }
-    }
+    warm_start(model, data, space, nrow);
 
     // --- sweeps; limits the solution would cross then join the active set ----------------
-    let (mut iters, mut residual) = sweeps(model, data, ncon, nrow, opt.solver_iterations);
+    let (mut iters, mut residual) = sweeps(model, data, space, ncon, nrow, opt.solver_iterations);
+    constrained_velocity(model, data, space, nrow);
     for _ in 0..2 {
         let before = nrow;
         for d in 0..nv {
@@ -396,10 +702,15 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         if nrow == before {
             break;
         }
-        prepare_rows(model, data, before, nrow);
-        let (i, r) = sweeps(model, data, ncon, nrow, opt.solver_iterations);
+        prepare_rows(model, data, space, ncon, before, nrow);
+        if space == Space::Constraint {
+            // A's stride changed: the row velocities start over from the impulses.
+            warm_start(model, data, space, nrow);
+        }
+        let (i, r) = sweeps(model, data, space, ncon, nrow, opt.solver_iterations);
         iters += i;
         residual = r;
+        constrained_velocity(model, data, space, nrow);
     }
     data.solver_iterations = iters;
     data.solver_rows = nrow;
@@ -425,16 +736,5 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     for r in 3 * ncon..nrow {
         let (d, _) = data.efc_dof[r];
         data.dof_impulse[d][data.efc_slot[r] as usize] = data.efc_lambda[r];
-    }
-    data.qfrc_constraint.iter_mut().for_each(|x| *x = 0.0);
-    for r in 0..nrow {
-        let l = data.efc_lambda[r] / dt;
-        if l != 0.0 {
-            axpy(
-                &mut data.qfrc_constraint,
-                l,
-                &data.efc_j[r * nv..(r + 1) * nv],
-            );
-        }
     }
 }

@@ -125,10 +125,23 @@ pub struct Data {
     pub body_contact_force: Vec<DVec3>,
     /// Constraint rows scratch: Jacobians `[rows * nv]`.
     pub efc_j: Vec<f64>,
-    /// Constraint rows scratch: `M^-1 J^T` columns `[rows * nv]`.
+    /// Constraint rows scratch: `Z = D^-1/2 L^-T J^T` by rows `[rows * nv]` (with
+    /// `M = L^T D L`, the Delassus matrix is `J M^-1 J^T = Z Z^T`); zero off each row's chain.
+    pub efc_z: Vec<f64>,
+    /// Constraint rows scratch: `W = M^-1 J^T` by rows `[rows * nv]` (velocity-space sweeps).
     pub efc_w: Vec<f64>,
-    /// Dof-major scratch for solving all rows at once `[nv * rows]`.
-    pub efc_scratch: Vec<f64>,
+    /// `Z` (or `D^-1/2 Z`) transposed, dof-major with a row count as stride `[nv * rows]`.
+    pub efc_zt: Vec<f64>,
+    /// Constraint rows scratch: the deepest dof each row's Jacobian reaches; the row is
+    /// non-zero only on that dof's path to the root `[rows]`.
+    pub efc_leaf: Vec<usize>,
+    /// Constraint rows scratch: the Delassus matrix `J M^-1 J^T`, `[n * n]` for this step's
+    /// `n` rows (grown on first need, then reused).
+    pub efc_a: Vec<f64>,
+    /// Constraint rows scratch: each row's velocity `J_r v` at the current impulses `[rows]`.
+    pub efc_u: Vec<f64>,
+    /// `1 / sqrt(D)` of the factor `qld`, `[nv]`.
+    pub qld_isqrt: Vec<f64>,
     /// Constraint rows scratch: diagonal of `J M^-1 J^T` `[rows]`.
     pub efc_diag: Vec<f64>,
     /// Constraint rows scratch: impulses `[rows]`.
@@ -223,8 +236,14 @@ impl Data {
             contacts_prev: Vec::with_capacity(MAX_CONTACTS),
             body_contact_force: vec![DVec3::ZERO; nb],
             efc_j: vec![0.0; rows * nv],
+            efc_z: vec![0.0; rows * nv],
             efc_w: vec![0.0; rows * nv],
-            efc_scratch: vec![0.0; rows * nv],
+            efc_zt: vec![0.0; rows * nv],
+            efc_leaf: vec![0; rows],
+            // Room for the rows of a robot at rest (contacts and friction loss) up front.
+            efc_a: vec![0.0; rows.min(64) * rows.min(64)],
+            efc_u: vec![0.0; rows],
+            qld_isqrt: vec![0.0; nv],
             efc_diag: vec![0.0; rows],
             efc_lambda: vec![0.0; rows],
             efc_target: vec![0.0; rows],

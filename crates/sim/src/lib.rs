@@ -43,6 +43,7 @@ pub use collision::{Ground, Plane};
 pub use data::{Contact, Data};
 pub use forward::{step, step_n};
 pub use model::{
-    Actuator, BodySpec, DofProps, Geom, Integrator, JointKind, Model, Options, Shape, WORLD,
+    Actuator, BodySpec, DofProps, Geom, Integrator, JointKind, Model, Options, Shape, SolverSpace,
+    WORLD,
 };
 pub use terrain::{Heightfield, Terrain, TerrainConfig, TerrainKind};

@@ -200,6 +200,21 @@ pub enum Integrator {
     Rk4,
 }
 
+/// Where the constraint solver's sweeps keep the rows' velocities (the same iterates either
+/// way, up to rounding; the cost differs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SolverSpace {
+    /// Constraint space while there are at most `nv` rows, velocity space beyond.
+    #[default]
+    Auto,
+    /// Row velocities `J v`, through the Delassus matrix `J M^-1 J^T` (a row update costs
+    /// the row count).
+    Constraint,
+    /// The generalized velocity, through `M^-1 J^T` (a row update costs `nv`).
+    Velocity,
+}
+
 /// Numerical settings of the simulator; defaults are the paper's (5 ms physics step).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -230,6 +245,8 @@ pub struct Options {
     pub regularization: f64,
     /// Default Coulomb friction coefficient between bodies and the ground.
     pub friction: f64,
+    /// Where the solver's sweeps run.
+    pub solver_space: SolverSpace,
 }
 
 impl Default for Options {
@@ -245,6 +262,7 @@ impl Default for Options {
             contact_margin: 0.001,
             regularization: 1e-8,
             friction: 1.0,
+            solver_space: SolverSpace::Auto,
         }
     }
 }

@@ -57,6 +57,10 @@ pub enum BenchCommand {
         /// Skip the MuJoCo baseline.
         #[arg(long)]
         no_mujoco: bool,
+        /// Scenes to time (standing, lying, flailing); the thread-scaling batch runs only
+        /// with flailing among them.
+        #[arg(long, value_delimiter = ',', default_value = "standing,lying,flailing")]
+        scenes: Vec<String>,
     },
 }
 
@@ -68,7 +72,8 @@ pub fn run(cmd: BenchCommand) -> Result<(), Box<dyn std::error::Error>> {
             steps,
             envs,
             no_mujoco,
-        } => bench_sim(&robots, steps, envs, no_mujoco),
+            scenes,
+        } => bench_sim(&robots, &scenes, steps, envs, no_mujoco),
         BenchCommand::Env { robot, envs, steps } => bench_env(&robot, envs, steps),
         BenchCommand::Train {
             robot,
@@ -259,10 +264,18 @@ fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), 
 
 fn bench_sim(
     robots: &[String],
+    scenes: &[String],
     steps: usize,
     envs: usize,
     no_mujoco: bool,
 ) -> Result<(), Box<dyn std::error::Error>> {
+    if let Some(bad) = scenes.iter().find(|s| !SCENES.contains(&s.as_str())) {
+        return Err(format!(
+            "--scenes: unknown scene {bad:?} (known: {})",
+            SCENES.join(", ")
+        )
+        .into());
+    }
     println!("uprise bench sim: dt 5 ms, one environment per core, {steps} timed steps per scene, best of 3");
     println!(
         "{:<8} {:<9} {:>14} {:>9} {:>14} {:>9} {:>8}",
@@ -270,7 +283,7 @@ fn bench_sim(
     );
     for name in robots {
         let robot = Robot::load(name, WheelMode::Active, Options::default())?;
-        for scene in SCENES {
+        for scene in SCENES.into_iter().filter(|s| scenes.iter().any(|x| x == s)) {
             // Best of three runs each, interleaved: the machine is shared and noisy.
             let mut ours = (0.0f64, 0.0);
             let mut theirs: Result<(f64, f64), String> = Err("skipped".to_string());
@@ -305,6 +318,9 @@ fn bench_sim(
                     robot.name, scene, ours, ncon
                 ),
             }
+        }
+        if !scenes.iter().any(|s| s == "flailing") {
+            continue;
         }
         let chunks = (steps / CHUNK / envs).max(5);
         let one = (0..3)
