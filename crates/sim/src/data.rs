@@ -240,8 +240,10 @@ impl Data {
             efc_w: vec![0.0; rows * nv],
             efc_zt: vec![0.0; rows * nv],
             efc_leaf: vec![0; rows],
-            // Room for the rows of a robot at rest (contacts and friction loss) up front.
-            efc_a: vec![0.0; rows.min(64) * rows.min(64)],
+            // The automatic solver space builds A for at most nv rows; limits joining after
+            // the sweeps, or a forced constraint space, can grow it (rarely, and only to a
+            // size not seen before).
+            efc_a: vec![0.0; rows.min(nv) * rows.min(nv)],
             efc_u: vec![0.0; rows],
             qld_isqrt: vec![0.0; nv],
             efc_diag: vec![0.0; rows],

@@ -313,12 +313,15 @@ impl RigidInertia {
         let r = x.trans;
         let h_rot = et * self.h;
         let io_rot = et * self.io * x.rot;
-        let rx = skew(r);
-        let hx = skew(h_rot);
+        // With [a]x [b]x = b a^T - (a . b) I, the shift terms are outer products:
+        // [h]x [r]x + [r]x [h]x = r h^T + h r^T - 2 (r . h) I, [r]x [r]x = r r^T - |r|^2 I.
+        let outer = |a: DVec3, b: DVec3| DMat3::from_cols(a * b.x, a * b.y, a * b.z);
+        let shift = outer(r, h_rot) + outer(h_rot, r) + outer(r, r) * self.mass;
+        let diag = 2.0 * r.dot(h_rot) + r.length_squared() * self.mass;
         RigidInertia {
             mass: self.mass,
             h: h_rot + r * self.mass,
-            io: io_rot - (hx * rx + rx * hx) - rx * rx * self.mass,
+            io: io_rot - shift + DMat3::from_diagonal(DVec3::splat(diag)),
         }
     }
 
