@@ -611,13 +611,37 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                     if dist >= 0.0 {
                         return;
                     }
-                    let Some(t) = exit_along(&g.shape, q, rot_t * up) else {
-                        return;
-                    };
-                    (dist, n) = (-t, up);
-                    if dist_next < 0.0 {
-                        if let Some(t) = exit_along(&g.shape, q_next, rot_next_t * up) {
-                            dist_next = -t;
+                    if let Shape::Box { half } = g.shape {
+                        // A box leaves through the nearest of its faces whose push lifts it
+                        // off the ground (a thin thigh across a stair's edge: through its
+                        // side, not along the ground's normal through its whole width).
+                        let mut best: Option<(f64, f64, DVec3)> = None;
+                        for axis in 0..3 {
+                            for sgn in [-1.0, 1.0] {
+                                let push = -(rot.col(axis) * sgn);
+                                if push.dot(up) <= 0.0 {
+                                    continue;
+                                }
+                                let exit = half[axis] - sgn * q[axis];
+                                if best.is_none_or(|b| exit < b.0) {
+                                    let exit_next = half[axis] - sgn * q_next[axis];
+                                    best = Some((exit, exit_next, push));
+                                }
+                            }
+                        }
+                        let Some((exit, exit_next, push)) = best else {
+                            return;
+                        };
+                        (dist, dist_next, n) = (-exit, -exit_next, push);
+                    } else {
+                        let Some(t) = exit_along(&g.shape, q, rot_t * up) else {
+                            return;
+                        };
+                        (dist, n) = (-t, up);
+                        if dist_next < 0.0 {
+                            if let Some(t) = exit_along(&g.shape, q_next, rot_next_t * up) {
+                                dist_next = -t;
+                            }
                         }
                     }
                 }
