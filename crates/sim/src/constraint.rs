@@ -224,8 +224,8 @@ fn prepare_rows(
     }
 }
 
-/// `Z` transposed into `efc_zt` (dof-major, stride `n`) for rows `from..from + n`, scaled
-/// per dof by `scale`.
+/// `Z` transposed into `efc_zt` (dof-major, stride `n`) for rows `from..from + n`; `scaled`
+/// multiplies each dof's entries by `D^-1/2` (the start of `W`'s root-down half).
 fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize, scaled: bool) {
     let nv = model.nv;
     let zt = &mut data.efc_zt[..nv * n];
