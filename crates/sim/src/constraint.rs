@@ -316,6 +316,19 @@ trait RowVelocities {
     fn add3(&mut self, r: usize, dl: [f64; 3]);
 }
 
+/// `state += sum_k dl[k] m_(r + k)`, with `m` stored by rows of the state's length (one row
+/// or a contact's three in one pass).
+#[inline]
+fn add_rows(state: &mut [f64], m: &[f64], r: usize, dl: &[f64]) {
+    let n = state.len();
+    let row = |k: usize| &m[(r + k) * n..(r + k + 1) * n];
+    match *dl {
+        [d] => axpy(state, d, row(0)),
+        [d0, d1, d2] => axpy3(state, [d0, d1, d2], row(0), row(1), row(2)),
+        _ => unreachable!("one row or a contact's three"),
+    }
+}
+
 /// Constraint space: `u = J v`, moved along the columns of `A`.
 struct ConstraintVelocities<'a> {
     a: &'a [f64],
@@ -327,23 +340,14 @@ impl RowVelocities for ConstraintVelocities<'_> {
     fn get(&self, r: usize) -> f64 {
         self.u[r]
     }
+    // A is symmetric: its rows are the columns an update moves u along.
     #[inline]
     fn add(&mut self, r: usize, dl: f64) {
-        let n = self.u.len();
-        axpy(self.u, dl, &self.a[r * n..(r + 1) * n]);
+        add_rows(self.u, self.a, r, &[dl]);
     }
     #[inline]
     fn add3(&mut self, r: usize, dl: [f64; 3]) {
-        // A is symmetric: its rows r..r+3 are the columns the update moves u along.
-        let n = self.u.len();
-        let a = self.a;
-        axpy3(
-            self.u,
-            dl,
-            &a[r * n..(r + 1) * n],
-            &a[(r + 1) * n..(r + 2) * n],
-            &a[(r + 2) * n..(r + 3) * n],
-        );
+        add_rows(self.u, self.a, r, &dl);
     }
 }
 
@@ -363,20 +367,11 @@ impl RowVelocities for GeneralizedVelocities<'_> {
     }
     #[inline]
     fn add(&mut self, r: usize, dl: f64) {
-        let nv = self.v.len();
-        axpy(self.v, dl, &self.w[r * nv..(r + 1) * nv]);
+        add_rows(self.v, self.w, r, &[dl]);
     }
     #[inline]
     fn add3(&mut self, r: usize, dl: [f64; 3]) {
-        let nv = self.v.len();
-        let w = self.w;
-        axpy3(
-            self.v,
-            dl,
-            &w[r * nv..(r + 1) * nv],
-            &w[(r + 1) * nv..(r + 2) * nv],
-            &w[(r + 2) * nv..(r + 3) * nv],
-        );
+        add_rows(self.v, self.w, r, &dl);
     }
 }
 
@@ -644,7 +639,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         return;
     }
 
-    // --- the Delassus matrix in constraint space ------------------------------------------
+    // --- rows factored; the Delassus matrix (constraint space) or W (velocity space) --------
     for d in 0..nv {
         data.qld_isqrt[d] = 1.0 / data.qld[d * nv + d].sqrt();
     }
