@@ -477,6 +477,7 @@ struct Rows<'a> {
     contacts: &'a [Contact],
 }
 
+/// The sweeps themselves, the same in either space (`vel` reads and moves the rows' velocities).
 fn sweep_rows(
     rows: Rows,
     vel: &mut impl RowVelocities,
