@@ -16,8 +16,6 @@ use crate::crba;
 use crate::data::{Contact, Data};
 use crate::model::{Model, SolverSpace};
 
-const NONE: usize = usize::MAX;
-
 /// Dot product with four partial sums (a fixed order, so results are reproducible; a single
 /// running sum would serialise on the add latency).
 #[inline]
@@ -63,12 +61,11 @@ fn point_row(model: &Model, data: &mut Data, r: usize, body: usize, p: DVec3, di
     let nv = model.nv;
     let row = &mut data.efc_j[r * nv..(r + 1) * nv];
     row.iter_mut().for_each(|x| *x = 0.0);
-    let mut d = model.body_lastdof[body];
-    data.efc_leaf[r] = d;
-    while d != NONE {
+    let leaf = model.body_lastdof[body];
+    data.efc_leaf[r] = leaf;
+    for &d in model.dof_path(leaf) {
         let arm = p - data.xpos[model.dof_body[d]];
         row[d] = data.dof_axis[d].dot(arm.cross(dir)) + data.dof_lin[d].dot(dir);
-        d = model.dof_parent[d];
     }
 }
 
@@ -118,7 +115,6 @@ fn add_limit_row(
 /// together.
 fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
     let nv = model.nv;
-    let parent = &model.dof_parent;
     let mut r = from;
     while r < to {
         let leaf = data.efc_leaf[r];
@@ -128,36 +124,29 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
             z0.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
             z1.copy_from_slice(&data.efc_j[(r + 1) * nv..(r + 2) * nv]);
             z2.copy_from_slice(&data.efc_j[(r + 2) * nv..(r + 3) * nv]);
-            let mut i = leaf;
-            while i != NONE {
+            for &i in model.dof_path(leaf) {
                 let (a, b, c) = (z0[i], z1[i], z2[i]);
-                let mut j = parent[i];
-                while j != NONE {
-                    let l = data.qld[i * nv + j];
+                let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+                for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
                     z0[j] -= l * a;
                     z1[j] -= l * b;
                     z2[j] -= l * c;
-                    j = parent[j];
                 }
                 let s = data.qld_isqrt[i];
                 (z0[i], z1[i], z2[i]) = (a * s, b * s, c * s);
-                i = parent[i];
             }
             r += 3;
             continue;
         }
         let z = &mut data.efc_z[r * nv..(r + 1) * nv];
         z.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
-        let mut i = leaf;
-        while i != NONE {
+        for &i in model.dof_path(leaf) {
             let zi = z[i];
-            let mut j = parent[i];
-            while j != NONE {
-                z[j] -= data.qld[i * nv + j] * zi;
-                j = parent[j];
+            let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+            for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
+                z[j] -= l * zi;
             }
             z[i] = zi * data.qld_isqrt[i];
-            i = parent[i];
         }
         r += 1;
     }
@@ -232,11 +221,9 @@ fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize, scaled: bo
     zt.iter_mut().for_each(|x| *x = 0.0);
     for r in 0..n {
         let row = from + r;
-        let mut k = data.efc_leaf[row];
-        while k != NONE {
+        for &k in model.dof_path(data.efc_leaf[row]) {
             let s = if scaled { data.qld_isqrt[k] } else { 1.0 };
             zt[k * n + r] = data.efc_z[row * nv + k] * s;
-            k = model.dof_parent[k];
         }
     }
 }
@@ -261,13 +248,11 @@ fn delassus(model: &Model, data: &mut Data, nrow: usize) {
     for r in 0..nrow {
         let a = &mut efc_a[r * nrow..r * nrow + r + 1];
         a.iter_mut().for_each(|x| *x = 0.0);
-        let mut k = efc_leaf[r];
-        while k != NONE {
+        for &k in model.dof_path(efc_leaf[r]) {
             let zk = efc_z[r * nv + k];
             for (a, z) in a.iter_mut().zip(&efc_zt[k * nrow..k * nrow + r + 1]) {
                 *a += zk * z;
             }
-            k = model.dof_parent[k];
         }
     }
     for r in 0..nrow {
@@ -285,14 +270,12 @@ fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
     transpose_z(model, data, from, n, true);
     let x = &mut data.efc_zt[..nv * n];
     for i in 0..nv {
-        let mut j = model.dof_parent[i];
-        while j != NONE {
-            let l = data.qld[i * nv + j];
+        let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+        for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
             let (lo, hi) = x.split_at_mut(i * n);
             for (xi, xj) in hi[..n].iter_mut().zip(&lo[j * n..(j + 1) * n]) {
                 *xi -= l * xj;
             }
-            j = model.dof_parent[j];
         }
     }
     for r in 0..n {
@@ -642,7 +625,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
 
     // --- rows factored; the Delassus matrix (constraint space) or W (velocity space) --------
     for d in 0..nv {
-        data.qld_isqrt[d] = 1.0 / data.qld[d * nv + d].sqrt();
+        data.qld_isqrt[d] = 1.0 / data.qld[model.dof_path_adr[d]].sqrt();
     }
     let space = Space::for_rows(opt.solver_space, nrow, nv);
     prepare_rows(model, data, space, ncon, 0, nrow);

@@ -6,11 +6,9 @@ use crate::data::Data;
 use crate::model::{Model, WORLD};
 use crate::spatial::{Motion, Transform};
 
-const NONE: usize = usize::MAX;
-
 /// Joint-space inertia: `qpos` (after [`crate::kinematics::fwd_position`]) => `qm`, with
-/// armature on the diagonal. Only entries `(i, j)` where `j` is `i` or an ancestor of `i`
-/// (and their mirrors) are written; the rest of `qm` is left as is.
+/// armature on the diagonal: the entries `(i, j)` with `j` on `i`'s path to the root, in
+/// the sparse rows described at [`Data::qm`].
 ///
 /// As MuJoCo's `mj_crb`, everything is expressed in one frame (world axes, origin at the
 /// root body, so magnitudes stay small wherever the robot is): composite inertias then add
@@ -38,43 +36,38 @@ pub fn crba(model: &Model, data: &mut Data) {
     }
     for i in 0..nv {
         let f = data.crb[model.dof_body[i]].mul_motion(&data.dof_motion_w[i]);
-        let mut j = i;
-        while j != NONE {
-            let mij = data.dof_motion_w[j].dot(&f);
-            data.qm[i * nv + j] = mij;
-            data.qm[j * nv + i] = mij;
-            j = model.dof_parent[j];
+        let adr = model.dof_path_adr[i];
+        for (m, &j) in model.dof_path(i).iter().enumerate() {
+            data.qm[adr + m] = data.dof_motion_w[j].dot(&f);
         }
-        data.qm[i * nv + i] += model.dof[i].armature;
+        data.qm[adr] += model.dof[i].armature;
     }
 }
 
 /// Factorises `qm + diag(qdamp)` into `qld` as `L^T D L` (D on the diagonal, unit-lower L
-/// below it), exploiting the tree sparsity.
+/// below it), in `qm`'s sparse rows.
+///
+/// Eliminating dof `k` updates each ancestor `i = path_k[m]` at the columns of `i`'s own
+/// path, which is the tail `path_k[m..]` of `k`'s: row `i` takes a contiguous
+/// `row_i -= a * row_k[m..]`.
 pub fn factor(model: &Model, data: &mut Data) {
-    let nv = model.nv;
     let h = &mut data.qld;
-    // Copy only the sparse pattern (rows k, ancestor columns).
-    for k in 0..nv {
-        let mut i = k;
-        while i != NONE {
-            h[k * nv + i] = data.qm[k * nv + i];
-            i = model.dof_parent[i];
-        }
-        h[k * nv + k] += data.qdamp[k];
+    h.copy_from_slice(&data.qm);
+    for k in 0..model.nv {
+        h[model.dof_path_adr[k]] += data.qdamp[k];
     }
-    for k in (0..nv).rev() {
-        let hkk = h[k * nv + k];
-        let mut i = model.dof_parent[k];
-        while i != NONE {
-            let a = h[k * nv + i] / hkk;
-            let mut j = i;
-            while j != NONE {
-                h[i * nv + j] -= a * h[k * nv + j];
-                j = model.dof_parent[j];
+    for k in (0..model.nv).rev() {
+        let path = model.dof_path(k);
+        let (head, row_k) = h.split_at_mut(model.dof_path_adr[k]);
+        let row_k = &mut row_k[..path.len()];
+        for m in 1..path.len() {
+            let i = path[m];
+            let a = row_k[m] / row_k[0];
+            let row_i = &mut head[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+            for (hi, hk) in row_i.iter_mut().zip(&row_k[m..]) {
+                *hi -= a * hk;
             }
-            h[k * nv + i] = a;
-            i = model.dof_parent[i];
+            row_k[m] = a;
         }
     }
 }
@@ -84,39 +77,33 @@ pub fn solve(model: &Model, qld: &[f64], x: &mut [f64]) {
     let nv = model.nv;
     // L^T y = b, from the leaves up.
     for i in (0..nv).rev() {
+        let row = &qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
         let xi = x[i];
-        let mut j = model.dof_parent[i];
-        while j != NONE {
-            x[j] -= qld[i * nv + j] * xi;
-            j = model.dof_parent[j];
+        for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
+            x[j] -= l * xi;
         }
-    }
-    for i in 0..nv {
-        x[i] /= qld[i * nv + i];
+        x[i] = xi / row[0];
     }
     // L x = y, from the root down.
     for i in 0..nv {
+        let row = &qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
         let mut acc = x[i];
-        let mut j = model.dof_parent[i];
-        while j != NONE {
-            acc -= qld[i * nv + j] * x[j];
-            j = model.dof_parent[j];
+        for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
+            acc -= l * x[j];
         }
         x[i] = acc;
     }
 }
 
-/// `y = qm x` using the sparse pattern of [`crba`] (for tests and energy checks).
+/// `y = qm x` with `qm` in the sparse rows of [`crba`] (for tests and energy checks).
 pub fn mul_m(model: &Model, qm: &[f64], x: &[f64], y: &mut [f64]) {
-    let nv = model.nv;
     y.iter_mut().for_each(|v| *v = 0.0);
-    for i in 0..nv {
-        y[i] += qm[i * nv + i] * x[i];
-        let mut j = model.dof_parent[i];
-        while j != NONE {
-            y[i] += qm[i * nv + j] * x[j];
-            y[j] += qm[i * nv + j] * x[i];
-            j = model.dof_parent[j];
+    for i in 0..model.nv {
+        let row = &qm[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+        y[i] += row[0] * x[i];
+        for (m, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
+            y[i] += m * x[j];
+            y[j] += m * x[i];
         }
     }
 }

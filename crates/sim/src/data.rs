@@ -100,10 +100,12 @@ pub struct Data {
     pub aba_dinv: Vec<f64>,
     /// `u = tau - S^T p^A` per dof (ABA), `[nv]`.
     pub aba_uu: Vec<f64>,
-    /// Joint-space inertia (CRBA, with armature), dense row-major `[nv * nv]`; only entries
-    /// `(i, j)` with `j` an ancestor of `i` or `i` itself are meaningful.
+    /// Joint-space inertia (CRBA, with armature), lower triangle by sparse rows: row `i`
+    /// holds `(i, j)` for `j` in [`Model::dof_path`]`(i)` (the diagonal first), at
+    /// `Model::dof_path_adr[i]`, `[nnz]`.
     pub qm: Vec<f64>,
-    /// `L^T D L` factor of the step's iteration matrix, same layout as `qm`.
+    /// `L^T D L` factor of the step's iteration matrix, the layout of `qm`: `D` where the
+    /// diagonal is, unit-lower `L` off it.
     pub qld: Vec<f64>,
     /// Diagonal added to `qm` for implicit damping and PD stiffness, `[nv]`.
     pub qdamp: Vec<f64>,
@@ -224,8 +226,8 @@ impl Data {
             aba_u: vec![Force::ZERO; nv],
             aba_dinv: vec![0.0; nv],
             aba_uu: vec![0.0; nv],
-            qm: vec![0.0; nv * nv],
-            qld: vec![0.0; nv * nv],
+            qm: vec![0.0; model.nnz_m()],
+            qld: vec![0.0; model.nnz_m()],
             qdamp: vec![0.0; nv],
             qvel_free: vec![0.0; nv],
             cdof: model.dof_motion.clone(),

@@ -318,6 +318,13 @@ pub struct Model {
     /// Previous dof on the path to the root (`usize::MAX` at the root): the sparsity of the
     /// mass matrix (Featherstone's lambda), `[nv]`.
     pub dof_parent: Vec<usize>,
+    /// Each dof's path to the root, itself first, packed (see [`Model::dof_path`]): the
+    /// columns of its row in the sparse `qm` and `qld`, so the factor and solves walk
+    /// contiguous memory instead of chasing `dof_parent`, `[nnz]`.
+    pub dof_path_list: Vec<usize>,
+    /// Start of each dof's path in `dof_path_list`, and of its row in `qm` and `qld`,
+    /// `[nv + 1]`.
+    pub dof_path_adr: Vec<usize>,
     /// Last dof on the path from each body to the root (`usize::MAX` if none), `[nbody]`.
     pub body_lastdof: Vec<usize>,
     /// Motion subspace column of each dof in its body frame, `[nv]` (for a free joint's
@@ -355,6 +362,8 @@ impl Model {
             body_dofadr: Vec::with_capacity(n),
             dof_body: Vec::new(),
             dof_parent: Vec::new(),
+            dof_path_list: Vec::new(),
+            dof_path_adr: Vec::new(),
             dof_motion: Vec::new(),
             body_lastdof: Vec::with_capacity(n),
             dof: Vec::new(),
@@ -418,7 +427,33 @@ impl Model {
             m.body_rot.push(spec.rot);
             m.body_inertia.push(spec.inertia);
         }
+        for d in 0..m.nv {
+            m.dof_path_adr.push(m.dof_path_list.len());
+            let mut k = d;
+            while k != usize::MAX {
+                m.dof_path_list.push(k);
+                k = m.dof_parent[k];
+            }
+        }
+        m.dof_path_adr.push(m.dof_path_list.len());
         m
+    }
+
+    /// Dof `d`'s path to the root: `d`, its parent dof, ..., the root dof (empty for
+    /// `usize::MAX`, a body with no dof on its path). Row `d` of the sparse `qm` and `qld`
+    /// holds the entries `(d, path[k])` at `dof_path_adr[d] + k`.
+    #[inline]
+    pub fn dof_path(&self, d: usize) -> &[usize] {
+        if d == usize::MAX {
+            return &[];
+        }
+        &self.dof_path_list[self.dof_path_adr[d]..self.dof_path_adr[d + 1]]
+    }
+
+    /// Non-zeros of one triangle of the mass matrix (with the diagonal): the length of the
+    /// sparse `qm` and `qld`.
+    pub fn nnz_m(&self) -> usize {
+        self.dof_path_list.len()
     }
 
     /// Number of bodies.
