@@ -12,7 +12,7 @@
 
 use glam::DVec3;
 
-use crate::crba;
+use crate::crba::{self, for_each_ancestor};
 use crate::data::{Contact, Data};
 use crate::model::{Model, SolverSpace};
 
@@ -126,12 +126,11 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
             z2.copy_from_slice(&data.efc_j[(r + 2) * nv..(r + 3) * nv]);
             for &i in model.dof_path(leaf) {
                 let (a, b, c) = (z0[i], z1[i], z2[i]);
-                let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
-                for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
+                for_each_ancestor(model, &data.qld, i, |j, l| {
                     z0[j] -= l * a;
                     z1[j] -= l * b;
                     z2[j] -= l * c;
-                }
+                });
                 let s = data.qld_isqrt[i];
                 (z0[i], z1[i], z2[i]) = (a * s, b * s, c * s);
             }
@@ -142,10 +141,7 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
         z.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
         for &i in model.dof_path(leaf) {
             let zi = z[i];
-            let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
-            for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
-                z[j] -= l * zi;
-            }
+            for_each_ancestor(model, &data.qld, i, |j, l| z[j] -= l * zi);
             z[i] = zi * data.qld_isqrt[i];
         }
         r += 1;
@@ -213,17 +209,16 @@ fn prepare_rows(
     }
 }
 
-/// `Z` transposed into `efc_zt` (dof-major, stride `n`) for rows `from..from + n`; `scaled`
-/// multiplies each dof's entries by `D^-1/2` (the start of `W`'s root-down half).
-fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize, scaled: bool) {
+/// `D^-1/2 Z` transposed into `efc_zt` (dof-major, stride `n`) for rows `from..from + n`:
+/// the start of `W`'s root-down half.
+fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize) {
     let nv = model.nv;
     let zt = &mut data.efc_zt[..nv * n];
     zt.iter_mut().for_each(|x| *x = 0.0);
     for r in 0..n {
         let row = from + r;
         for &k in model.dof_path(data.efc_leaf[row]) {
-            let s = if scaled { data.qld_isqrt[k] } else { 1.0 };
-            zt[k * n + r] = data.efc_z[row * nv + k] * s;
+            zt[k * n + r] = data.efc_z[row * nv + k] * data.qld_isqrt[k];
         }
     }
 }
@@ -234,30 +229,21 @@ fn delassus(model: &Model, data: &mut Data, nrow: usize) {
     if data.efc_a.len() < nrow * nrow {
         data.efc_a.resize(nrow * nrow, 0.0);
     }
-    // With Z dof-major, a row of A is a sum over the row's path of contiguous, vectorised
-    // passes over the rows.
-    transpose_z(model, data, 0, nrow, false);
     let Data {
         efc_z,
-        efc_zt,
         efc_leaf,
         efc_a,
         ..
     } = data;
-    // The lower triangle, then its mirror (A is symmetric).
+    // `z_r` is zero past its leaf dof, so `A_rs` is a contiguous dot product up to the
+    // nearer of the two leaves: a dozen rows make 78 short vector dots.
     for r in 0..nrow {
-        let a = &mut efc_a[r * nrow..r * nrow + r + 1];
-        a.iter_mut().for_each(|x| *x = 0.0);
-        for &k in model.dof_path(efc_leaf[r]) {
-            let zk = efc_z[r * nv + k];
-            for (a, z) in a.iter_mut().zip(&efc_zt[k * nrow..k * nrow + r + 1]) {
-                *a += zk * z;
-            }
-        }
-    }
-    for r in 0..nrow {
-        for s in r + 1..nrow {
-            efc_a[r * nrow + s] = efc_a[s * nrow + r];
+        let zr = &efc_z[r * nv..r * nv + efc_leaf[r] + 1];
+        for s in 0..=r {
+            let m = zr.len().min(efc_leaf[s] + 1);
+            let v = dot(&zr[..m], &efc_z[s * nv..s * nv + m]);
+            efc_a[r * nrow + s] = v;
+            efc_a[s * nrow + r] = v;
         }
     }
 }
@@ -267,13 +253,14 @@ fn delassus(model: &Model, data: &mut Data, nrow: usize) {
 fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
     let nv = model.nv;
     let n = nrow - from;
-    transpose_z(model, data, from, n, true);
+    transpose_z(model, data, from, n);
     let x = &mut data.efc_zt[..nv * n];
     for i in 0..nv {
         let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+        let (lo, hi) = x.split_at_mut(i * n);
+        let xi = &mut hi[..n];
         for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
-            let (lo, hi) = x.split_at_mut(i * n);
-            for (xi, xj) in hi[..n].iter_mut().zip(&lo[j * n..(j + 1) * n]) {
+            for (xi, xj) in xi.iter_mut().zip(&lo[j * n..(j + 1) * n]) {
                 *xi -= l * xj;
             }
         }

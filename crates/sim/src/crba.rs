@@ -3,7 +3,9 @@
 //! tree of depth d instead of O(n^3).
 
 use crate::data::Data;
-use crate::model::{Model, WORLD};
+use crate::model::{Model, FREE_DOFS, WORLD};
+use glam::DVec3;
+
 use crate::spatial::{Motion, Transform};
 
 /// Joint-space inertia: `qpos` (after [`crate::kinematics::fwd_position`]) => `qm`, with
@@ -27,20 +29,60 @@ pub fn crba(model: &Model, data: &mut Data) {
             data.crb[p] += ic;
         }
     }
-    // Each dof's motion in the common frame: its world axis, and the velocity it gives the
-    // point at the origin.
-    for d in 0..nv {
+    // A floating base's six dofs, at the origin of the common frame, move it along the world
+    // axes (dofs 0-2) and turn it about its own (3-5): `S_j . f` is a component of `f.lin`
+    // or of `R^T f.ang`, and every row's path ends in them.
+    let nfree = if model.floating() { 6 } else { 0 };
+    // Each other dof's motion in the common frame: its world axis, and the velocity it gives
+    // the point at the origin.
+    for d in nfree..nv {
         let arm = origin - data.xpos[model.dof_body[d]];
         let ang = data.dof_axis[d];
         data.dof_motion_w[d] = Motion::new(ang, data.dof_lin[d] + ang.cross(arm));
     }
+    let base_rt = data.xrot[0].transpose();
     for i in 0..nv {
-        let f = data.crb[model.dof_body[i]].mul_motion(&data.dof_motion_w[i]);
-        let adr = model.dof_path_adr[i];
-        for (m, &j) in model.dof_path(i).iter().enumerate() {
-            data.qm[adr + m] = data.dof_motion_w[j].dot(&f);
+        let motion = if i < nfree {
+            let k = i % 3;
+            if i < 3 {
+                Motion::new(DVec3::ZERO, DVec3::AXES[k])
+            } else {
+                Motion::new(data.xrot[0].col(k), DVec3::ZERO)
+            }
+        } else {
+            data.dof_motion_w[i]
+        };
+        let f = data.crb[model.dof_body[i]].mul_motion(&motion);
+        let rt = base_rt * f.ang;
+        let base = [f.lin.x, f.lin.y, f.lin.z, rt.x, rt.y, rt.z];
+        let path = model.dof_path(i);
+        let own = path.len() - nfree.min(path.len());
+        let row = &mut data.qm[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+        for (q, &j) in row[..own].iter_mut().zip(&path[..own]) {
+            *q = data.dof_motion_w[j].dot(&f);
         }
-        data.qm[adr] += model.dof[i].armature;
+        for (q, &j) in row[own..].iter_mut().zip(&path[own..]) {
+            *q = base[j];
+        }
+        row[0] += model.dof[i].armature;
+    }
+}
+
+/// Calls `f(j, l_ij)` for the off-diagonal entries of row `i` of `qld` (or `qm`), in path
+/// order. A floating tree's rows end in the same six base dofs; that tail runs unrolled.
+#[inline(always)]
+pub(crate) fn for_each_ancestor(model: &Model, h: &[f64], i: usize, mut f: impl FnMut(usize, f64)) {
+    let adr = model.dof_path_adr[i];
+    let own = model.dof_path_branch[i];
+    let row = &h[adr..model.dof_path_adr[i + 1]];
+    for (l, &j) in row[1..own].iter().zip(&model.dof_path(i)[1..own]) {
+        f(j, *l);
+    }
+    if own < row.len() {
+        let base: &[f64; FREE_DOFS] = row[own..own + FREE_DOFS].try_into().unwrap();
+        for (t, l) in base.iter().enumerate() {
+            f(FREE_DOFS - 1 - t, *l);
+        }
     }
 }
 
@@ -49,7 +91,9 @@ pub fn crba(model: &Model, data: &mut Data) {
 ///
 /// Eliminating dof `k` updates each ancestor `i = path_k[m]` at the columns of `i`'s own
 /// path, which is the tail `path_k[m..]` of `k`'s: row `i` takes a contiguous
-/// `row_i -= a * row_k[m..]`.
+/// `row_i -= a * row_k[m..]`. In a floating tree each such update ends in the same six
+/// base columns, and the base's rows are a packed 6x6 triangle at the start: those parts
+/// run as fixed-size code (the order of operations, and so the result, is the same).
 pub fn factor(model: &Model, data: &mut Data) {
     let h = &mut data.qld;
     h.copy_from_slice(&data.qm);
@@ -58,16 +102,48 @@ pub fn factor(model: &Model, data: &mut Data) {
     }
     for k in (0..model.nv).rev() {
         let path = model.dof_path(k);
+        let own = model.dof_path_branch[k];
         let (head, row_k) = h.split_at_mut(model.dof_path_adr[k]);
         let row_k = &mut row_k[..path.len()];
-        for m in 1..path.len() {
+        let d = row_k[0];
+        if own == path.len() {
+            for m in 1..path.len() {
+                let i = path[m];
+                let a = row_k[m] / d;
+                let row_i = &mut head[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
+                for (hi, hk) in row_i.iter_mut().zip(&row_k[m..]) {
+                    *hi -= a * hk;
+                }
+                row_k[m] = a;
+            }
+            continue;
+        }
+        let kb: [f64; FREE_DOFS] = row_k[own..own + FREE_DOFS].try_into().unwrap();
+        // The ancestors on k's branch: their branch entries, then their six base entries.
+        for m in 1..own {
             let i = path[m];
-            let a = row_k[m] / row_k[0];
+            let a = row_k[m] / d;
             let row_i = &mut head[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
-            for (hi, hk) in row_i.iter_mut().zip(&row_k[m..]) {
+            let (ri_own, ri_base) = row_i.split_at_mut(own - m);
+            for (hi, hk) in ri_own.iter_mut().zip(&row_k[m..own]) {
+                *hi -= a * hk;
+            }
+            let ri_base: &mut [f64; FREE_DOFS] = ri_base.try_into().unwrap();
+            for (hi, hk) in ri_base.iter_mut().zip(&kb) {
                 *hi -= a * hk;
             }
             row_k[m] = a;
+        }
+        // The base's rows: dof j's row (length j + 1) starts at j (j + 1) / 2.
+        let base: &mut [f64; 21] = (&mut head[..21]).try_into().unwrap();
+        for s in 0..FREE_DOFS {
+            let a = kb[s] / d;
+            let j = FREE_DOFS - 1 - s;
+            let off = j * (j + 1) / 2;
+            for t in 0..FREE_DOFS - s {
+                base[off + t] -= a * kb[s + t];
+            }
+            row_k[own + s] = a;
         }
     }
 }
@@ -77,20 +153,14 @@ pub fn solve(model: &Model, qld: &[f64], x: &mut [f64]) {
     let nv = model.nv;
     // L^T y = b, from the leaves up.
     for i in (0..nv).rev() {
-        let row = &qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
         let xi = x[i];
-        for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
-            x[j] -= l * xi;
-        }
-        x[i] = xi / row[0];
+        for_each_ancestor(model, qld, i, |j, l| x[j] -= l * xi);
+        x[i] = xi / qld[model.dof_path_adr[i]];
     }
     // L x = y, from the root down.
     for i in 0..nv {
-        let row = &qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
         let mut acc = x[i];
-        for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
-            acc -= l * x[j];
-        }
+        for_each_ancestor(model, qld, i, |j, l| acc -= l * x[j]);
         x[i] = acc;
     }
 }

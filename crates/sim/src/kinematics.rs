@@ -6,6 +6,35 @@ use crate::data::Data;
 use crate::model::{JointKind, Model, WORLD};
 use crate::spatial::{Motion, Transform};
 
+/// `base * R(axis, angle)` from the angle's sine and cosine. About a coordinate axis (nearly
+/// every URDF joint) it mixes two of `base`'s columns: 12 products instead of a Rodrigues
+/// matrix and a 3x3 product.
+#[inline]
+fn rotate_about(base: DMat3, axis: DVec3, s: f64, c: f64) -> DMat3 {
+    let (b0, b1, b2) = (base.x_axis, base.y_axis, base.z_axis);
+    // Columns (u, v) turn as u' = c u + s v, v' = c v - s u.
+    let turn = |u: DVec3, v: DVec3| (u * c + v * s, v * c - u * s);
+    if axis == DVec3::X {
+        let (u, v) = turn(b1, b2);
+        DMat3::from_cols(b0, u, v)
+    } else if axis == DVec3::Y {
+        let (u, v) = turn(b2, b0);
+        DMat3::from_cols(v, b1, u)
+    } else if axis == DVec3::Z {
+        let (u, v) = turn(b0, b1);
+        DMat3::from_cols(u, v, b2)
+    } else {
+        // Rodrigues: c I + s [a]x + (1 - c) a a^T.
+        let a = axis;
+        let t = a * (1.0 - c);
+        base * DMat3::from_cols(
+            DVec3::new(c + t.x * a.x, t.x * a.y + s * a.z, t.x * a.z - s * a.y),
+            DVec3::new(t.y * a.x - s * a.z, c + t.y * a.y, t.y * a.z + s * a.x),
+            DVec3::new(t.z * a.x + s * a.y, t.z * a.y - s * a.x, c + t.z * a.z),
+        )
+    }
+}
+
 /// A body's pose relative to its parent at joint coordinates `q` (the body's slice of
 /// `qpos`).
 #[inline]
@@ -17,10 +46,13 @@ fn joint_pose(model: &Model, b: usize, q: &[f64]) -> (DMat3, DVec3) {
             let quat = quat.normalize();
             (DMat3::from_quat(quat), DVec3::new(q[0], q[1], q[2]))
         }
-        JointKind::Revolute { axis } => (
-            model.body_rot[b] * DMat3::from_axis_angle(axis, q[0]),
-            model.body_pos[b],
-        ),
+        JointKind::Revolute { axis } => {
+            let (s, c) = q[0].sin_cos();
+            (
+                rotate_about(model.body_rot[b], axis, s, c),
+                model.body_pos[b],
+            )
+        }
         JointKind::Fixed => (model.body_rot[b], model.body_pos[b]),
     }
 }
@@ -175,4 +207,27 @@ pub fn potential_energy(model: &Model, data: &Data) -> f64 {
             -i.mass * g.dot(data.xpos[b] + data.xrot[b] * i.com())
         })
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_about_an_axis_matches_glam() {
+        let base = DMat3::from_quat(DQuat::from_xyzw(0.3, -0.5, 0.2, 0.8).normalize());
+        let general = DVec3::new(0.3, -0.4, 0.5).normalize();
+        for axis in [DVec3::X, DVec3::Y, DVec3::Z, general, -DVec3::Y] {
+            for q in [-2.7, -0.3, 0.0, 0.9, 3.1] {
+                let (s, c) = f64::sin_cos(q);
+                let got = rotate_about(base, axis, s, c);
+                let want = base * DMat3::from_axis_angle(axis, q);
+                let err = (got - want)
+                    .to_cols_array()
+                    .iter()
+                    .fold(0.0f64, |m, e| m.max(e.abs()));
+                assert!(err < 1e-14, "axis {axis} q {q}: {err}");
+            }
+        }
+    }
 }

@@ -325,6 +325,10 @@ pub struct Model {
     /// Start of each dof's path in `dof_path_list`, and of its row in `qm` and `qld`,
     /// `[nv + 1]`.
     pub dof_path_adr: Vec<usize>,
+    /// Entries of each dof's path before the free base's six dofs, which end every path of a
+    /// floating tree as `[5, 4, 3, 2, 1, 0]` (the whole path where it does not end so): the
+    /// factor and solves handle that fixed tail with fixed-size code, `[nv]`.
+    pub dof_path_branch: Vec<usize>,
     /// Last dof on the path from each body to the root (`usize::MAX` if none), `[nbody]`.
     pub body_lastdof: Vec<usize>,
     /// Motion subspace column of each dof in its body frame, `[nv]` (for a free joint's
@@ -364,6 +368,7 @@ impl Model {
             dof_parent: Vec::new(),
             dof_path_list: Vec::new(),
             dof_path_adr: Vec::new(),
+            dof_path_branch: Vec::new(),
             dof_motion: Vec::new(),
             body_lastdof: Vec::with_capacity(n),
             dof: Vec::new(),
@@ -436,6 +441,14 @@ impl Model {
             }
         }
         m.dof_path_adr.push(m.dof_path_list.len());
+        let floating = m.floating();
+        for d in 0..m.nv {
+            let path = m.dof_path(d);
+            let n = path.len();
+            let on_base = floating && n > FREE_DOFS && path[n - FREE_DOFS..] == [5, 4, 3, 2, 1, 0];
+            m.dof_path_branch
+                .push(if on_base { n - FREE_DOFS } else { n });
+        }
         m
     }
 
@@ -510,6 +523,9 @@ impl Model {
         q
     }
 }
+
+/// Dofs of a free joint.
+pub const FREE_DOFS: usize = 6;
 
 /// Writes a base pose into a free joint's qpos (`pos` then quaternion w, x, y, z).
 pub fn set_free_pose(q: &mut [f64], pos: DVec3, quat: DQuat) {
