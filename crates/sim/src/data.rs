@@ -77,6 +77,8 @@ pub struct Data {
     pub xrot: Vec<DMat3>,
     /// Body origin in the world, `[nbody]`.
     pub xpos: Vec<DVec3>,
+    /// Sine and cosine of each revolute body's joint angle (from [`crate::kinematics::fwd_position`]), `[nbody]`.
+    pub joint_sincos: Vec<(f64, f64)>,
     /// Body orientation after the step at the unconstrained velocity `qvel_free`, `[nbody]`.
     pub xrot_next: Vec<DMat3>,
     /// Body origin after the step at `qvel_free`, `[nbody]`.
@@ -216,6 +218,7 @@ impl Data {
             x_parent: vec![Transform::IDENTITY; nb],
             xrot: vec![DMat3::IDENTITY; nb],
             xpos: vec![DVec3::ZERO; nb],
+            joint_sincos: vec![(0.0, 1.0); nb],
             xrot_next: vec![DMat3::IDENTITY; nb],
             xpos_next: vec![DVec3::ZERO; nb],
             cvel: vec![Motion::ZERO; nb],

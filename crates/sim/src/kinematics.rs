@@ -35,6 +35,28 @@ fn rotate_about(base: DMat3, axis: DVec3, s: f64, c: f64) -> DMat3 {
     }
 }
 
+/// `sin(q + d), cos(q + d)` from `sin q, cos q` by angle addition, with a series for the
+/// small step `d` (error below 1e-16 for |d| <= 0.2 rad, 40 rad/s at 5 ms): half the
+/// cost of a fresh `sin_cos` of a general angle.
+#[inline]
+fn sin_cos_ahead((s, c): (f64, f64), d: f64) -> (f64, f64) {
+    let (sd, cd) = if d.abs() <= 0.2 {
+        let d2 = d * d;
+        let sd = d
+            * (1.0
+                - d2 / 6.0
+                    * (1.0
+                        - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0 * (1.0 - d2 / 110.0)))));
+        let cd = 1.0
+            - d2 / 2.0
+                * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0 * (1.0 - d2 / 90.0))));
+        (sd, cd)
+    } else {
+        d.sin_cos()
+    };
+    (s * cd + c * sd, c * cd - s * sd)
+}
+
 /// A body's pose relative to its parent at joint coordinates `q` (the body's slice of
 /// `qpos`).
 #[inline]
@@ -80,7 +102,17 @@ fn place(
 pub fn fwd_position(model: &Model, data: &mut Data) {
     for b in 0..model.nbody() {
         let qa = model.body_qposadr[b];
-        let (rot_rel, pos_rel) = joint_pose(model, b, &data.qpos[qa..]);
+        let (rot_rel, pos_rel) = match model.body_joint[b] {
+            JointKind::Revolute { axis } => {
+                let (sin, cos) = data.qpos[qa].sin_cos();
+                data.joint_sincos[b] = (sin, cos);
+                (
+                    rotate_about(model.body_rot[b], axis, sin, cos),
+                    model.body_pos[b],
+                )
+            }
+            _ => joint_pose(model, b, &data.qpos[qa..]),
+        };
         data.x_parent[b] = Transform::from_pose(rot_rel, pos_rel);
         place(
             &mut data.xrot,
@@ -124,7 +156,13 @@ pub fn predict_poses(model: &Model, data: &mut Data) {
                     DVec3::new(q[0] + dt * v[0], q[1] + dt * v[1], q[2] + dt * v[2]),
                 )
             }
-            JointKind::Revolute { .. } => joint_pose(model, b, &[data.qpos[qa] + dt * v[0]]),
+            JointKind::Revolute { axis } => {
+                let (sin, cos) = sin_cos_ahead(data.joint_sincos[b], dt * v[0]);
+                (
+                    rotate_about(model.body_rot[b], axis, sin, cos),
+                    model.body_pos[b],
+                )
+            }
             JointKind::Fixed => joint_pose(model, b, &[]),
         };
         let p = model.body_parent[b];
@@ -212,6 +250,19 @@ pub fn potential_energy(model: &Model, data: &Data) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sine_and_cosine_a_step_ahead_match_libm() {
+        for q in [-3.0, -1.2, 0.0, 0.4, 2.9, 40.0] {
+            for d in [-0.5, -0.2, -0.013, 0.0, 1e-9, 0.05, 0.199, 0.2, 0.21] {
+                let (s, c) = sin_cos_ahead(f64::sin_cos(q), d);
+                let (ws, wc) = f64::sin_cos(q + d);
+                // The reference itself rounds `q + d` (half an ulp of it).
+                let tol = 4e-16 + (q + d).abs() * 1.2e-16;
+                assert!((s - ws).abs() < tol && (c - wc).abs() < tol, "q {q} d {d}");
+            }
+        }
+    }
 
     #[test]
     fn rotation_about_an_axis_matches_glam() {
