@@ -2,26 +2,53 @@
 //! sparse `L^T D L` factorisation and solves (RBDA tables 6.3, 6.4), which cost O(n d) for a
 //! tree of depth d instead of O(n^3).
 
-use crate::data::Data;
-use crate::model::{Model, FREE_DOFS, WORLD};
 use glam::DVec3;
 
+use crate::data::Data;
+use crate::model::{Model, FREE_DOFS, WORLD};
 use crate::spatial::{Motion, Transform};
+
+/// Common-frame stage (MuJoCo's `mj_comPos`), after [`crate::kinematics::fwd_position`]:
+/// each body's inertia (`cinert`) and each dof's motion (`dof_motion_w`) in world axes
+/// about the root body's origin, shared by [`crba`] and the RNEA
+/// ([`crate::rnea::bias`]). The origin moves with the robot, so magnitudes stay small
+/// wherever it is; within a step it is a fixed point of space.
+pub fn common_frame(model: &Model, data: &mut Data) {
+    let origin = data.xpos[0];
+    for b in 0..model.nbody() {
+        let x = Transform::from_pose(data.xrot[b], data.xpos[b] - origin);
+        data.cinert[b] = data.body_inertia[b].to_parent(&x);
+    }
+    // A floating base's dofs, at the origin: translations along the world axes (0-2),
+    // turns about its own axes (3-5).
+    let nfree = if model.floating() { FREE_DOFS } else { 0 };
+    for k in 0..nfree.min(3) {
+        data.dof_motion_w[k] = Motion::new(DVec3::ZERO, DVec3::AXES[k]);
+        data.dof_motion_w[k + 3] = Motion::new(data.xrot[0].col(k), DVec3::ZERO);
+    }
+    // Every other dof: its world axis, and the velocity it gives the point at the origin.
+    for d in nfree..model.nv {
+        let arm = origin - data.xpos[model.dof_body[d]];
+        let ang = data.dof_axis[d];
+        data.dof_motion_w[d] = Motion::new(ang, data.dof_lin[d] + ang.cross(arm));
+    }
+}
 
 /// Joint-space inertia: `qpos` (after [`crate::kinematics::fwd_position`]) => `qm`, with
 /// armature on the diagonal: the entries `(i, j)` with `j` on `i`'s path to the root, in
 /// the sparse rows described at [`Data::qm`].
 ///
-/// As MuJoCo's `mj_crb`, everything is expressed in one frame (world axes, origin at the
-/// root body, so magnitudes stay small wherever the robot is): composite inertias then add
-/// without transforms, and `M_ij = S_j . (I^c_i S_i)` is a 6-vector dot product per pair.
+/// As MuJoCo's `mj_crb`, everything is expressed in one frame ([`common_frame`]):
+/// composite inertias then add without transforms, and `M_ij = S_j . (I^c_i S_i)` is a
+/// 6-vector dot product per pair.
 pub fn crba(model: &Model, data: &mut Data) {
-    let nv = model.nv;
-    let origin = data.xpos[0];
-    for b in 0..model.nbody() {
-        let x = Transform::from_pose(data.xrot[b], data.xpos[b] - origin);
-        data.crb[b] = data.body_inertia[b].to_parent(&x);
-    }
+    common_frame(model, data);
+    composite(model, data);
+}
+
+/// [`crba`] after [`common_frame`].
+pub(crate) fn composite(model: &Model, data: &mut Data) {
+    data.crb.copy_from_slice(&data.cinert);
     for b in (0..model.nbody()).rev() {
         let p = model.body_parent[b];
         if p != WORLD {
@@ -29,40 +56,21 @@ pub fn crba(model: &Model, data: &mut Data) {
             data.crb[p] += ic;
         }
     }
-    // A floating base's six dofs, at the origin of the common frame, move it along the world
-    // axes (dofs 0-2) and turn it about its own (3-5): `S_j . f` is a component of `f.lin`
-    // or of `R^T f.ang`, and every row's path ends in them.
-    let nfree = if model.floating() { 6 } else { 0 };
-    // Each other dof's motion in the common frame: its world axis, and the velocity it gives
-    // the point at the origin.
-    for d in nfree..nv {
-        let arm = origin - data.xpos[model.dof_body[d]];
-        let ang = data.dof_axis[d];
-        data.dof_motion_w[d] = Motion::new(ang, data.dof_lin[d] + ang.cross(arm));
-    }
+    // Every path of a floating tree ends in the base's six dofs, where `S_j . f` is a
+    // component of `f.lin` or of `R^T f.ang`.
     let base_rt = data.xrot[0].transpose();
-    for i in 0..nv {
-        let motion = if i < nfree {
-            let k = i % 3;
-            if i < 3 {
-                Motion::new(DVec3::ZERO, DVec3::AXES[k])
-            } else {
-                Motion::new(data.xrot[0].col(k), DVec3::ZERO)
-            }
-        } else {
-            data.dof_motion_w[i]
-        };
-        let f = data.crb[model.dof_body[i]].mul_motion(&motion);
-        let rt = base_rt * f.ang;
-        let base = [f.lin.x, f.lin.y, f.lin.z, rt.x, rt.y, rt.z];
+    for i in 0..model.nv {
+        let f = data.crb[model.dof_body[i]].mul_motion(&data.dof_motion_w[i]);
         let path = model.dof_path(i);
-        let own = path.len() - nfree.min(path.len());
+        let own = model.dof_path_branch[i];
         let row = &mut data.qm[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
         for (q, &j) in row[..own].iter_mut().zip(&path[..own]) {
             *q = data.dof_motion_w[j].dot(&f);
         }
-        for (q, &j) in row[own..].iter_mut().zip(&path[own..]) {
-            *q = base[j];
+        if own < path.len() {
+            let rt = base_rt * f.ang;
+            let base = [rt.z, rt.y, rt.x, f.lin.z, f.lin.y, f.lin.x];
+            row[own..own + FREE_DOFS].copy_from_slice(&base);
         }
         row[0] += model.dof[i].armature;
     }

@@ -85,12 +85,17 @@ pub struct Data {
     pub xpos_next: Vec<DVec3>,
     /// Spatial velocity of each body, body frame, `[nbody]`.
     pub cvel: Vec<Motion>,
-    /// Spatial acceleration scratch, body frame, `[nbody]`.
-    pub cacc: Vec<Motion>,
-    /// Spatial force scratch, body frame, `[nbody]`.
-    pub cfrc: Vec<Force>,
-    /// Composite rigid-body inertias (CRBA), world axes about the root body's origin,
+    /// Spatial velocity of each body in the common frame (RNEA), `[nbody]`.
+    pub cvel_w: Vec<Motion>,
+    /// Spatial acceleration scratch: common frame in the RNEA, body frame in the ABA,
     /// `[nbody]`.
+    pub cacc: Vec<Motion>,
+    /// Spatial force scratch: common frame in the RNEA, body frame in the ABA, `[nbody]`.
+    pub cfrc: Vec<Force>,
+    /// Each body's own inertia in the common frame (world axes about the root body's origin,
+    /// see [`crate::crba::common_frame`]), `[nbody]`.
+    pub cinert: Vec<RigidInertia>,
+    /// Composite rigid-body inertias (CRBA), common frame, `[nbody]`.
     pub crb: Vec<RigidInertia>,
     /// Each dof's motion subspace in the CRBA's frame (world axes, root body origin), `[nv]`.
     pub dof_motion_w: Vec<Motion>,
@@ -222,8 +227,10 @@ impl Data {
             xrot_next: vec![DMat3::IDENTITY; nb],
             xpos_next: vec![DVec3::ZERO; nb],
             cvel: vec![Motion::ZERO; nb],
+            cvel_w: vec![Motion::ZERO; nb],
             cacc: vec![Motion::ZERO; nb],
             cfrc: vec![Force::ZERO; nb],
+            cinert: vec![RigidInertia::default(); nb],
             crb: vec![RigidInertia::default(); nb],
             ia: vec![ArticulatedInertia::default(); nb],
             aba_u: vec![Force::ZERO; nv],

@@ -37,9 +37,10 @@ pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
 /// Smooth stage: `qm`, its factor with the implicit diagonal, `qfrc_bias`, `qfrc_smooth`,
 /// the unconstrained acceleration `qacc` and next velocity `qvel_free`.
 pub fn fwd_smooth(model: &Model, data: &mut Data) {
-    crba::crba(model, data);
+    crba::common_frame(model, data);
+    crba::composite(model, data);
     crba::factor(model, data);
-    rnea::bias(model, data);
+    rnea::bias_after_common_frame(model, data);
     let dt = model.opt.dt;
     for d in 0..model.nv {
         data.qacc[d] = data.qfrc_smooth[d] + data.qfrc_applied[d] - data.qfrc_bias[d];
