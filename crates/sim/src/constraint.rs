@@ -55,18 +55,24 @@ fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
     }
 }
 
-/// Fills row `r` of `efc_j` with the Jacobian of the velocity of world point `p` on `body`
-/// along `dir`, over the dofs on the body's path to the root.
-fn point_row(model: &Model, data: &mut Data, r: usize, body: usize, p: DVec3, dir: DVec3) {
+/// Fills rows `r..r + 3` of `efc_j` with the Jacobian of the velocity of world point `p`
+/// on `body` along each of `dirs`, over the dofs on the body's path to the root. Each dof
+/// moves the point at `S_lin + S_ang x (p - origin)` (its common-frame motion, see
+/// [`crate::crba::common_frame`]), shared by the three rows.
+fn contact_rows(model: &Model, data: &mut Data, r: usize, body: usize, p: DVec3, dirs: [DVec3; 3]) {
     let nv = model.nv;
-    let row = &mut data.efc_j[r * nv..(r + 1) * nv];
-    row.iter_mut().for_each(|x| *x = 0.0);
     let leaf = model.body_lastdof[body];
-    data.efc_leaf[r] = leaf;
+    let rel = p - data.xpos[0];
+    let rows = &mut data.efc_j[r * nv..(r + 3) * nv];
+    rows.iter_mut().for_each(|x| *x = 0.0);
     for &d in model.dof_path(leaf) {
-        let arm = p - data.xpos[model.dof_body[d]];
-        row[d] = data.dof_axis[d].dot(arm.cross(dir)) + data.dof_lin[d].dot(dir);
+        let s = data.dof_motion_w[d];
+        let v = s.lin + s.ang.cross(rel);
+        for (k, dir) in dirs.iter().enumerate() {
+            rows[k * nv + d] = v.dot(*dir);
+        }
     }
+    data.efc_leaf[r..r + 3].iter_mut().for_each(|l| *l = leaf);
 }
 
 /// Fills row `r` with `sign * e_d`; `slot` says which of the dof's impulses it is (0 lower
@@ -547,8 +553,9 @@ fn constrained_velocity(model: &Model, data: &mut Data, space: Space, nrow: usiz
     f.iter_mut().for_each(|x| *x /= dt);
 }
 
-/// Constraint stage: `contacts`, limits, `qvel_free`, factor `qld` => `qvel` (the
-/// constrained next velocity), contact impulses, `body_contact_force`, `qfrc_constraint`.
+/// Constraint stage (after [`crate::forward::fwd_smooth`]): `contacts`, limits, `qvel_free`,
+/// factor `qld` => `qvel` (the constrained next velocity), contact impulses,
+/// `body_contact_force`, `qfrc_constraint`.
 pub fn fwd_constraint(model: &Model, data: &mut Data) {
     let nv = model.nv;
     let opt = &model.opt;
@@ -558,9 +565,7 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     // --- rows: three per contact, then limits and friction loss -------------------------
     for ci in 0..ncon {
         let c = data.contacts[ci];
-        for (k, dir) in [c.normal, c.t1, c.t2].into_iter().enumerate() {
-            point_row(model, data, 3 * ci + k, c.body, c.point, dir);
-        }
+        contact_rows(model, data, 3 * ci, c.body, c.point, [c.normal, c.t1, c.t2]);
         let mut target = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
         if let Some(advance) = c.advance {
             // The gap changes by `advance` over the step at the unconstrained velocity, but
