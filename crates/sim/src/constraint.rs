@@ -210,7 +210,7 @@ fn prepare_rows(
         data.efc_fric[ci] = [1.0 / t12, a1n, a2n];
     }
     match space {
-        Space::Constraint => delassus(model, data, nrow),
+        Space::Constraint => delassus(model, data, ncon, nrow),
         Space::Velocity => mobility_rows(model, data, from, nrow),
     }
 }
@@ -229,8 +229,33 @@ fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize) {
     }
 }
 
-/// The Delassus matrix `A = J M^-1 J^T = Z Z^T` of rows `0..nrow`, stride `nrow`.
-fn delassus(model: &Model, data: &mut Data, nrow: usize) {
+/// `[[z_r . z_s for s in ss] for r in rs]` over the first `m` entries of rows of stride
+/// `nv`: one pass loads each row once for all the pairs (a contact's three rows against
+/// another's are nine dots).
+#[inline(always)]
+fn dots<const R: usize, const S: usize>(
+    z: &[f64],
+    nv: usize,
+    rs: usize,
+    ss: usize,
+    m: usize,
+) -> [[f64; S]; R] {
+    let zr: [&[f64]; R] = std::array::from_fn(|i| &z[(rs + i) * nv..(rs + i) * nv + m]);
+    let zs: [&[f64]; S] = std::array::from_fn(|j| &z[(ss + j) * nv..(ss + j) * nv + m]);
+    let mut acc = [[0.0; S]; R];
+    for k in 0..m {
+        for i in 0..R {
+            for j in 0..S {
+                acc[i][j] += zr[i][k] * zs[j][k];
+            }
+        }
+    }
+    acc
+}
+
+/// The Delassus matrix `A = J M^-1 J^T = Z Z^T` of rows `0..nrow`, stride `nrow`; the
+/// first `3 ncon` rows are contacts, three on one leaf dof each.
+fn delassus(model: &Model, data: &mut Data, ncon: usize, nrow: usize) {
     let nv = model.nv;
     if data.efc_a.len() < nrow * nrow {
         data.efc_a.resize(nrow * nrow, 0.0);
@@ -242,14 +267,35 @@ fn delassus(model: &Model, data: &mut Data, nrow: usize) {
         ..
     } = data;
     // `z_r` is zero past its leaf dof, so `A_rs` is a contiguous dot product up to the
-    // nearer of the two leaves: a dozen rows make 78 short vector dots.
-    for r in 0..nrow {
-        let zr = &efc_z[r * nv..r * nv + efc_leaf[r] + 1];
-        for s in 0..=r {
-            let m = zr.len().min(efc_leaf[s] + 1);
-            let v = dot(&zr[..m], &efc_z[s * nv..s * nv + m]);
-            efc_a[r * nrow + s] = v;
-            efc_a[s * nrow + r] = v;
+    // nearer of the two leaves.
+    let len = |r: usize, s: usize| (efc_leaf[r].min(efc_leaf[s])) + 1;
+    let mut put = |r: usize, s: usize, v: f64| {
+        efc_a[r * nrow + s] = v;
+        efc_a[s * nrow + r] = v;
+    };
+    // Contact against contact, three rows by three.
+    for ci in 0..ncon {
+        for cj in 0..=ci {
+            let (r, s) = (3 * ci, 3 * cj);
+            let block = dots::<3, 3>(efc_z, nv, r, s, len(r, s));
+            for (i, row) in block.iter().enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    put(r + i, s + j, v);
+                }
+            }
+        }
+    }
+    // Each joint row against the contacts and the joint rows before it.
+    for r in 3 * ncon..nrow {
+        for cj in 0..ncon {
+            let s = 3 * cj;
+            let [block] = dots::<1, 3>(efc_z, nv, r, s, len(r, s));
+            for (j, &v) in block.iter().enumerate() {
+                put(r, s + j, v);
+            }
+        }
+        for s in 3 * ncon..=r {
+            put(r, s, dots::<1, 1>(efc_z, nv, r, s, len(r, s))[0][0]);
         }
     }
 }
