@@ -466,10 +466,7 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         origin: DVec3::ZERO,
     };
     for (gi, g) in model.geoms.iter().enumerate() {
-        let rot: DMat3 = data.xrot[g.body] * g.rot;
         let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
-        let rot_next: DMat3 = data.xrot_next[g.body] * g.rot;
-        let c_next = data.xpos_next[g.body] + data.xrot_next[g.body] * g.pos;
         sink.w = data.xrot[g.body] * data.cvel[g.body].ang;
         sink.v = data.xrot[g.body] * data.cvel[g.body].lin;
         sink.origin = data.xpos[g.body];
@@ -488,6 +485,9 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         if clear {
             continue;
         }
+        let rot: DMat3 = data.xrot[g.body] * g.rot;
+        let rot_next: DMat3 = data.xrot_next[g.body] * g.rot;
+        let c_next = data.xpos_next[g.body] + data.xrot_next[g.body] * g.pos;
         let b = g.body;
         // The distinct normals of the ground's faces under the shape.
         let mut normals = [DVec3::ZERO; MAX_NORMALS];
