@@ -6,7 +6,7 @@ use glam::DVec3;
 
 use crate::data::Data;
 use crate::model::{Model, FREE_DOFS, WORLD};
-use crate::spatial::{Motion, Transform};
+use crate::spatial::Motion;
 
 /// Common-frame stage (MuJoCo's `mj_comPos`), after [`crate::kinematics::fwd_position`]:
 /// each body's inertia (`cinert`) and each dof's motion (`dof_motion_w`) in world axes
@@ -16,15 +16,16 @@ use crate::spatial::{Motion, Transform};
 pub fn common_frame(model: &Model, data: &mut Data) {
     let origin = data.xpos[0];
     for b in 0..model.nbody() {
-        let x = Transform::from_pose(data.xrot[b], data.xpos[b] - origin);
-        data.cinert[b] = data.body_inertia[b].to_parent(&x);
+        data.cinert[b] = data.body_inertia[b].in_frame(data.xrot[b], data.xpos[b] - origin);
     }
     // A floating base's dofs, at the origin: translations along the world axes (0-2),
     // turns about its own axes (3-5).
     let nfree = if model.floating() { FREE_DOFS } else { 0 };
-    for k in 0..nfree.min(3) {
-        data.dof_motion_w[k] = Motion::new(DVec3::ZERO, DVec3::AXES[k]);
-        data.dof_motion_w[k + 3] = Motion::new(data.xrot[0].col(k), DVec3::ZERO);
+    if nfree > 0 {
+        for k in 0..3 {
+            data.dof_motion_w[k] = Motion::new(DVec3::ZERO, DVec3::AXES[k]);
+            data.dof_motion_w[k + 3] = Motion::new(data.xrot[0].col(k), DVec3::ZERO);
+        }
     }
     // Every other dof: its world axis, and the velocity it gives the point at the origin.
     for d in nfree..model.nv {

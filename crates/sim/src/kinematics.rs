@@ -36,8 +36,8 @@ fn rotate_about(base: DMat3, axis: DVec3, s: f64, c: f64) -> DMat3 {
 }
 
 /// `sin(q + d), cos(q + d)` from `sin q, cos q` by angle addition, with a series for the
-/// small step `d` (error below 1e-16 for |d| <= 0.2 rad, 40 rad/s at 5 ms): half the
-/// cost of a fresh `sin_cos` of a general angle.
+/// small step `d` (truncated below 1e-18 for |d| <= 0.2 rad, 40 rad/s at 5 ms; the rest
+/// is a few ulp of rounding): half the cost of a fresh `sin_cos` of a general angle.
 #[inline]
 fn sin_cos_ahead((s, c): (f64, f64), d: f64) -> (f64, f64) {
     let (sd, cd) = if d.abs() <= 0.2 {
@@ -139,7 +139,8 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
 
 /// Predicted poses: where the semi-implicit step would put every body if no constraint
 /// acted, `qpos (+) dt qvel_free` => `xrot_next`, `xpos_next`. Collision compares them with
-/// the linear prediction `dt J v` to see the curvature of fast-swinging links.
+/// the linear prediction `dt J v` to see the curvature of fast-swinging links. Runs after
+/// [`fwd_position`] of the same step, whose joint sines and cosines it steps on.
 pub fn predict_poses(model: &Model, data: &mut Data) {
     let dt = model.opt.dt;
     for b in 0..model.nbody() {

@@ -325,6 +325,31 @@ impl RigidInertia {
         }
     }
 
+    /// This inertia, given in a frame B whose orientation and origin in frame A are `rot`
+    /// and `pos`, expressed in A: [`RigidInertia::to_parent`] of `Transform::from_pose(rot,
+    /// pos)` without transposing a matrix. Not inlined: inside a loop over bodies the
+    /// compiler vectorised four bodies at once with gather loads, which made the
+    /// common-frame stage 9% of a step.
+    #[inline(never)]
+    pub fn in_frame(&self, rot: DMat3, pos: DVec3) -> RigidInertia {
+        let r = pos;
+        let h_rot = rot * self.h;
+        // rot io rot^T, column j = sum_l (rot io)_l rot_jl.
+        let t = rot * self.io;
+        let col = |j: usize| {
+            t.x_axis * rot.x_axis[j] + t.y_axis * rot.y_axis[j] + t.z_axis * rot.z_axis[j]
+        };
+        let io_rot = DMat3::from_cols(col(0), col(1), col(2));
+        let outer = |a: DVec3, b: DVec3| DMat3::from_cols(a * b.x, a * b.y, a * b.z);
+        let shift = outer(r, h_rot) + outer(h_rot, r) + outer(r, r) * self.mass;
+        let diag = 2.0 * r.dot(h_rot) + r.length_squared() * self.mass;
+        RigidInertia {
+            mass: self.mass,
+            h: h_rot + r * self.mass,
+            io: io_rot - shift + DMat3::from_diagonal(DVec3::splat(diag)),
+        }
+    }
+
     /// As a dense articulated inertia.
     pub fn to_articulated(&self) -> ArticulatedInertia {
         let hx = skew(self.h);
@@ -474,10 +499,11 @@ mod tests {
 
     #[test]
     fn inertia_transform_matches_dense_congruence() {
-        let x = Transform::from_pose(
+        let (orient, pos) = (
             rot(DVec3::new(0.2, 1.0, -0.5), 1.1),
             DVec3::new(0.1, 0.4, -0.3),
         );
+        let x = Transform::from_pose(orient, pos);
         let i_c = DMat3::from_cols(
             DVec3::new(0.3, 0.01, -0.02),
             DVec3::new(0.01, 0.2, 0.03),
@@ -492,6 +518,8 @@ mod tests {
         assert!((want.ang - got.ang).length() < 1e-12 && (want.lin - got.lin).length() < 1e-12);
         let got_a = rb.to_articulated().to_parent(&x).mul_motion(&v_parent);
         assert!((want.ang - got_a.ang).length() < 1e-12 && (want.lin - got_a.lin).length() < 1e-12);
+        let got_f = rb.in_frame(orient, pos).mul_motion(&v_parent);
+        assert!((want.ang - got_f.ang).length() < 1e-12 && (want.lin - got_f.lin).length() < 1e-12);
     }
 
     #[test]
