@@ -307,27 +307,13 @@ impl RigidInertia {
 
     /// `X^T I X`: this inertia (given in child frame B) expressed in parent frame A, where
     /// `x` transforms A to B.
-    #[inline]
     pub fn to_parent(&self, x: &Transform) -> RigidInertia {
-        let et = x.rot.transpose();
-        let r = x.trans;
-        let h_rot = et * self.h;
-        let io_rot = et * self.io * x.rot;
-        // With [a]x [b]x = b a^T - (a . b) I, the shift terms are outer products:
-        // [h]x [r]x + [r]x [h]x = r h^T + h r^T - 2 (r . h) I, [r]x [r]x = r r^T - |r|^2 I.
-        let outer = |a: DVec3, b: DVec3| DMat3::from_cols(a * b.x, a * b.y, a * b.z);
-        let shift = outer(r, h_rot) + outer(h_rot, r) + outer(r, r) * self.mass;
-        let diag = 2.0 * r.dot(h_rot) + r.length_squared() * self.mass;
-        RigidInertia {
-            mass: self.mass,
-            h: h_rot + r * self.mass,
-            io: io_rot - shift + DMat3::from_diagonal(DVec3::splat(diag)),
-        }
+        self.in_frame(x.rot.transpose(), x.trans)
     }
 
     /// This inertia, given in a frame B whose orientation and origin in frame A are `rot`
-    /// and `pos`, expressed in A: [`RigidInertia::to_parent`] of `Transform::from_pose(rot,
-    /// pos)` without transposing a matrix. Not inlined: inside a loop over bodies the
+    /// and `pos`, expressed in A (`to_parent` of `Transform::from_pose(rot, pos)`), with no
+    /// matrix transposed. Not inlined: inside a loop over bodies the
     /// compiler vectorised four bodies at once with gather loads, which made the
     /// common-frame stage 9% of a step.
     #[inline(never)]
@@ -340,6 +326,8 @@ impl RigidInertia {
             t.x_axis * rot.x_axis[j] + t.y_axis * rot.y_axis[j] + t.z_axis * rot.z_axis[j]
         };
         let io_rot = DMat3::from_cols(col(0), col(1), col(2));
+        // With [a]x [b]x = b a^T - (a . b) I, the shift terms are outer products:
+        // [h]x [r]x + [r]x [h]x = r h^T + h r^T - 2 (r . h) I, [r]x [r]x = r r^T - |r|^2 I.
         let outer = |a: DVec3, b: DVec3| DMat3::from_cols(a * b.x, a * b.y, a * b.z);
         let shift = outer(r, h_rot) + outer(h_rot, r) + outer(r, r) * self.mass;
         let diag = 2.0 * r.dot(h_rot) + r.length_squared() * self.mass;
