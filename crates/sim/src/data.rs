@@ -77,7 +77,8 @@ pub struct Data {
     pub xrot: Vec<DMat3>,
     /// Body origin in the world, `[nbody]`.
     pub xpos: Vec<DVec3>,
-    /// Sine and cosine of each revolute body's joint angle (from [`crate::kinematics::fwd_position`]), `[nbody]`.
+    /// Sine and cosine of each revolute body's joint angle, from
+    /// [`crate::kinematics::fwd_position`], `[nbody]`.
     pub joint_sincos: Vec<(f64, f64)>,
     /// Body orientation after the step at the unconstrained velocity `qvel_free`, `[nbody]`.
     pub xrot_next: Vec<DMat3>,
