@@ -466,6 +466,10 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         origin: DVec3::ZERO,
     };
     for (gi, g) in model.geoms.iter().enumerate() {
+        // A body no dof moves (a fixed base's root link) cannot be pushed out of the ground.
+        if model.body_lastdof[g.body] == usize::MAX {
+            continue;
+        }
         let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
         sink.w = data.xrot[g.body] * data.cvel[g.body].ang;
         sink.v = data.xrot[g.body] * data.cvel[g.body].lin;

@@ -5,7 +5,7 @@ mod scenes;
 use glam::{DQuat, DVec3};
 use scenes::*;
 use uprise_sim::model::{
-    set_free_pose, Actuator, DofProps, Geom, JointKind, Model, Options, Shape, WORLD,
+    set_free_pose, Actuator, BodySpec, DofProps, Geom, JointKind, Model, Options, Shape, WORLD,
 };
 use uprise_sim::spatial::RigidInertia;
 use uprise_sim::{step, Data, Ground, Plane};
@@ -233,4 +233,73 @@ fn sphere_rolls_down_an_incline_at_five_sevenths_g_sin() {
         (a - want).abs() / want < 0.05,
         "rolling acceleration {a} vs {want}"
     );
+}
+
+/// A geom on a body that no dof moves (a fixed base's root link) sunk into the ground makes
+/// no contact: nothing could push it out, and its rows would have no Jacobian. The arm on
+/// it still steps normally and lands on the ground.
+#[test]
+fn geoms_on_world_fixed_bodies_make_no_contact() {
+    let inertia = RigidInertia::from_com(
+        1.0,
+        DVec3::ZERO,
+        glam::DMat3::from_diagonal(DVec3::splat(0.01)),
+    );
+    let bodies = vec![
+        BodySpec {
+            name: "base".into(),
+            parent: WORLD,
+            joint: JointKind::Fixed,
+            joint_name: "base".into(),
+            pos: DVec3::new(0.0, 0.0, 0.02),
+            rot: glam::DMat3::IDENTITY,
+            inertia,
+            dof: DofProps::default(),
+        },
+        BodySpec {
+            name: "arm".into(),
+            parent: 0,
+            joint: JointKind::Revolute { axis: DVec3::Y },
+            joint_name: "shoulder".into(),
+            pos: DVec3::new(0.0, 0.0, 0.3),
+            rot: glam::DMat3::IDENTITY,
+            inertia: RigidInertia::from_com(
+                1.0,
+                DVec3::new(0.2, 0.0, 0.0),
+                glam::DMat3::from_diagonal(DVec3::splat(0.01)),
+            ),
+            dof: DofProps::default(),
+        },
+    ];
+    let geoms = vec![
+        // The base's box reaches 3 cm below the ground.
+        Geom {
+            body: 0,
+            shape: Shape::Box {
+                half: DVec3::new(0.1, 0.1, 0.05),
+            },
+            pos: DVec3::ZERO,
+            rot: glam::DMat3::IDENTITY,
+        },
+        Geom {
+            body: 1,
+            shape: Shape::Sphere { radius: 0.05 },
+            pos: DVec3::new(0.4, 0.0, 0.0),
+            rot: glam::DMat3::IDENTITY,
+        },
+    ];
+    let model = Model::new(bodies, geoms, Options::default());
+    let mut data = Data::new(&model);
+    let ground = Plane::flat();
+    let mut arm_landed = false;
+    for _ in 0..400 {
+        step(&model, &mut data, &ground);
+        assert!(
+            data.contacts.iter().all(|c| c.body != 0),
+            "contact on the fixed base"
+        );
+        arm_landed |= data.contacts.iter().any(|c| c.body == 1);
+        assert!(data.is_finite());
+    }
+    assert!(arm_landed, "the arm's sphere should reach the ground");
 }
