@@ -140,7 +140,8 @@ pub struct Data {
     pub efc_z: Vec<f64>,
     /// Constraint rows scratch: `W = M^-1 J^T` by rows `[rows * nv]` (velocity-space sweeps).
     pub efc_w: Vec<f64>,
-    /// `Z` (or `D^-1/2 Z`) transposed, dof-major with a row count as stride `[nv * rows]`.
+    /// `D^-1/2 Z` transposed (velocity-space sweeps), dof-major with a row count as stride
+    /// `[nv * rows]`.
     pub efc_zt: Vec<f64>,
     /// Constraint rows scratch: the deepest dof each row's Jacobian reaches; the row is
     /// non-zero only on that dof's path to the root `[rows]`.

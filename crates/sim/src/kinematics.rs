@@ -57,6 +57,15 @@ fn sin_cos_ahead((s, c): (f64, f64), d: f64) -> (f64, f64) {
     (s * cd + c * sd, c * cd - s * sd)
 }
 
+/// Revolute body `b`'s pose relative to its parent, its joint angle given by sine and cosine.
+#[inline]
+fn revolute_pose(model: &Model, b: usize, axis: DVec3, (s, c): (f64, f64)) -> (DMat3, DVec3) {
+    (
+        rotate_about(model.body_rot[b], axis, s, c),
+        model.body_pos[b],
+    )
+}
+
 /// A body's pose relative to its parent at joint coordinates `q` (the body's slice of
 /// `qpos`).
 #[inline]
@@ -68,13 +77,7 @@ fn joint_pose(model: &Model, b: usize, q: &[f64]) -> (DMat3, DVec3) {
             let quat = quat.normalize();
             (DMat3::from_quat(quat), DVec3::new(q[0], q[1], q[2]))
         }
-        JointKind::Revolute { axis } => {
-            let (s, c) = q[0].sin_cos();
-            (
-                rotate_about(model.body_rot[b], axis, s, c),
-                model.body_pos[b],
-            )
-        }
+        JointKind::Revolute { axis } => revolute_pose(model, b, axis, q[0].sin_cos()),
         JointKind::Fixed => (model.body_rot[b], model.body_pos[b]),
     }
 }
@@ -104,12 +107,8 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
         let qa = model.body_qposadr[b];
         let (rot_rel, pos_rel) = match model.body_joint[b] {
             JointKind::Revolute { axis } => {
-                let (sin, cos) = data.qpos[qa].sin_cos();
-                data.joint_sincos[b] = (sin, cos);
-                (
-                    rotate_about(model.body_rot[b], axis, sin, cos),
-                    model.body_pos[b],
-                )
+                data.joint_sincos[b] = data.qpos[qa].sin_cos();
+                revolute_pose(model, b, axis, data.joint_sincos[b])
             }
             _ => joint_pose(model, b, &data.qpos[qa..]),
         };
@@ -158,11 +157,8 @@ pub fn predict_poses(model: &Model, data: &mut Data) {
                 )
             }
             JointKind::Revolute { axis } => {
-                let (sin, cos) = sin_cos_ahead(data.joint_sincos[b], dt * v[0]);
-                (
-                    rotate_about(model.body_rot[b], axis, sin, cos),
-                    model.body_pos[b],
-                )
+                let sin_cos = sin_cos_ahead(data.joint_sincos[b], dt * v[0]);
+                revolute_pose(model, b, axis, sin_cos)
             }
             JointKind::Fixed => joint_pose(model, b, &[]),
         };
