@@ -1,10 +1,15 @@
 //! Principal component analysis of samples in rows (one row per episode: its flattened
-//! action sequence), by faer's self-adjoint eigendecomposition: of the `d x d` sample
-//! covariance when `d <= n`, else of the `n x n` Gram matrix, which has the same non-zero
-//! eigenvalues (components are then recovered as `X^T u / sqrt((n - 1) lambda)`).
-//! Variances are normalised by `n - 1`, as scikit-learn's `explained_variance_`.
+//! action sequence): the leading eigenpairs of the `d x d` sample covariance when `d <= n`,
+//! else of the `n x n` Gram matrix, which has the same non-zero eigenvalues (components are
+//! then recovered as `X^T u / sqrt((n - 1) lambda)`). The matrix products run on `gemm`; the
+//! eigenpairs come from cyclic Jacobi on small matrices and from subspace iteration with
+//! Rayleigh-Ritz on large ones (only the leading two are plotted, so a full decomposition of a
+//! 4000 x 4000 matrix would be wasted). Variances are normalised by `n - 1`, as
+//! scikit-learn's `explained_variance_`.
 
-use faer::{Mat, Side};
+use gemm::{gemm, Parallelism};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// A fitted PCA: the mean, the leading components and the variance along each.
 #[derive(Clone, Debug)]
@@ -38,36 +43,53 @@ impl Pca {
             }
         }
         mean.iter_mut().for_each(|m| *m /= n as f64);
-        let xc = Mat::<f64>::from_fn(n, d, |i, j| x[i * d + j] as f64 - mean[j]);
+        // Centred samples, row-major `[n][d]`.
+        let xc: Vec<f64> = x
+            .iter()
+            .enumerate()
+            .map(|(i, v)| *v as f64 - mean[i % d])
+            .collect();
         let denom = (n - 1) as f64;
-        let total_variance = (0..n)
-            .map(|i| (0..d).map(|j| xc[(i, j)] * xc[(i, j)]).sum::<f64>())
-            .sum::<f64>()
-            / denom;
+        let total_variance = xc.iter().map(|v| v * v).sum::<f64>() / denom;
         let gram = d > n;
-        let m = if gram {
-            xc.as_ref() * xc.transpose()
+        let size = if gram { n } else { d };
+        let mut m = vec![0.0; size * size];
+        if gram {
+            // Xc Xc^T: rhs is Xc^T, element (j, i) at j + i d.
+            matmul(
+                size,
+                size,
+                d,
+                &mut m,
+                &xc,
+                (d as isize, 1),
+                &xc,
+                (1, d as isize),
+            );
         } else {
-            xc.transpose() * xc.as_ref()
-        };
-        let evd = m
-            .self_adjoint_eigen(Side::Lower)
-            .map_err(|e| format!("PCA: eigendecomposition failed ({e:?})"))?;
-        let s = evd.S().column_vector();
-        let u = evd.U();
-        let size = m.nrows();
+            // Xc^T Xc: lhs is Xc^T, element (i, j) at i + j d.
+            matmul(
+                size,
+                size,
+                n,
+                &mut m,
+                &xc,
+                (1, d as isize),
+                &xc,
+                (d as isize, 1),
+            );
+        }
+        let (values, vectors) = leading_eigenpairs(&m, size, k)?;
         let mut variances = Vec::with_capacity(k);
         let mut components = Vec::with_capacity(k);
-        // faer returns eigenvalues in nondecreasing order: the largest are last.
-        for c in 0..k {
-            let col = size - 1 - c;
-            let lambda = s[col].max(0.0);
+        for (lambda, u) in values.into_iter().zip(vectors) {
+            let lambda = lambda.max(0.0);
             let mut v: Vec<f64> = if gram {
                 // v = Xc^T u / |Xc^T u|, |Xc^T u| = sqrt(lambda_gram).
                 let norm = lambda.sqrt();
                 (0..d)
                     .map(|j| {
-                        let dot: f64 = (0..n).map(|i| xc[(i, j)] * u[(i, col)]).sum();
+                        let dot: f64 = (0..n).map(|i| xc[i * d + j] * u[i]).sum();
                         if norm > 0.0 {
                             dot / norm
                         } else {
@@ -76,7 +98,7 @@ impl Pca {
                     })
                     .collect()
             } else {
-                (0..d).map(|j| u[(j, col)]).collect()
+                u
             };
             let big = v
                 .iter()
@@ -118,6 +140,210 @@ impl Pca {
             0.0
         }
     }
+}
+
+/// `dst[m x n] = lhs[m x k] * rhs[k x n]`, f64, with (row, column) strides for the operands
+/// and `dst` row-major.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f64],
+    lhs: &[f64],
+    (lhs_rs, lhs_cs): (isize, isize),
+    rhs: &[f64],
+    (rhs_rs, rhs_cs): (isize, isize),
+) {
+    assert!(dst.len() >= m * n);
+    let far = |rows: usize, cols: usize, rs: isize, cs: isize| {
+        (rows.saturating_sub(1) as isize * rs + cols.saturating_sub(1) as isize * cs) as usize
+    };
+    assert!(m == 0 || k == 0 || far(m, k, lhs_rs, lhs_cs) < lhs.len());
+    assert!(k == 0 || n == 0 || far(k, n, rhs_rs, rhs_cs) < rhs.len());
+    if m == 0 || n == 0 {
+        return;
+    }
+    let threads = rayon::current_num_threads();
+    let par = if threads > 1 && m * n * k > 1 << 18 {
+        Parallelism::Rayon(threads)
+    } else {
+        Parallelism::None
+    };
+    // SAFETY: the asserts above keep every addressed element inside the slices, and `dst`
+    // is a distinct, mutably borrowed buffer.
+    unsafe {
+        gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            lhs.as_ptr(),
+            lhs_cs,
+            lhs_rs,
+            rhs.as_ptr(),
+            rhs_cs,
+            rhs_rs,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+/// Every eigenpair of the symmetric `p x p` matrix `a` (row-major; destroyed) by cyclic
+/// Jacobi rotations: eigenvalues largest first, eigenvectors as the columns of the returned
+/// row-major `p x p` matrix.
+fn jacobi_eigen(a: &mut [f64], p: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut v = vec![0.0; p * p];
+    for i in 0..p {
+        v[i * p + i] = 1.0;
+    }
+    for _sweep in 0..100 {
+        let off: f64 = (0..p)
+            .flat_map(|i| (0..p).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i * p + j] * a[i * p + j])
+            .sum();
+        let diag: f64 = (0..p).map(|i| a[i * p + i] * a[i * p + i]).sum();
+        if off <= 1e-30 * diag || off == 0.0 {
+            break;
+        }
+        for i in 0..p {
+            for j in i + 1..p {
+                let aij = a[i * p + j];
+                if aij == 0.0 {
+                    continue;
+                }
+                // The rotation that zeroes a_ij (Numerical Recipes' form, small angle).
+                let theta = (a[j * p + j] - a[i * p + i]) / (2.0 * aij);
+                let sign = if theta >= 0.0 { 1.0 } else { -1.0 };
+                let t = sign / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for r in 0..p {
+                    let (ri, rj) = (a[r * p + i], a[r * p + j]);
+                    a[r * p + i] = c * ri - s * rj;
+                    a[r * p + j] = s * ri + c * rj;
+                }
+                for col in 0..p {
+                    let (ic, jc) = (a[i * p + col], a[j * p + col]);
+                    a[i * p + col] = c * ic - s * jc;
+                    a[j * p + col] = s * ic + c * jc;
+                }
+                for r in 0..p {
+                    let (ri, rj) = (v[r * p + i], v[r * p + j]);
+                    v[r * p + i] = c * ri - s * rj;
+                    v[r * p + j] = s * ri + c * rj;
+                }
+            }
+        }
+    }
+    let mut order: Vec<usize> = (0..p).collect();
+    order.sort_by(|&x, &y| a[y * p + y].total_cmp(&a[x * p + x]));
+    let values = order.iter().map(|&i| a[i * p + i]).collect();
+    let mut vectors = vec![0.0; p * p];
+    for (new, &old) in order.iter().enumerate() {
+        for r in 0..p {
+            vectors[r * p + new] = v[r * p + old];
+        }
+    }
+    (values, vectors)
+}
+
+/// Orthonormalises the `p` columns of the row-major `s x p` matrix `v` in place (modified
+/// Gram-Schmidt, twice for rounding); a column that falls into the span of the earlier ones
+/// (a matrix of rank below `p`) is replaced by a random direction.
+fn orthonormalise(v: &mut [f64], s: usize, p: usize, rng: &mut ChaCha8Rng) {
+    for c in 0..p {
+        for attempt in 0..4 {
+            let before: f64 = (0..s)
+                .map(|r| v[r * p + c] * v[r * p + c])
+                .sum::<f64>()
+                .sqrt();
+            for _ in 0..2 {
+                for q in 0..c {
+                    let dot: f64 = (0..s).map(|r| v[r * p + c] * v[r * p + q]).sum();
+                    for r in 0..s {
+                        v[r * p + c] -= dot * v[r * p + q];
+                    }
+                }
+            }
+            let norm: f64 = (0..s)
+                .map(|r| v[r * p + c] * v[r * p + c])
+                .sum::<f64>()
+                .sqrt();
+            if norm > 1e-10 * before && norm > 0.0 || attempt == 3 {
+                for r in 0..s {
+                    v[r * p + c] /= norm.max(f64::MIN_POSITIVE);
+                }
+                break;
+            }
+            for r in 0..s {
+                v[r * p + c] = rng.random::<f64>() - 0.5;
+            }
+        }
+    }
+}
+
+/// The `k` largest eigenvalues of the symmetric `s x s` matrix `m` (row-major) and their
+/// unit eigenvectors. Up to 48 rows, all of them by Jacobi; beyond, subspace iteration on
+/// `k + 10` vectors with a Rayleigh-Ritz step each iteration, until each wanted pair's
+/// residual `|M x - theta x|` is below 1e-10 of the largest eigenvalue.
+fn leading_eigenpairs(m: &[f64], s: usize, k: usize) -> Result<(Vec<f64>, Vec<Vec<f64>>), String> {
+    let column = |v: &[f64], p: usize, c: usize| (0..s).map(|r| v[r * p + c]).collect::<Vec<_>>();
+    if s <= 48 {
+        let mut a = m.to_vec();
+        let (values, vectors) = jacobi_eigen(&mut a, s);
+        let vecs = (0..k).map(|c| column(&vectors, s, c)).collect();
+        return Ok((values[..k].to_vec(), vecs));
+    }
+    let p = (k + 10).min(s);
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5ca1e);
+    let mut v: Vec<f64> = (0..s * p).map(|_| rng.random::<f64>() - 0.5).collect();
+    orthonormalise(&mut v, s, p, &mut rng);
+    let (mut y, mut x, mut mx) = (vec![0.0; s * p], vec![0.0; s * p], vec![0.0; s * p]);
+    let mut h = vec![0.0; p * p];
+    const MAX_ITERATIONS: usize = 5000;
+    for _ in 0..MAX_ITERATIONS {
+        matmul(s, p, s, &mut y, m, (s as isize, 1), &v, (p as isize, 1));
+        // H = V^T M V, symmetrised against rounding.
+        matmul(p, p, s, &mut h, &v, (1, p as isize), &y, (p as isize, 1));
+        for i in 0..p {
+            for j in 0..i {
+                let mean = 0.5 * (h[i * p + j] + h[j * p + i]);
+                h[i * p + j] = mean;
+                h[j * p + i] = mean;
+            }
+        }
+        let (theta, rot) = jacobi_eigen(&mut h, p);
+        // Ritz vectors X = V S and their images M X = Y S.
+        matmul(s, p, p, &mut x, &v, (p as isize, 1), &rot, (p as isize, 1));
+        matmul(s, p, p, &mut mx, &y, (p as isize, 1), &rot, (p as isize, 1));
+        let scale = theta[0].abs();
+        let converged = scale == 0.0
+            || (0..k).all(|c| {
+                let r2: f64 = (0..s)
+                    .map(|r| (mx[r * p + c] - theta[c] * x[r * p + c]).powi(2))
+                    .sum();
+                r2.sqrt() <= 1e-10 * scale
+            });
+        if converged {
+            let vecs = (0..k).map(|c| column(&x, p, c)).collect();
+            return Ok((theta[..k].to_vec(), vecs));
+        }
+        // The power step on the rotated basis.
+        v.copy_from_slice(&mx);
+        orthonormalise(&mut v, s, p, &mut rng);
+    }
+    Err(format!(
+        "PCA: the leading {k} eigenpairs of a {s} x {s} matrix did not converge in {MAX_ITERATIONS} iterations"
+    ))
 }
 
 #[cfg(test)]
@@ -238,6 +464,52 @@ mod tests {
         }
         let pca = Pca::fit(&x, n, d, 4).unwrap();
         check(&pca, &vars, &dirs);
+    }
+
+    #[test]
+    fn subspace_iteration_matches_jacobi_on_a_slowly_decaying_spectrum() {
+        // A 120 x 120 matrix Q diag(l) Q^T with eigenvalues 1/(1 + 0.05 i) (each next one only
+        // a few percent smaller, so the iteration needs many steps), a near-tie at the top
+        // (1 and 0.999) and a zero tail: the leading pairs against a full Jacobi solve.
+        let s = 120;
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let q = orthonormal(s, s, &mut rng);
+        let lambda: Vec<f64> = (0..s)
+            .map(|i| match i {
+                0 => 1.0,
+                1 => 0.999,
+                i if i >= 100 => 0.0,
+                i => 1.0 / (1.0 + 0.05 * i as f64),
+            })
+            .collect();
+        let mut m = vec![0.0; s * s];
+        for (l, v) in lambda.iter().zip(&q) {
+            for i in 0..s {
+                for j in 0..s {
+                    m[i * s + j] += l * v[i] * v[j];
+                }
+            }
+        }
+        let (full, full_vectors) = jacobi_eigen(&mut m.clone(), s);
+        for k in [1, 2, 4] {
+            let (values, vectors) = leading_eigenpairs(&m, s, k).unwrap();
+            for c in 0..k {
+                assert!(
+                    (values[c] - lambda[c]).abs() < 1e-12 && (full[c] - lambda[c]).abs() < 1e-12,
+                    "eigenvalue {c}: subspace {} jacobi {} exact {}",
+                    values[c],
+                    full[c],
+                    lambda[c]
+                );
+                // The top two are 1e-3 apart: their vectors are still resolved.
+                let cos: f64 = (0..s).map(|r| vectors[c][r] * q[c][r]).sum();
+                let cos_full: f64 = (0..s).map(|r| full_vectors[r * s + c] * q[c][r]).sum();
+                assert!(
+                    cos.abs() > 1.0 - 1e-9 && cos_full.abs() > 1.0 - 1e-9,
+                    "eigenvector {c}: |cos| {cos} (jacobi {cos_full})"
+                );
+            }
+        }
     }
 
     #[test]

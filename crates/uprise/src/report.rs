@@ -1079,7 +1079,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
 
     // --- 5. PCA -------------------------------------------------------------------------------------
     let _ = writeln!(w.md, "\n## 5. PCA of the action sequences (Fig. \"pca\")\n");
-    let _ = writeln!(w.md, "Each episode's mean actions over the recovery phase, flattened (steps x actions), one sample per episode; PCA by faer's self-adjoint eigendecomposition, variances normalised by n - 1. \"own\": PCA of that folder alone (the paper's per-policy figures); \"joint\": the variance of its projections on the PCs fitted to all folders of the robot together (the scatter). Paper (KYON, 2048 episodes): ED PC1 20.91, PC2 9.72; baseline PC1 17.33, PC2 5.22.\n");
+    let _ = writeln!(w.md, "Each episode's mean actions over the recovery phase, flattened (steps x actions), one sample per episode; PCA by subspace iteration (the leading two eigenpairs), variances normalised by n - 1. \"own\": PCA of that folder alone (the paper's per-policy figures); \"joint\": the variance of its projections on the PCs fitted to all folders of the robot together (the scatter). Paper (KYON, 2048 episodes): ED PC1 20.91, PC2 9.72; baseline PC1 17.33, PC2 5.22.\n");
     let _ = writeln!(w.md, "| results | samples x dims | ours own: var PC1 | var PC2 | PC1+PC2 share of total | ours joint: var PC1 | var PC2 | paper: var PC1 | var PC2 |");
     let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
     for r in &robots {
