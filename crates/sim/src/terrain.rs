@@ -29,21 +29,128 @@ pub struct Heightfield {
     pub nx: usize,
     /// Samples along y.
     pub ny: usize,
-    /// Heights, row-major `[j * nx + i]` (m).
-    pub heights: Vec<f64>,
+    /// Heights, row-major `[j * nx + i]` (m); see [`Heightfield::heights`].
+    heights: Vec<f64>,
+    /// Per sample `(i, j)`: bits 0, 1, 2 mark its x edge, y edge and cell diagonal as
+    /// ridges, bit 3 a convex vertex (see [`Ground::for_each_edge_near`] and
+    /// [`Ground::for_each_vertex_near`]). Found once from the heights, so that the queries
+    /// visit those few instead of testing every edge near a shape at every step.
+    features: Vec<u8>,
 }
 
+const X_EDGE: u8 = 1;
+const Y_EDGE: u8 = 2;
+const DIAGONAL: u8 = 4;
+const CONVEX: u8 = 8;
+
 impl Heightfield {
-    /// A flat field of `nx * ny` samples at height 0.
-    pub fn flat(x0: f64, y0: f64, spacing: f64, nx: usize, ny: usize) -> Heightfield {
-        Heightfield {
+    /// A field of `nx * ny` samples (`nx, ny >= 2`), row-major `[j * nx + i]`.
+    pub fn from_heights(
+        x0: f64,
+        y0: f64,
+        spacing: f64,
+        nx: usize,
+        ny: usize,
+        heights: Vec<f64>,
+    ) -> Heightfield {
+        assert!(
+            nx >= 2 && ny >= 2,
+            "a heightfield needs 2 x 2 samples, got {nx} x {ny}"
+        );
+        assert_eq!(heights.len(), nx * ny, "{nx} x {ny} samples");
+        let mut field = Heightfield {
             x0,
             y0,
             spacing,
             nx,
             ny,
-            heights: vec![0.0; nx * ny],
+            heights,
+            features: Vec::new(),
+        };
+        field.features = field.find_features();
+        field
+    }
+
+    /// A flat field of `nx * ny` samples at height 0.
+    pub fn flat(x0: f64, y0: f64, spacing: f64, nx: usize, ny: usize) -> Heightfield {
+        Heightfield::from_heights(x0, y0, spacing, nx, ny, vec![0.0; nx * ny])
+    }
+
+    /// Heights, row-major `[j * nx + i]` (m).
+    pub fn heights(&self) -> &[f64] {
+        &self.heights
+    }
+
+    /// World position of sample `(i, j)`.
+    #[inline]
+    fn point(&self, i: usize, j: usize) -> DVec3 {
+        DVec3::new(
+            self.x0 + i as f64 * self.spacing,
+            self.y0 + j as f64 * self.spacing,
+            self.at(i, j),
+        )
+    }
+
+    /// The ridge and convex-vertex bits of every sample.
+    fn find_features(&self) -> Vec<u8> {
+        let (nx, ny) = (self.nx, self.ny);
+        let ridge = is_ridge;
+        let mut features = vec![0u8; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = self.point(i, j);
+                let mut bits = 0;
+                if i + 1 < nx
+                    && j >= 1
+                    && j + 1 < ny
+                    && ridge(
+                        a,
+                        self.point(i + 1, j),
+                        self.point(i + 1, j + 1),
+                        self.point(i, j - 1),
+                    )
+                {
+                    bits |= X_EDGE;
+                }
+                if j + 1 < ny
+                    && i >= 1
+                    && i + 1 < nx
+                    && ridge(
+                        a,
+                        self.point(i, j + 1),
+                        self.point(i + 1, j + 1),
+                        self.point(i - 1, j),
+                    )
+                {
+                    bits |= Y_EDGE;
+                }
+                if i + 1 < nx
+                    && j + 1 < ny
+                    && ridge(
+                        a,
+                        self.point(i + 1, j + 1),
+                        self.point(i + 1, j),
+                        self.point(i, j + 1),
+                    )
+                {
+                    bits |= DIAGONAL;
+                }
+                // Only convex vertices (above the mean of their four neighbours: the top of an
+                // edge, a peak) can reach into a shape between its candidate points; flat and
+                // planar regions are covered by the shapes' own points.
+                let (ii, jj) = (i as isize, j as isize);
+                let mean = 0.25
+                    * (self.sample(ii - 1, jj)
+                        + self.sample(ii + 1, jj)
+                        + self.sample(ii, jj - 1)
+                        + self.sample(ii, jj + 1));
+                if a.z - mean > 0.002 {
+                    bits |= CONVEX;
+                }
+                features[j * nx + i] = bits;
+            }
         }
+        features
     }
 
     #[inline]
@@ -229,47 +336,23 @@ impl Ground for Heightfield {
         half_side: f64,
         f: &mut dyn FnMut(usize, DVec3, DVec3),
     ) {
-        let h = self.spacing;
         let (i0, i1, j0, j1) = self.span(x, y, half_side, self.nx - 1, self.ny - 1);
-        let point = |i: usize, j: usize| {
-            DVec3::new(
-                self.x0 + i as f64 * h,
-                self.y0 + j as f64 * h,
-                self.at(i, j),
-            )
-        };
-        // Edge a-b with the triangles (a, b, c) and (a, b, d) on its sides: a ridge when d
-        // is below the plane of (a, b, c).
-        let ridge = |a: DVec3, b: DVec3, c: DVec3, d: DVec3| {
-            // Most edges lie in flat ground.
-            if a.z == b.z && a.z == c.z && a.z == d.z {
-                return false;
-            }
-            let n = (b - a).cross(c - a);
-            let n = if n.z < 0.0 { -n } else { n };
-            n.dot(d - a) < -RIDGE * n.length()
-        };
         for j in j0..=j1 {
             for i in i0..=i1 {
+                let bits = self.features[j * self.nx + i];
+                if bits & (X_EDGE | Y_EDGE | DIAGONAL) == 0 {
+                    continue;
+                }
                 let id = 3 * (j * self.nx + i);
-                let a = point(i, j);
-                if i + 1 < self.nx && j >= 1 && j + 1 < self.ny {
-                    let b = point(i + 1, j);
-                    if ridge(a, b, point(i + 1, j + 1), point(i, j - 1)) {
-                        f(id, a, b);
-                    }
+                let a = self.point(i, j);
+                if bits & X_EDGE != 0 {
+                    f(id, a, self.point(i + 1, j));
                 }
-                if j + 1 < self.ny && i >= 1 && i + 1 < self.nx {
-                    let b = point(i, j + 1);
-                    if ridge(a, b, point(i + 1, j + 1), point(i - 1, j)) {
-                        f(id + 1, a, b);
-                    }
+                if bits & Y_EDGE != 0 {
+                    f(id + 1, a, self.point(i, j + 1));
                 }
-                if i + 1 < self.nx && j + 1 < self.ny {
-                    let b = point(i + 1, j + 1);
-                    if ridge(a, b, point(i + 1, j), point(i, j + 1)) {
-                        f(id + 2, a, b);
-                    }
+                if bits & DIAGONAL != 0 {
+                    f(id + 2, a, self.point(i + 1, j + 1));
                 }
             }
         }
@@ -286,29 +369,29 @@ impl Ground for Heightfield {
         }
         for j in j0..=j1 as usize {
             for i in i0..=i1 as usize {
-                let p = DVec3::new(
-                    self.x0 + i as f64 * h,
-                    self.y0 + j as f64 * h,
-                    self.at(i, j),
-                );
+                if self.features[j * self.nx + i] & CONVEX == 0 {
+                    continue;
+                }
+                let p = self.point(i, j);
                 if (p.x - x).powi(2) + (p.y - y).powi(2) > radius * radius {
                     continue;
                 }
-                // Only convex vertices (above the mean of their four neighbours: the top of an
-                // edge, a peak) can reach into a shape between its candidate points; flat and
-                // planar regions are covered by the shapes' own points.
-                let (ii, jj) = (i as isize, j as isize);
-                let mean = 0.25
-                    * (self.sample(ii - 1, jj)
-                        + self.sample(ii + 1, jj)
-                        + self.sample(ii, jj - 1)
-                        + self.sample(ii, jj + 1));
-                if p.z - mean > 0.002 {
-                    f(j * self.nx + i, p);
-                }
+                f(j * self.nx + i, p);
             }
         }
     }
+}
+
+/// Edge a-b with the triangles (a, b, c) and (a, b, d) on its sides: a ridge when d is
+/// below the plane of (a, b, c) by more than [`RIDGE`].
+fn is_ridge(a: DVec3, b: DVec3, c: DVec3, d: DVec3) -> bool {
+    // Most edges lie in flat ground.
+    if a.z == b.z && a.z == c.z && a.z == d.z {
+        return false;
+    }
+    let n = (b - a).cross(c - a);
+    let n = if n.z < 0.0 { -n } else { n };
+    n.dot(d - a) < -RIDGE * n.length()
 }
 
 /// Unit normal of a face rising by `a` along x and `b` along y over one cell of side `h`.
@@ -536,7 +619,7 @@ impl Terrain {
         let nx = cols * per_tile + 1;
         let ny = rows * per_tile + 1;
         let x0 = -0.5 * cfg.tile_size;
-        let mut field = Heightfield::flat(x0, x0, h, nx, ny);
+        let mut heights = vec![0.0; nx * ny];
         let mut tile_kinds = Vec::with_capacity(rows * cols);
         for tr in 0..rows {
             for tc in 0..cols {
@@ -555,13 +638,13 @@ impl Terrain {
                         let z = (z / cfg.vertical_resolution).round() * cfg.vertical_resolution;
                         let (gi, gj) = (tc * per_tile + i, tr * per_tile + j);
                         // Shared borders: the later tile wins, deterministically.
-                        field.heights[gj * nx + gi] = z;
+                        heights[gj * nx + gi] = z;
                     }
                 }
             }
         }
         Terrain {
-            field,
+            field: Heightfield::from_heights(x0, x0, h, nx, ny, heights),
             cols,
             rows,
             tile_size: cfg.tile_size,
@@ -624,13 +707,14 @@ mod tests {
     #[test]
     fn heightfield_interpolates_planes_exactly_with_their_normal() {
         // z = 0.3 x - 0.1 y sampled on the grid is reproduced everywhere inside.
-        let mut f = Heightfield::flat(-1.0, -1.0, 0.1, 21, 21);
+        let mut heights = vec![0.0; 21 * 21];
         for j in 0..21 {
             for i in 0..21 {
                 let (x, y) = (-1.0 + 0.1 * i as f64, -1.0 + 0.1 * j as f64);
-                f.heights[j * 21 + i] = 0.3 * x - 0.1 * y;
+                heights[j * 21 + i] = 0.3 * x - 0.1 * y;
             }
         }
+        let f = Heightfield::from_heights(-1.0, -1.0, 0.1, 21, 21, heights);
         let want_n = DVec3::new(-0.3, 0.1, 1.0).normalize();
         for (x, y) in [(0.0, 0.0), (0.123, -0.456), (0.77, 0.31), (-0.95, 0.99)] {
             let (z, n) = f.height_normal(x, y);
@@ -669,7 +753,7 @@ mod tests {
                 // Heights sit on the 5 mm grid.
                 assert!(t
                     .field
-                    .heights
+                    .heights()
                     .iter()
                     .all(|h| ((h / 0.005) - (h / 0.005).round()).abs() < 1e-9));
             }
@@ -693,15 +777,87 @@ mod tests {
         assert!((z_next - 0.23).abs() < 0.003, "second step at {z_next}");
     }
 
-    /// A step of 0.14 m whose riser spans the cell x in [1.0, 1.1].
-    fn step_field() -> Heightfield {
-        let mut f = Heightfield::flat(0.0, 0.0, 0.1, 30, 10);
-        for j in 0..10 {
-            for i in 11..30 {
-                f.heights[j * 30 + i] = 0.14;
+    /// The feature bits found once give the queries exactly what testing every edge and
+    /// vertex in reach gives, on every generator.
+    #[test]
+    fn cached_ridges_and_vertices_match_a_scan_of_every_edge() {
+        let cfg = TerrainConfig::default();
+        for kind in TerrainKind::ALL {
+            let t = Terrain::generate(&[kind], 0.7, 1, 1, 3, &cfg);
+            let f = &t.field;
+            let mut rng = SplitMix(11);
+            for _ in 0..200 {
+                let (x, y) = (8.4 * rng.uniform() - 4.2, 8.4 * rng.uniform() - 4.2);
+                let r = 0.05 + 0.3 * rng.uniform();
+                let mut got = Vec::new();
+                f.for_each_edge_near(x, y, r, &mut |id, a, b| got.push((id, a, b)));
+                let mut want = Vec::new();
+                let (i0, i1, j0, j1) = f.span(x, y, r, f.nx - 1, f.ny - 1);
+                let p = |i: usize, j: usize| f.point(i, j);
+                for j in j0..=j1 {
+                    for i in i0..=i1 {
+                        let id = 3 * (j * f.nx + i);
+                        let (n, m) = (f.nx, f.ny);
+                        if i + 1 < n
+                            && j >= 1
+                            && j + 1 < m
+                            && is_ridge(p(i, j), p(i + 1, j), p(i + 1, j + 1), p(i, j - 1))
+                        {
+                            want.push((id, p(i, j), p(i + 1, j)));
+                        }
+                        if j + 1 < m
+                            && i >= 1
+                            && i + 1 < n
+                            && is_ridge(p(i, j), p(i, j + 1), p(i + 1, j + 1), p(i - 1, j))
+                        {
+                            want.push((id + 1, p(i, j), p(i, j + 1)));
+                        }
+                        if i + 1 < n
+                            && j + 1 < m
+                            && is_ridge(p(i, j), p(i + 1, j + 1), p(i + 1, j), p(i, j + 1))
+                        {
+                            want.push((id + 2, p(i, j), p(i + 1, j + 1)));
+                        }
+                    }
+                }
+                assert_eq!(got, want, "{kind:?} edges near ({x}, {y}), {r}");
+                let mut got = Vec::new();
+                f.for_each_vertex_near(x, y, r, &mut |id, q| got.push((id, q)));
+                let mut want = Vec::new();
+                for j in 0..f.ny {
+                    for i in 0..f.nx {
+                        let q = p(i, j);
+                        let (ii, jj) = (i as isize, j as isize);
+                        let mean = 0.25
+                            * (f.sample(ii - 1, jj)
+                                + f.sample(ii + 1, jj)
+                                + f.sample(ii, jj - 1)
+                                + f.sample(ii, jj + 1));
+                        if (q.x - x).powi(2) + (q.y - y).powi(2) <= r * r && q.z - mean > 0.002 {
+                            want.push((j * f.nx + i, q));
+                        }
+                    }
+                }
+                assert_eq!(got, want, "{kind:?} vertices near ({x}, {y}), {r}");
+            }
+            if kind != TerrainKind::Flat {
+                assert!(
+                    f.features.iter().any(|&b| b != 0),
+                    "{kind:?}: no features at all"
+                );
             }
         }
-        f
+    }
+
+    /// A step of 0.14 m whose riser spans the cell x in [1.0, 1.1].
+    fn step_field() -> Heightfield {
+        let mut heights = vec![0.0; 30 * 10];
+        for j in 0..10 {
+            for i in 11..30 {
+                heights[j * 30 + i] = 0.14;
+            }
+        }
+        Heightfield::from_heights(0.0, 0.0, 0.1, 30, 10, heights)
     }
 
     #[test]

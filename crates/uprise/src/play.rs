@@ -1056,7 +1056,7 @@ mod rrd {
                             [
                                 (hf.x0 + i as f64 * hf.spacing) as f32,
                                 (hf.y0 + j as f64 * hf.spacing) as f32,
-                                hf.heights[j * hf.nx + i] as f32,
+                                hf.heights()[j * hf.nx + i] as f32,
                             ]
                         })
                     })

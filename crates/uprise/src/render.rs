@@ -614,7 +614,7 @@ impl Renderer {
                     let p = Vec3::new(
                         hf.x0 as f32 + i as f32 * sp,
                         hf.y0 as f32 + j as f32 * sp,
-                        hf.heights[j * hf.nx + i] as f32,
+                        hf.heights()[j * hf.nx + i] as f32,
                     );
                     self.ground_scratch.push(ClipVert { c: to_cam(p), a: p });
                 }
