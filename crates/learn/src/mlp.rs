@@ -84,32 +84,65 @@ fn expm1_nonpositive(x: f32) -> f32 {
     (r + z * p) * two_n + (two_n - 1.0)
 }
 
-/// `dst[m x n] (+)= lhs[m x k] * rhs[k x n]`, all row-major with the given strides.
+/// The element types [`matmul`] runs on.
+pub trait Real: Copy + 'static {
+    /// 0.
+    const ZERO: Self;
+    /// 1.
+    const ONE: Self;
+}
+
+impl Real for f32 {
+    const ZERO: f32 = 0.0;
+    const ONE: f32 = 1.0;
+}
+
+impl Real for f64 {
+    const ZERO: f64 = 0.0;
+    const ONE: f64 = 1.0;
+}
+
+/// `dst[m x n] (+)= lhs[m x k] * rhs[k x n]`, `dst` row-major, the operands with the given
+/// (row, column) strides (a transpose is a swap of the two). Panics if the strides address
+/// an element outside a slice.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-pub fn matmul(
+pub fn matmul<T: Real>(
     m: usize,
     n: usize,
     k: usize,
-    dst: &mut [f32],
+    dst: &mut [T],
     accumulate: bool,
-    lhs: &[f32],
+    lhs: &[T],
     (lhs_rs, lhs_cs): (isize, isize),
-    rhs: &[f32],
+    rhs: &[T],
     (rhs_rs, rhs_cs): (isize, isize),
 ) {
     if m == 0 || n == 0 {
         return;
     }
-    debug_assert!(dst.len() >= m * n);
+    // The last element each operand's strides reach.
+    let last = |rows: usize, cols: usize, rs: isize, cs: isize| {
+        assert!(rs >= 0 && cs >= 0, "negative strides");
+        (rows - 1) * rs as usize + (cols - 1) * cs as usize
+    };
+    assert!(dst.len() >= m * n, "dst holds {} of {m} x {n}", dst.len());
+    assert!(
+        k == 0 || last(m, k, lhs_rs, lhs_cs) < lhs.len(),
+        "lhs too short"
+    );
+    assert!(
+        k == 0 || last(k, n, rhs_rs, rhs_cs) < rhs.len(),
+        "rhs too short"
+    );
     let threads = rayon::current_num_threads();
     let par = if threads > 1 && m * n * k > 1 << 16 {
         Parallelism::Rayon(threads)
     } else {
         Parallelism::None
     };
-    // SAFETY: the slices cover every element the strides address (checked by the callers'
-    // shapes), and dst does not alias lhs or rhs.
+    // SAFETY: the asserts keep every element the strides address inside its slice, and
+    // `dst`, borrowed mutably, aliases neither operand.
     unsafe {
         gemm(
             m,
@@ -125,8 +158,8 @@ pub fn matmul(
             rhs.as_ptr(),
             rhs_cs,
             rhs_rs,
-            if accumulate { 1.0 } else { 0.0 },
-            1.0,
+            if accumulate { T::ONE } else { T::ZERO },
+            T::ONE,
             false,
             false,
             false,

@@ -7,9 +7,9 @@
 //! 4000 x 4000 matrix would be wasted). Variances are normalised by `n - 1`, as
 //! scikit-learn's `explained_variance_`.
 
-use gemm::{gemm, Parallelism};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use uprise_learn::mlp::matmul;
 
 /// A fitted PCA: the mean, the leading components and the variance along each.
 #[derive(Clone, Debug)]
@@ -56,11 +56,9 @@ impl Pca {
         let mut m = vec![0.0; size * size];
         if gram {
             // Xc Xc^T: rhs is Xc^T, element (j, i) at j + i d.
-            matmul(
-                size,
-                size,
-                d,
+            product(
                 &mut m,
+                (size, size, d),
                 &xc,
                 (d as isize, 1),
                 &xc,
@@ -68,11 +66,9 @@ impl Pca {
             );
         } else {
             // Xc^T Xc: lhs is Xc^T, element (i, j) at i + j d.
-            matmul(
-                size,
-                size,
-                n,
+            product(
                 &mut m,
+                (size, size, n),
                 &xc,
                 (1, d as isize),
                 &xc,
@@ -142,59 +138,16 @@ impl Pca {
     }
 }
 
-/// `dst[m x n] = lhs[m x k] * rhs[k x n]`, f64, with (row, column) strides for the operands
-/// and `dst` row-major.
-#[allow(clippy::too_many_arguments)]
-fn matmul(
-    m: usize,
-    n: usize,
-    k: usize,
+/// `dst = lhs * rhs` with `(m, n, k)` the shapes and the operands' (row, column) strides.
+fn product(
     dst: &mut [f64],
+    (m, n, k): (usize, usize, usize),
     lhs: &[f64],
-    (lhs_rs, lhs_cs): (isize, isize),
+    lhs_strides: (isize, isize),
     rhs: &[f64],
-    (rhs_rs, rhs_cs): (isize, isize),
+    rhs_strides: (isize, isize),
 ) {
-    assert!(dst.len() >= m * n);
-    let far = |rows: usize, cols: usize, rs: isize, cs: isize| {
-        (rows.saturating_sub(1) as isize * rs + cols.saturating_sub(1) as isize * cs) as usize
-    };
-    assert!(m == 0 || k == 0 || far(m, k, lhs_rs, lhs_cs) < lhs.len());
-    assert!(k == 0 || n == 0 || far(k, n, rhs_rs, rhs_cs) < rhs.len());
-    if m == 0 || n == 0 {
-        return;
-    }
-    let threads = rayon::current_num_threads();
-    let par = if threads > 1 && m * n * k > 1 << 18 {
-        Parallelism::Rayon(threads)
-    } else {
-        Parallelism::None
-    };
-    // SAFETY: the asserts above keep every addressed element inside the slices, and `dst`
-    // is a distinct, mutably borrowed buffer.
-    unsafe {
-        gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            lhs.as_ptr(),
-            lhs_cs,
-            lhs_rs,
-            rhs.as_ptr(),
-            rhs_cs,
-            rhs_rs,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            par,
-        );
-    }
+    matmul(m, n, k, dst, false, lhs, lhs_strides, rhs, rhs_strides);
 }
 
 /// Every eigenpair of the symmetric `p x p` matrix `a` (row-major; destroyed) by cyclic
@@ -308,12 +261,13 @@ fn leading_eigenpairs(m: &[f64], s: usize, k: usize) -> Result<(Vec<f64>, Vec<Ve
     let mut v: Vec<f64> = (0..s * p).map(|_| rng.random::<f64>() - 0.5).collect();
     orthonormalise(&mut v, s, p, &mut rng);
     let (mut y, mut x, mut mx) = (vec![0.0; s * p], vec![0.0; s * p], vec![0.0; s * p]);
+    let (si, pi) = (s as isize, p as isize);
     let mut h = vec![0.0; p * p];
     const MAX_ITERATIONS: usize = 5000;
     for _ in 0..MAX_ITERATIONS {
-        matmul(s, p, s, &mut y, m, (s as isize, 1), &v, (p as isize, 1));
+        product(&mut y, (s, p, s), m, (si, 1), &v, (pi, 1));
         // H = V^T M V, symmetrised against rounding.
-        matmul(p, p, s, &mut h, &v, (1, p as isize), &y, (p as isize, 1));
+        product(&mut h, (p, p, s), &v, (1, pi), &y, (pi, 1));
         for i in 0..p {
             for j in 0..i {
                 let mean = 0.5 * (h[i * p + j] + h[j * p + i]);
@@ -323,8 +277,8 @@ fn leading_eigenpairs(m: &[f64], s: usize, k: usize) -> Result<(Vec<f64>, Vec<Ve
         }
         let (theta, rot) = jacobi_eigen(&mut h, p);
         // Ritz vectors X = V S and their images M X = Y S.
-        matmul(s, p, p, &mut x, &v, (p as isize, 1), &rot, (p as isize, 1));
-        matmul(s, p, p, &mut mx, &y, (p as isize, 1), &rot, (p as isize, 1));
+        product(&mut x, (s, p, p), &v, (pi, 1), &rot, (pi, 1));
+        product(&mut mx, (s, p, p), &y, (pi, 1), &rot, (pi, 1));
         let scale = theta[0].abs();
         let converged = scale == 0.0
             || (0..k).all(|c| {
