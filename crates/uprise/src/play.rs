@@ -862,15 +862,6 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     let (robot_name, wheels, cfg) = match &policy {
         Some((p, file)) => {
-            if let Some(r) = &args.robot {
-                if *r != p.meta.robot {
-                    return Err(format!(
-                        "{file} was trained for robot '{}', not '{r}'",
-                        p.meta.robot
-                    )
-                    .into());
-                }
-            }
             if let Some(w) = &args.wheels {
                 if parse_wheels(w)? != p.meta.wheels {
                     return Err(format!(
@@ -880,7 +871,11 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
                     .into());
                 }
             }
-            (p.meta.robot.clone(), p.meta.wheels, p.meta.task.clone())
+            // As in `eval`, --robot may name another settings file than the one the policy
+            // records (a run's copy that this checkout lacks); the policy's observation and
+            // action sizes are checked against the robot before the first step.
+            let robot = args.robot.clone().unwrap_or_else(|| p.meta.robot.clone());
+            (robot, p.meta.wheels, p.meta.task.clone())
         }
         None => (
             args.robot.clone().unwrap_or_else(|| "go2w".into()),
