@@ -94,7 +94,6 @@ impl Heightfield {
     /// The ridge and convex-vertex bits of every sample.
     fn find_features(&self) -> Vec<u8> {
         let (nx, ny) = (self.nx, self.ny);
-        let ridge = is_ridge;
         let mut features = vec![0u8; nx * ny];
         for j in 0..ny {
             for i in 0..nx {
@@ -103,7 +102,7 @@ impl Heightfield {
                 if i + 1 < nx
                     && j >= 1
                     && j + 1 < ny
-                    && ridge(
+                    && is_ridge(
                         a,
                         self.point(i + 1, j),
                         self.point(i + 1, j + 1),
@@ -115,7 +114,7 @@ impl Heightfield {
                 if j + 1 < ny
                     && i >= 1
                     && i + 1 < nx
-                    && ridge(
+                    && is_ridge(
                         a,
                         self.point(i, j + 1),
                         self.point(i + 1, j + 1),
@@ -126,7 +125,7 @@ impl Heightfield {
                 }
                 if i + 1 < nx
                     && j + 1 < ny
-                    && ridge(
+                    && is_ridge(
                         a,
                         self.point(i + 1, j + 1),
                         self.point(i + 1, j),

@@ -168,3 +168,46 @@ fn a_tiny_evaluation_and_its_report() {
     assert!(md.contains("## 1. Success rate") && md.contains("success.png"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A policy records the settings path it was trained with, which another checkout may lack
+/// (a run's copy under `runs/`); `play --robot FILE` takes another settings file of the
+/// same robot, and refuses a robot whose observations do not fit the policy.
+#[test]
+fn play_takes_another_settings_file_for_the_policys_robot() {
+    let dir = scratch("play-robot");
+    let policy = dir.join("policy.safetensors");
+    tiny_policy(&policy);
+    let settings = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/go2w.toml");
+    let out = dir.join("play");
+    let o = uprise(&[
+        "play",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--robot",
+        settings.to_str().unwrap(),
+        "--width",
+        "128",
+        "--height",
+        "96",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("episode-000.traj").exists());
+    let wrong = dir.join("play-kyon");
+    let o = uprise(&[
+        "play",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--robot",
+        "kyon",
+        "--out",
+        wrong.to_str().unwrap(),
+    ]);
+    let msg = stderr(&o);
+    assert!(
+        !o.status.success() && msg.contains("observations") && msg.contains("policy.safetensors"),
+        "{msg}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
