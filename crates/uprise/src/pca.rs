@@ -179,21 +179,10 @@ fn jacobi_eigen(a: &mut [f64], p: usize) -> (Vec<f64>, Vec<f64>) {
                 let t = sign / (theta.abs() + (theta * theta + 1.0).sqrt());
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
-                for r in 0..p {
-                    let (ri, rj) = (a[r * p + i], a[r * p + j]);
-                    a[r * p + i] = c * ri - s * rj;
-                    a[r * p + j] = s * ri + c * rj;
-                }
-                for col in 0..p {
-                    let (ic, jc) = (a[i * p + col], a[j * p + col]);
-                    a[i * p + col] = c * ic - s * jc;
-                    a[j * p + col] = s * ic + c * jc;
-                }
-                for r in 0..p {
-                    let (ri, rj) = (v[r * p + i], v[r * p + j]);
-                    v[r * p + i] = c * ri - s * rj;
-                    v[r * p + j] = s * ri + c * rj;
-                }
+                // A <- J^T A J (columns, then rows: A is symmetric), V <- V J.
+                rotate(a, (p, 1), p, i, j, c, s);
+                rotate(a, (1, p), p, i, j, c, s);
+                rotate(&mut v, (p, 1), p, i, j, c, s);
             }
         }
     }
@@ -209,16 +198,39 @@ fn jacobi_eigen(a: &mut [f64], p: usize) -> (Vec<f64>, Vec<f64>) {
     (values, vectors)
 }
 
+/// The plane rotation `(x_i, x_j) <- (c x_i - s x_j, s x_i + c x_j)` applied to lines `i`
+/// and `j` of the `n`-long lines of `m`: with strides `(n, 1)` to its columns, with `(1, n)`
+/// to its rows.
+fn rotate(
+    m: &mut [f64],
+    (along, across): (usize, usize),
+    n: usize,
+    i: usize,
+    j: usize,
+    c: f64,
+    s: f64,
+) {
+    for r in 0..n {
+        let (ki, kj) = (r * along + i * across, r * along + j * across);
+        let (xi, xj) = (m[ki], m[kj]);
+        m[ki] = c * xi - s * xj;
+        m[kj] = s * xi + c * xj;
+    }
+}
+
 /// Orthonormalises the `p` columns of the row-major `s x p` matrix `v` in place (modified
 /// Gram-Schmidt, twice for rounding); a column that falls into the span of the earlier ones
 /// (a matrix of rank below `p`) is replaced by a random direction.
 fn orthonormalise(v: &mut [f64], s: usize, p: usize, rng: &mut ChaCha8Rng) {
     for c in 0..p {
-        for attempt in 0..4 {
-            let before: f64 = (0..s)
+        let norm_of = |v: &[f64]| {
+            (0..s)
                 .map(|r| v[r * p + c] * v[r * p + c])
                 .sum::<f64>()
-                .sqrt();
+                .sqrt()
+        };
+        for attempt in 0..4 {
+            let before = norm_of(v);
             for _ in 0..2 {
                 for q in 0..c {
                     let dot: f64 = (0..s).map(|r| v[r * p + c] * v[r * p + q]).sum();
@@ -227,10 +239,7 @@ fn orthonormalise(v: &mut [f64], s: usize, p: usize, rng: &mut ChaCha8Rng) {
                     }
                 }
             }
-            let norm: f64 = (0..s)
-                .map(|r| v[r * p + c] * v[r * p + c])
-                .sum::<f64>()
-                .sqrt();
+            let norm = norm_of(v);
             if norm > 1e-10 * before && norm > 0.0 || attempt == 3 {
                 for r in 0..s {
                     v[r * p + c] /= norm.max(f64::MIN_POSITIVE);
