@@ -604,6 +604,18 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
             let (q, q_next) = (rot_t * (v - c), rot_next_t * (v - c_next));
             let (mut dist, n_local) = shape_distance(&g.shape, q);
             let mut dist_next = shape_distance(&g.shape, q_next).0;
+            if dist < 0.0 && matches!(g.shape, Shape::Box { .. }) {
+                // Inside a box, the nearest face after the step can be another one: a box
+                // sliding over a stair's corner brings a side nearer while the corner goes
+                // deeper through this face, and the row would read that as the gap opening by
+                // itself (a thigh sank 18 mm onto a corner so). The row pushes along this
+                // face's normal, so the depth through this face, moved with the box, is its
+                // measure. Not for curved shapes: their tangent plane leaves the surface as
+                // they turn, and over 1000 KYON falls on rough ground that doubled the depth
+                // at rest (4.1 -> 8.8 mm).
+                let s = q - n_local * dist;
+                dist_next = dist_next.min(n_local.dot(q_next - s));
+            }
             let mut n = -(rot * n_local);
             // The ground is below its surface: a push from a ground feature must not drive
             // the body into it. A shape pierced deep by a ridge can have its nearest face on

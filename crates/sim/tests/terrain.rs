@@ -273,3 +273,48 @@ fn thin_bar_pierced_by_a_stair_edge_is_pushed_out_upwards() {
     assert!(data.is_finite(), "non-finite state");
     assert!(deepest < 0.002, "bar still {deepest} m deep");
 }
+
+/// Ground far below, with one convex vertex at the origin (a peak, as on rough ground).
+struct OnePeak;
+
+impl Ground for OnePeak {
+    fn height_normal(&self, _x: f64, _y: f64) -> (f64, DVec3) {
+        (-10.0, DVec3::Z)
+    }
+    fn for_each_vertex_near(&self, x: f64, y: f64, radius: f64, f: &mut dyn FnMut(usize, DVec3)) {
+        if x.hypot(y) <= radius {
+            f(0, DVec3::ZERO);
+        }
+    }
+}
+
+#[test]
+fn a_ground_vertex_deep_in_a_box_is_pushed_along_the_face_it_entered() {
+    // The peak is 12 mm into the box's bottom face (its nearest), 20 mm from a side face.
+    // The unconstrained step carries the box 15 mm sideways and 6 mm down: the peak is then
+    // 18 mm deep through the bottom face but only 5 mm from the side face, its nearest. The
+    // contact must read the step as 6 mm deeper through the bottom, not as 7 mm of the gap
+    // opening (which once let a thigh sink 18 mm onto a stair's corner).
+    let half = DVec3::new(0.1, 0.1, 0.1);
+    let model = free_box(1.0, half, Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(-0.08, 0.0, 0.088),
+        DQuat::IDENTITY,
+    );
+    uprise_sim::kinematics::fwd_position(&model, &mut data);
+    uprise_sim::kinematics::fwd_velocity(&model, &mut data);
+    let dt = model.opt.dt;
+    data.qvel_free.iter_mut().for_each(|v| *v = 0.0);
+    data.qvel_free[0] = -0.015 / dt;
+    data.qvel_free[2] = -0.006 / dt;
+    uprise_sim::kinematics::predict_poses(&model, &mut data);
+    uprise_sim::collision::collide(&model, &mut data, &OnePeak);
+    assert_eq!(data.contacts.len(), 1, "{:?}", data.contacts);
+    let c = data.contacts[0];
+    assert!((c.gap + 0.012).abs() < 1e-9, "gap {}", c.gap);
+    assert!(c.normal.abs_diff_eq(DVec3::Z, 1e-9), "normal {}", c.normal);
+    let advance = c.advance.unwrap();
+    assert!((advance + 0.006).abs() < 1e-9, "advance {advance}");
+}
