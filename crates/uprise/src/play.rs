@@ -333,8 +333,8 @@ fn base_state(f: &Frame, world: &World) -> (f64, f64) {
 /// 2. first contact: the first frame with a contact carrying force;
 /// 3. turning over: the first frame of the policy's part where the uprightness has covered
 ///    half of its way from the episode's start to its highest value;
-/// 4. rising: the first frame from there where the base height has covered half of its way
-///    to its highest value after it;
+/// 4. rising: the first frame from there where the base height times the uprightness has
+///    covered half of its way to its highest value after it;
 /// 5. standing: the first frame from which the robot stands (base above the success
 ///    height, uprightness at least 0.9) to the end; if it never does, the frame closest to
 ///    standing (largest height x uprightness) after rising, marked not reached;
@@ -352,10 +352,13 @@ pub fn key_frames(traj: &Trajectory, world: &World, success_height: f64) -> [Key
         .find(|&i| s[i].1 >= 0.5 * (u_start + u_max))
         .unwrap_or(e0)
         .max(first_contact);
-    let h_turn = s[turn].0;
-    let h_max = s[turn..].iter().map(|x| x.0).fold(f64::MIN, f64::max);
+    // Rising is read on height x uprightness: a robot that rears up on two legs before it
+    // turns over has its base high at the turn, but not the height of standing.
+    let lift = |i: usize| s[i].0 * s[i].1.max(0.0);
+    let h_turn = lift(turn);
+    let h_max = (turn..n).map(lift).fold(f64::MIN, f64::max);
     let rise = (turn..n)
-        .find(|&i| s[i].0 >= 0.5 * (h_turn + h_max))
+        .find(|&i| lift(i) >= 0.5 * (h_turn + h_max))
         .unwrap_or(turn);
     let standing = |i: usize| s[i].0 > success_height && s[i].1 >= UPRIGHT;
     let mut stand_from = None;
@@ -369,10 +372,7 @@ pub fn key_frames(traj: &Trajectory, world: &World, success_height: f64) -> [Key
         Some(i) => (i, true),
         None => {
             let best = (rise..n)
-                .max_by(|&a, &b| {
-                    let k = |i: usize| s[i].0 * s[i].1.max(0.0);
-                    k(a).total_cmp(&k(b))
-                })
+                .max_by(|&a, &b| lift(a).total_cmp(&lift(b)))
                 .unwrap_or(rise);
             (best, false)
         }
@@ -1216,6 +1216,35 @@ mod tests {
             height: 240,
             rerun: None,
         }
+    }
+
+    #[test]
+    fn key_frames_of_a_recovery_that_rears_up_before_it_turns_over() {
+        // The committed KYON filmstrip's episode: the robot rears up on its rear legs (base
+        // high, body vertical) and then falls forward onto its wheels and stands. Every stage
+        // is reached, in order, and "rising" comes after "turning over".
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let traj = Trajectory::load(&root.join("docs/play/kyon-recovery.traj")).unwrap();
+        let world = Arc::new(
+            WorldSpec {
+                kind: TerrainKind::Flat,
+                difficulty: 0.5,
+                seed: 0,
+            }
+            .build(),
+        );
+        let keys = key_frames(&traj, &world, 0.42);
+        for k in &keys {
+            assert!(k.reached, "{} not reached: {keys:?}", k.stage);
+        }
+        for w in keys.windows(2) {
+            assert!(w[0].frame <= w[1].frame, "out of order: {keys:?}");
+        }
+        let (_, up_rise) = base_state(&traj.frames[keys[3].frame], &world);
+        assert!(
+            up_rise > 0.5,
+            "rising frame with the body at uprightness {up_rise}"
+        );
     }
 
     #[test]
