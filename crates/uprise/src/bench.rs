@@ -262,6 +262,17 @@ fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), 
     ))
 }
 
+/// `lo..hi` of a few ratios, or `-` when there are none.
+fn range(xs: &[f64]) -> String {
+    let lo = xs.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if xs.is_empty() {
+        "-".into()
+    } else {
+        format!("{lo:.2}..{hi:.2}x")
+    }
+}
+
 fn bench_sim(
     robots: &[String],
     scenes: &[String],
@@ -284,16 +295,23 @@ fn bench_sim(
     for name in robots {
         let robot = Robot::load(name, WheelMode::Active, Options::default())?;
         for scene in SCENES.into_iter().filter(|s| scenes.iter().any(|x| x == s)) {
-            // Best of three runs each, interleaved: the machine is shared and noisy.
+            // Best of three runs each, interleaved: the machine is shared and noisy. Each
+            // round's own ratio (ours and MuJoCo's back to back) is printed too: other
+            // tenants move both rates by 10-30% between rounds.
             let mut ours = (0.0f64, 0.0);
             let mut theirs: Result<(f64, f64), String> = Err("skipped".to_string());
+            let mut rounds = Vec::new();
             for _ in 0..3 {
                 let o = time_scene(&robot, scene, steps);
                 if o.0 > ours.0 {
                     ours = o;
                 }
                 if !no_mujoco {
-                    match (mujoco_scene(&robot, scene, steps), &theirs) {
+                    let t = mujoco_scene(&robot, scene, steps);
+                    if let Ok(t) = &t {
+                        rounds.push(o.0 / t.0);
+                    }
+                    match (t, &theirs) {
                         (Ok(t), Ok(best)) if t.0 <= best.0 => {}
                         (Ok(t), _) => theirs = Ok(t),
                         (Err(e), Err(_)) => theirs = Err(e),
@@ -304,14 +322,15 @@ fn bench_sim(
             let (ours, ncon) = ours;
             match theirs {
                 Ok((mj, mj_con)) => println!(
-                    "{:<8} {:<9} {:>14.0} {:>9.2} {:>14.0} {:>9.2} {:>7.2}x",
+                    "{:<8} {:<9} {:>14.0} {:>9.2} {:>14.0} {:>9.2} {:>7.2}x  (rounds {})",
                     robot.name,
                     scene,
                     ours,
                     ncon,
                     mj,
                     mj_con,
-                    ours / mj
+                    ours / mj,
+                    range(&rounds)
                 ),
                 Err(e) => println!(
                     "{:<8} {:<9} {:>14.0} {:>9.2}   MuJoCo: {e}",
@@ -323,16 +342,19 @@ fn bench_sim(
             continue;
         }
         let chunks = (steps / CHUNK / envs).max(5);
-        let one = (0..3)
-            .map(|_| time_batch(&robot, envs, 1, chunks))
-            .fold(0.0, f64::max);
-        let two = (0..3)
-            .map(|_| time_batch(&robot, envs, 2, chunks))
-            .fold(0.0, f64::max);
+        // 1 and 2 threads alternately, best of three each, and each round's own scaling.
+        let (mut one, mut two, mut rounds) = (0.0f64, 0.0f64, Vec::new());
+        for _ in 0..3 {
+            let a = time_batch(&robot, envs, 1, chunks);
+            let b = time_batch(&robot, envs, 2, chunks);
+            (one, two) = (one.max(a), two.max(b));
+            rounds.push(b / a);
+        }
         println!(
-            "{:<8} batch of {envs} flailing: 1 thread {one:.0} step/s, 2 threads {two:.0} step/s, scaling {:.2}x",
+            "{:<8} batch of {envs} flailing: 1 thread {one:.0} step/s, 2 threads {two:.0} step/s, scaling {:.2}x  (rounds {})",
             robot.name,
-            two / one
+            two / one,
+            range(&rounds)
         );
     }
     Ok(())
