@@ -297,31 +297,26 @@ impl RecoveryEnv {
             .filter_map(|(k, e)| e.finished.map(|r| (k, r)))
     }
 
-    /// Drops every spent pool slot (one that started `fall_reuse` episodes): random
-    /// orientation and joint angles, zero torque, from the configured height, for the
-    /// configured time.
-    fn refresh_pool(&mut self) {
-        let robot = &*self.robot;
-        let world = &*self.world;
-        let cfg = &self.cfg;
-        // Evaluation draws a fresh fall for every episode.
-        let reuse = if self.training {
-            cfg.episode.fall_reuse.max(1)
+    /// How many episodes one pool slot starts: `fall_reuse` when training; evaluation
+    /// draws a fresh fall for every episode.
+    fn reuse(&self) -> usize {
+        if self.training {
+            self.cfg.episode.fall_reuse.max(1)
         } else {
             1
-        };
+        }
+    }
+
+    /// Drops every spent pool slot (see [`refill_slot`]).
+    fn refresh_pool(&mut self) {
+        let (robot, world, cfg, reuse) = (&*self.robot, &*self.world, &self.cfg, self.reuse());
         self.pool
             .par_iter_mut()
             .zip(self.pool_rng.par_iter_mut())
             .zip(self.uses.par_iter_mut())
             .zip(self.envs.par_iter())
             .for_each(|(((slot, rng), uses), e)| {
-                if *uses < reuse {
-                    return;
-                }
-                let d = drop_robot(robot, world, cfg, e.origin, rng, &mut |_, _| {});
-                *slot = (d.qpos, d.qvel);
-                *uses = 0;
+                refill_slot(robot, world, cfg, reuse, e.origin, slot, rng, uses);
             });
     }
 
@@ -491,19 +486,33 @@ impl RecoveryEnv {
         );
         let ctx = ctx!(self);
         let na = self.num_actions;
+        let reuse = self.reuse();
         let (obs, critic, rewards, dones) = (
             &mut self.obs,
             &mut self.critic_obs,
             &mut self.rewards,
             &mut self.dones,
         );
+        let slots = self
+            .pool
+            .par_iter_mut()
+            .zip(self.pool_rng.par_iter_mut())
+            .zip(self.uses.par_iter_mut());
         self.envs
             .par_iter_mut()
             .zip(actions.par_chunks(na))
             .zip(obs.par_chunks_mut(ctx.num_obs))
             .zip(critic.par_chunks_mut(ctx.num_critic_obs))
             .zip(rewards.par_iter_mut().zip(dones.par_iter_mut()))
-            .for_each(|((((e, a), o), c), (r, done))| {
+            .zip(slots)
+            .for_each(|(((((e, a), o), c), (r, done)), ((slot, rng), uses))| {
+                // The slot the last step's resets spent is dropped again here, among the
+                // other environments' steps, not alone after the step, where its 2-6 s fall
+                // had one core to itself (with 1024 envs about one fall per step). Its next
+                // reset is an episode away, and the fall is the same one either way.
+                refill_slot(
+                    ctx.robot, ctx.world, ctx.cfg, reuse, e.origin, slot, rng, uses,
+                );
                 let (reward, finished) = ctx.advance(e, a);
                 *r = reward as f32;
                 *done = finished;
@@ -524,7 +533,6 @@ impl RecoveryEnv {
                 ctx.observe(&mut self.envs[k], o, c);
             }
         }
-        self.refresh_pool();
         let n = self.envs.len().max(1) as f64;
         let mut means = [0.0; NUM_TERMS];
         for e in &self.envs {
@@ -546,6 +554,27 @@ fn scale_inertia(
         h: i.h * s,
         io: i.io * s,
     }
+}
+
+/// Drops pool slot `slot` again if it has started `reuse` episodes: random orientation and
+/// joint angles, zero torque, from the configured height, for the configured time.
+#[allow(clippy::too_many_arguments)]
+fn refill_slot(
+    robot: &Robot,
+    world: &World,
+    cfg: &TaskConfig,
+    reuse: usize,
+    origin: (f64, f64),
+    slot: &mut (Vec<f64>, Vec<f64>),
+    rng: &mut ChaCha8Rng,
+    uses: &mut usize,
+) {
+    if *uses < reuse {
+        return;
+    }
+    let d = drop_robot(robot, world, cfg, origin, rng, &mut |_, _| {});
+    *slot = (d.qpos, d.qvel);
+    *uses = 0;
 }
 
 /// A fall's starting pose: uniform random orientation, leg joints uniform within their
