@@ -355,10 +355,10 @@ pub fn key_frames(traj: &Trajectory, world: &World, success_height: f64) -> [Key
     // Rising is read on height x uprightness: a robot that rears up on two legs before it
     // turns over has its base high at the turn, but not the height of standing.
     let lift = |i: usize| s[i].0 * s[i].1.max(0.0);
-    let h_turn = lift(turn);
-    let h_max = (turn..n).map(lift).fold(f64::MIN, f64::max);
+    let lift_turn = lift(turn);
+    let lift_max = (turn..n).map(lift).fold(f64::MIN, f64::max);
     let rise = (turn..n)
-        .find(|&i| lift(i) >= 0.5 * (h_turn + h_max))
+        .find(|&i| lift(i) >= 0.5 * (lift_turn + lift_max))
         .unwrap_or(turn);
     let standing = |i: usize| s[i].0 > success_height && s[i].1 >= UPRIGHT;
     let mut stand_from = None;
@@ -382,7 +382,7 @@ pub fn key_frames(traj: &Trajectory, world: &World, success_height: f64) -> [Key
         (0, true),
         (first_contact, contact.is_some()),
         (turn, u_turned),
-        (rise, h_max - h_turn > 0.05),
+        (rise, lift_max - lift_turn > 0.05),
         (stand, stood),
         (last, true),
     ]
