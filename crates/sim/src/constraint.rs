@@ -326,12 +326,10 @@ fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
 
 /// The sweeps' view of the rows' velocities (see [`Space`]).
 trait RowVelocities {
-    /// `J_r v` of row `r`.
+    /// `J_r v` of joint row `r` (`J_r = sign e_dof`).
     fn get(&self, r: usize) -> f64;
     /// The velocities of rows `r..r + 3` (a contact's normal and friction rows).
-    fn get3(&self, r: usize) -> [f64; 3] {
-        [self.get(r), self.get(r + 1), self.get(r + 2)]
-    }
+    fn get3(&self, r: usize) -> [f64; 3];
     /// Row `r`'s impulse changed by `dl`.
     fn add(&mut self, r: usize, dl: f64);
     /// The impulses of rows `r..r + 3` changed by `dl`.
@@ -362,6 +360,10 @@ impl RowVelocities for ConstraintVelocities<'_> {
     fn get(&self, r: usize) -> f64 {
         self.u[r]
     }
+    #[inline]
+    fn get3(&self, r: usize) -> [f64; 3] {
+        [self.u[r], self.u[r + 1], self.u[r + 2]]
+    }
     // A is symmetric: its rows are the columns an update moves u along.
     #[inline]
     fn add(&mut self, r: usize, dl: f64) {
@@ -373,19 +375,28 @@ impl RowVelocities for ConstraintVelocities<'_> {
     }
 }
 
-/// Velocity space: `v`, moved along `W`; a row's velocity is a dot product over its path.
+/// Velocity space: `v`, moved along `W`; a contact row's velocity is a dot product over its
+/// path, a joint row's one entry of `v`.
 struct GeneralizedVelocities<'a> {
     j: &'a [f64],
     w: &'a [f64],
     leaf: &'a [usize],
+    dof: &'a [(usize, f64)],
     v: &'a mut [f64],
 }
 
 impl RowVelocities for GeneralizedVelocities<'_> {
     #[inline]
     fn get(&self, r: usize) -> f64 {
+        let (d, sign) = self.dof[r];
+        sign * self.v[d]
+    }
+    #[inline]
+    fn get3(&self, r: usize) -> [f64; 3] {
         let (nv, m) = (self.v.len(), self.leaf[r] + 1);
-        dot(&self.j[r * nv..r * nv + m], &self.v[..m])
+        let row = |k: usize| &self.j[(r + k) * nv..(r + k) * nv + m];
+        let v = &self.v[..m];
+        [dot(row(0), v), dot(row(1), v), dot(row(2), v)]
     }
     #[inline]
     fn add(&mut self, r: usize, dl: f64) {
@@ -438,6 +449,7 @@ fn sweeps(
 ) -> (usize, f64) {
     let Data {
         efc_j,
+        efc_dof,
         efc_w,
         efc_a,
         efc_u,
@@ -479,6 +491,7 @@ fn sweeps(
                 j: efc_j,
                 w: efc_w,
                 leaf: efc_leaf,
+                dof: efc_dof,
                 v: qvel,
             };
             sweep_rows(rows, &mut vel, ncon, nrow, max_sweeps, tolerance)
@@ -589,10 +602,23 @@ fn constrained_velocity(model: &Model, data: &mut Data, space: Space, nrow: usiz
         }
     }
     if space == Space::Constraint {
-        data.qvel.copy_from_slice(f);
-        crba::solve(model, &data.qld, &mut data.qvel);
+        // M^-1 J^T lambda = L^-1 D^-1/2 Z^T lambda: the rows' Z already hold the leaves-up
+        // half of the solve.
+        let y = &mut data.qvel;
+        y.iter_mut().for_each(|x| *x = 0.0);
+        for r in 0..nrow {
+            let l = data.efc_lambda[r];
+            if l != 0.0 {
+                let m = data.efc_leaf[r] + 1;
+                axpy(&mut y[..m], l, &data.efc_z[r * nv..r * nv + m]);
+            }
+        }
         for d in 0..nv {
-            data.qvel[d] += data.qvel_free[d];
+            y[d] *= data.qld_isqrt[d];
+        }
+        crba::solve_down(model, &data.qld, y);
+        for d in 0..nv {
+            y[d] += data.qvel_free[d];
         }
     }
     let dt = model.opt.dt;

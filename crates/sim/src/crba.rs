@@ -166,8 +166,12 @@ pub fn solve(model: &Model, qld: &[f64], x: &mut [f64]) {
         for_each_ancestor(model, qld, i, |j, l| x[j] -= l * xi);
         x[i] = xi / qld[model.dof_path_adr[i]];
     }
-    // L x = y, from the root down.
-    for i in 0..nv {
+    solve_down(model, qld, x);
+}
+
+/// The root-down half of [`solve`]: `x <- L^-1 x`.
+pub(crate) fn solve_down(model: &Model, qld: &[f64], x: &mut [f64]) {
+    for i in 0..model.nv {
         let mut acc = x[i];
         for_each_ancestor(model, qld, i, |j, l| acc -= l * x[j]);
         x[i] = acc;
