@@ -296,10 +296,10 @@ fn sampled_depth(model: &Model, data: &Data, ground: &(impl Ground + ?Sized)) ->
 /// The paper drops for 2 s "so that the robot fully collapses". Measured over 1000 falls
 /// per robot (docs/physics.md has the table): on flat ground 4-7% of limp robots are still
 /// folding at 2 s and under 2% still at 3 s, and no point goes 1 cm deep; on the terrains,
-/// impacts at stair and box edges still reach 1-1.8 cm for a step or two. The test asserts finite
-/// states everywhere, issue 3's 1 cm on flat ground and at rest on every terrain (by the
-/// contacts and by sampling the shapes' surfaces), and a regression bound (4 cm) on the
-/// terrains' impacts.
+/// impacts at stair and box edges still reach 1-1.5 cm for a step or two. The test asserts
+/// finite states everywhere, issue 3's 1 cm on flat ground and at rest on every terrain (by
+/// the contacts and by sampling the shapes' surfaces), and a regression bound (2.5 cm) on the
+/// terrains' impacts (two wrong versions of the second contact pass read 2.9 and 3.5 cm).
 #[test]
 fn random_falls_settle_on_every_terrain() {
     let falls: usize = std::env::var("UPRISE_FALLS")
@@ -360,7 +360,7 @@ fn random_falls_settle_on_every_terrain() {
                         kind.name()
                     ));
                 }
-                if pen >= 0.04 {
+                if pen >= 0.025 {
                     failures.push(format!("{name} on {}: penetration {pen}", kind.name()));
                 }
             }

@@ -22,7 +22,8 @@
 use glam::{DMat3, DVec3};
 
 use crate::data::{Contact, Data, MAX_CONTACTS};
-use crate::model::{Model, Shape};
+use crate::model::{Model, Shape, WORLD};
+use crate::spatial::Motion;
 
 /// Feature ids from here on are ground vertices (shape points use small ids).
 const VERTEX_FEATURE: usize = 16;
@@ -326,6 +327,13 @@ pub fn exit_along(shape: &Shape, q: DVec3, dir: DVec3) -> Option<f64> {
 
 struct Sink<'a> {
     out: &'a mut Vec<Contact>,
+    /// On a second pass, the first pass's contacts (sorted by geom and feature), which it
+    /// keeps as they are: it only adds what they miss.
+    found: &'a [Contact],
+    /// This is a second pass.
+    second_pass: bool,
+    /// Contacts added so far.
+    added: usize,
     margin: f64,
     friction: f64,
     /// Look-ahead time: twice the step.
@@ -362,6 +370,9 @@ impl Sink<'_> {
         rim: Option<DVec3>,
         face: Option<DVec3>,
     ) {
+        if self.found_before(geom, feature) {
+            return;
+        }
         // The ground under the point now, and under where it will be after a step: on a
         // heightfield a point sliding over an edge meets the next triangle's plane, which the
         // current one does not know about. The nearer plane makes the contact.
@@ -420,7 +431,18 @@ impl Sink<'_> {
             friction: self.friction,
             impulse: [0.0; 3],
             advance: Some(advance),
+            second_pass: self.second_pass,
         });
+    }
+
+    /// Whether `(geom, feature)` made a contact in the first pass.
+    #[inline]
+    fn found_before(&self, geom: usize, feature: usize) -> bool {
+        self.second_pass
+            && self
+                .found
+                .binary_search_by_key(&(geom, feature), |c| (c.geom, c.feature))
+                .is_ok()
     }
 
     /// Adds `c`; when the list is full, `c` replaces the contact with the largest gap if its
@@ -429,6 +451,7 @@ impl Sink<'_> {
     fn add(&mut self, c: Contact) {
         if self.out.len() < MAX_CONTACTS {
             self.out.push(c);
+            self.added += 1;
             return;
         }
         let (k, widest) =
@@ -444,17 +467,77 @@ impl Sink<'_> {
                 });
         if c.gap < widest {
             self.out[k] = c;
+            self.added += 1;
         }
     }
 }
 
-/// Collision stage: body poses (after [`crate::kinematics::fwd_position`]) => `contacts`.
+/// Collision stage: body poses (after [`crate::kinematics::fwd_position`]) and predicted
+/// poses ([`crate::kinematics::predict_poses`]) => `contacts`; the last step's contacts move
+/// to `contacts_prev`.
 pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     std::mem::swap(&mut data.contacts, &mut data.contacts_prev);
-    data.contacts.clear();
+    collide_pass(model, data, ground, false);
+}
+
+/// A second collision pass of the same step, on poses predicted at the first solve's
+/// velocity: the first pass's contacts stay as they are and also move to `contacts_prev`
+/// (warm starting the second solve); the points the new prediction brings near the ground
+/// are added.
+/// Returns how many contacts it added.
+pub fn collide_again<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) -> usize {
+    std::mem::swap(&mut data.contacts, &mut data.contacts_prev);
+    data.contacts.clone_from(&data.contacts_prev);
+    collide_pass(model, data, ground, true)
+}
+
+/// Marks the geoms the first solve moved by the contact margin or more over the step,
+/// against the free step (`geom_moved`), and says whether there are any: only they can meet
+/// the ground where the first pass's look-ahead did not expect them. Needs `qvel` (the first
+/// solve's) and `qvel_free`.
+pub fn mark_moved_geoms(model: &Model, data: &mut Data) -> bool {
+    let origin = data.xpos[0];
+    for b in 0..model.nbody() {
+        let mut dv = match model.body_parent[b] {
+            WORLD => Motion::ZERO,
+            p => data.body_dvel[p],
+        };
+        let da = model.body_dofadr[b];
+        for d in da..da + model.body_joint[b].nv() {
+            dv += data.dof_motion_w[d].scale(data.qvel[d] - data.qvel_free[d]);
+        }
+        data.body_dvel[b] = dv;
+    }
+    let dt = model.opt.dt;
+    let mut any = false;
+    for (gi, g) in model.geoms.iter().enumerate() {
+        let dv = data.body_dvel[g.body];
+        let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
+        // The common frame's linear part is the velocity of the point at `origin`.
+        let at_centre = dv.lin + dv.ang.cross(c - origin);
+        let moved = dt * (at_centre.length() + dv.ang.length() * g.shape.bounding_radius());
+        data.geom_moved[gi] = moved >= model.opt.contact_margin;
+        any |= data.geom_moved[gi];
+    }
+    any
+}
+
+/// One collision pass; returns how many contacts it added.
+fn collide_pass<G: Ground + ?Sized>(
+    model: &Model,
+    data: &mut Data,
+    ground: &G,
+    again: bool,
+) -> usize {
+    if !again {
+        data.contacts.clear();
+    }
     let dt = model.opt.dt;
     let mut sink = Sink {
         out: &mut data.contacts,
+        found: &data.contacts_prev,
+        second_pass: again,
+        added: 0,
         margin: model.opt.contact_margin,
         friction: data.friction,
         horizon: 2.0 * dt,
@@ -468,6 +551,10 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     for (gi, g) in model.geoms.iter().enumerate() {
         // A body no dof moves (a fixed base's root link) cannot be pushed out of the ground.
         if model.body_lastdof[g.body] == usize::MAX {
+            continue;
+        }
+        // A second pass looks again only where the first solve moved a shape.
+        if again && !data.geom_moved[gi] {
             continue;
         }
         let c = data.xpos[g.body] + data.xrot[g.body] * g.pos;
@@ -601,6 +688,9 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
         // a shape point, it carries the gap change along the real path, and it is kept if it
         // touches now or then, or could close the gap within two steps.
         let mut feature_contact = |feature: usize, v: DVec3| {
+            if sink.found_before(gi, feature) {
+                return;
+            }
             let (q, q_next) = (rot_t * (v - c), rot_next_t * (v - c_next));
             let (mut dist, n_local) = shape_distance(&g.shape, q);
             let mut dist_next = shape_distance(&g.shape, q_next).0;
@@ -684,6 +774,7 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
                 friction: sink.friction,
                 impulse: [0.0; 3],
                 advance: Some(dist_next - dist),
+                second_pass: sink.second_pass,
             });
         };
         ground.for_each_vertex_near(c.x, c.y, reach_feature, &mut |id, v| {
@@ -723,6 +814,8 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
             }
         });
     }
+    let added = sink.added;
     // Warm starting matches contacts by (geom, feature) in sorted order.
     data.contacts.sort_unstable_by_key(|c| (c.geom, c.feature));
+    added
 }

@@ -640,10 +640,15 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
         contact_rows(model, data, 3 * ci, c.body, c.point, [c.normal, c.t1, c.t2]);
         let mut target = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
         if let Some(advance) = c.advance {
-            // The gap changes by `advance` over the step at the unconstrained velocity, but
-            // the row sees only `dt J v`: the rest is the curvature of the path (a swinging
-            // link, a tilting wheel), which the target takes up.
-            let jv = dot(&data.efc_j[3 * ci * nv..(3 * ci + 1) * nv], &data.qvel_free);
+            // The gap changes by `advance` over the step at the velocity it was predicted
+            // with, but the row sees only `dt J v`: the rest is the curvature of the path (a
+            // swinging link, a tilting wheel), which the target takes up.
+            let v = if c.second_pass {
+                &data.qvel_pred
+            } else {
+                &data.qvel_free
+            };
+            let jv = dot(&data.efc_j[3 * ci * nv..(3 * ci + 1) * nv], v);
             target -= advance / dt - jv;
         }
         data.efc_target[3 * ci] = target;

@@ -36,6 +36,9 @@ pub struct Contact {
     /// the unconstrained velocity, m; `None` where not predicted (ground vertices). The
     /// solver takes the part its linear model `dt J v` misses as a correction.
     pub advance: Option<f64>,
+    /// Found by a second collision pass ([`crate::collision::collide_again`]): `advance` is
+    /// along the first solve's velocity (`Data::qvel_pred`) instead of `qvel_free`.
+    pub second_pass: bool,
 }
 
 /// Everything that changes as an environment runs. Create with [`Data::new`].
@@ -80,14 +83,20 @@ pub struct Data {
     /// Sine and cosine of each revolute body's joint angle, from
     /// [`crate::kinematics::fwd_position`], `[nbody]`.
     pub joint_sincos: Vec<(f64, f64)>,
-    /// Body orientation after the step at the unconstrained velocity `qvel_free`, `[nbody]`.
+    /// Body orientation after the step at the predicted velocity `qvel_pred`, `[nbody]`.
     pub xrot_next: Vec<DMat3>,
-    /// Body origin after the step at `qvel_free`, `[nbody]`.
+    /// Body origin after the step at `qvel_pred`, `[nbody]`.
     pub xpos_next: Vec<DVec3>,
     /// Spatial velocity of each body, body frame, `[nbody]`.
     pub cvel: Vec<Motion>,
     /// Spatial velocity of each body in the common frame (RNEA), `[nbody]`.
     pub cvel_w: Vec<Motion>,
+    /// How the first solve changed each body's velocity from the free step, common frame
+    /// (second contact pass), `[nbody]`.
+    pub body_dvel: Vec<Motion>,
+    /// Which geoms the first solve moved by the contact margin or more against the free
+    /// step: the ones a second contact pass looks at again, `[ngeom]`.
+    pub geom_moved: Vec<bool>,
     /// Spatial acceleration scratch: common frame in the RNEA, body frame in the ABA,
     /// `[nbody]`.
     pub cacc: Vec<Motion>,
@@ -119,6 +128,9 @@ pub struct Data {
     pub qdamp: Vec<f64>,
     /// Unconstrained next velocity, `[nv]`.
     pub qvel_free: Vec<f64>,
+    /// The velocity the predicted poses (`xrot_next`, `xpos_next`) step with: `qvel_free`,
+    /// or on a second contact pass the first pass's constrained velocity, `[nv]`.
+    pub qvel_pred: Vec<f64>,
 
     /// Motion subspace column of each dof in its body frame (`S`), `[nv]`.
     pub cdof: Vec<Motion>,
@@ -230,6 +242,8 @@ impl Data {
             xpos_next: vec![DVec3::ZERO; nb],
             cvel: vec![Motion::ZERO; nb],
             cvel_w: vec![Motion::ZERO; nb],
+            body_dvel: vec![Motion::ZERO; nb],
+            geom_moved: vec![false; model.geoms.len()],
             cacc: vec![Motion::ZERO; nb],
             cfrc: vec![Force::ZERO; nb],
             cinert: vec![RigidInertia::default(); nb],
@@ -242,6 +256,7 @@ impl Data {
             qld: vec![0.0; model.nnz_m()],
             qdamp: vec![0.0; nv],
             qvel_free: vec![0.0; nv],
+            qvel_pred: vec![0.0; nv],
             cdof: model.dof_motion.clone(),
             dof_motion_w: vec![Motion::ZERO; nv],
             dof_axis: vec![DVec3::ZERO; nv],

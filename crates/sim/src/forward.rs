@@ -3,7 +3,7 @@
 //! integration.
 
 use crate::actuation::{actuator_readout, fwd_actuation};
-use crate::collision::{collide, Ground};
+use crate::collision::{collide, collide_again, mark_moved_geoms, Ground};
 use crate::constraint::fwd_constraint;
 use crate::data::Data;
 use crate::integrate::{integrate, rk4_step};
@@ -21,10 +21,20 @@ pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
     fwd_velocity(model, data);
     fwd_actuation(model, data);
     fwd_smooth(model, data);
+    data.qvel_pred.copy_from_slice(&data.qvel_free);
     predict_poses(model, data);
     collide(model, data, ground);
     fwd_constraint(model, data);
     let dt = model.opt.dt;
+    if model.opt.second_contact_pass && !ground.is_planar() && mark_moved_geoms(model, data) {
+        // The first pass's impulses warm-start the second (`collide_again` keeps them as
+        // the previous contacts).
+        data.qvel_pred.copy_from_slice(&data.qvel);
+        predict_poses(model, data);
+        if collide_again(model, data, ground) > 0 {
+            fwd_constraint(model, data);
+        }
+    }
     for d in 0..model.nv {
         // Smooth acceleration plus the constraint's velocity change.
         data.qacc[d] += (data.qvel[d] - data.qvel_free[d]) / dt;

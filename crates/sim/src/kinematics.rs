@@ -136,8 +136,9 @@ pub fn fwd_position(model: &Model, data: &mut Data) {
     }
 }
 
-/// Predicted poses: where the semi-implicit step would put every body if no constraint
-/// acted, `qpos (+) dt qvel_free` => `xrot_next`, `xpos_next`. Collision compares them with
+/// Predicted poses: where the semi-implicit step would put every body at the predicted
+/// velocity (`qvel_free` unless a second contact pass set it), `qpos (+) dt qvel_pred` =>
+/// `xrot_next`, `xpos_next`. Collision compares them with
 /// the linear prediction `dt J v` to see the curvature of fast-swinging links. Runs after
 /// [`fwd_position`] of the same step, whose joint sines and cosines it steps on.
 pub fn predict_poses(model: &Model, data: &mut Data) {
@@ -145,7 +146,7 @@ pub fn predict_poses(model: &Model, data: &mut Data) {
     for b in 0..model.nbody() {
         let qa = model.body_qposadr[b];
         let da = model.body_dofadr[b];
-        let v = &data.qvel_free[da..];
+        let v = &data.qvel_pred[da..];
         let (rot_rel, pos_rel) = match model.body_joint[b] {
             JointKind::Free => {
                 let q = &data.qpos[qa..qa + 7];

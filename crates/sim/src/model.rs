@@ -247,6 +247,11 @@ pub struct Options {
     pub friction: f64,
     /// Where the solver's sweeps run.
     pub solver_space: SolverSpace,
+    /// On a ground that is not one plane, collide and solve a second time when the first
+    /// solve changed the motion: the contacts are then found, and their paths' curvature
+    /// measured, along the constrained step instead of the unconstrained one (an impact
+    /// elsewhere can swing a link into a stair's edge that the free motion would miss).
+    pub second_contact_pass: bool,
 }
 
 impl Default for Options {
@@ -263,6 +268,7 @@ impl Default for Options {
             regularization: 1e-8,
             friction: 1.0,
             solver_space: SolverSpace::Auto,
+            second_contact_pass: true,
         }
     }
 }

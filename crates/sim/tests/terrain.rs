@@ -306,9 +306,9 @@ fn a_ground_vertex_deep_in_a_box_is_pushed_along_the_face_it_entered() {
     uprise_sim::kinematics::fwd_position(&model, &mut data);
     uprise_sim::kinematics::fwd_velocity(&model, &mut data);
     let dt = model.opt.dt;
-    data.qvel_free.iter_mut().for_each(|v| *v = 0.0);
-    data.qvel_free[0] = -0.015 / dt;
-    data.qvel_free[2] = -0.006 / dt;
+    data.qvel_pred.iter_mut().for_each(|v| *v = 0.0);
+    data.qvel_pred[0] = -0.015 / dt;
+    data.qvel_pred[2] = -0.006 / dt;
     uprise_sim::kinematics::predict_poses(&model, &mut data);
     uprise_sim::collision::collide(&model, &mut data, &OnePeak);
     assert_eq!(data.contacts.len(), 1, "{:?}", data.contacts);
@@ -317,4 +317,53 @@ fn a_ground_vertex_deep_in_a_box_is_pushed_along_the_face_it_entered() {
     assert!(c.normal.abs_diff_eq(DVec3::Z, 1e-9), "normal {}", c.normal);
     let advance = c.advance.unwrap();
     assert!((advance + 0.006).abs() < 1e-9, "advance {advance}");
+}
+
+#[test]
+fn a_second_collision_pass_adds_what_the_constrained_step_moves_into() {
+    // A box 5 mm above a peak, at rest: the free step (gravity alone) does not reach the
+    // peak within the look-ahead, so the first pass makes no contact. Had the first solve
+    // sent the box down at 2 m/s (an impact elsewhere on a robot swings a link so), the
+    // step along that velocity goes 5 mm into the peak: the second pass must add that
+    // contact, marked as predicted along the first solve's velocity.
+    let half = DVec3::new(0.1, 0.1, 0.1);
+    let model = free_box(1.0, half, Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.105), DQuat::IDENTITY);
+    uprise_sim::kinematics::fwd_position(&model, &mut data);
+    uprise_sim::kinematics::fwd_velocity(&model, &mut data);
+    let dt = model.opt.dt;
+    data.qvel_pred.iter_mut().for_each(|v| *v = 0.0);
+    data.qvel_pred[2] = -9.81 * dt;
+    uprise_sim::kinematics::predict_poses(&model, &mut data);
+    uprise_sim::collision::collide(&model, &mut data, &OnePeak);
+    assert!(data.contacts.is_empty(), "{:?}", data.contacts);
+
+    // The first solve's velocity: the second pass looks again at the box only once that
+    // velocity moves it by the contact margin or more against the free step.
+    uprise_sim::crba::common_frame(&model, &mut data);
+    data.qvel_free.copy_from_slice(&data.qvel_pred);
+    data.qvel.copy_from_slice(&data.qvel_pred);
+    data.qvel[2] -= 0.9 * model.opt.contact_margin / dt;
+    assert!(!uprise_sim::collision::mark_moved_geoms(&model, &mut data));
+    data.qvel[2] = -2.0;
+    assert!(uprise_sim::collision::mark_moved_geoms(&model, &mut data));
+    data.qvel_pred.copy_from_slice(&data.qvel);
+    uprise_sim::kinematics::predict_poses(&model, &mut data);
+    let added = uprise_sim::collision::collide_again(&model, &mut data, &OnePeak);
+    assert_eq!(added, 1);
+    assert_eq!(data.contacts.len(), 1, "{:?}", data.contacts);
+    let c = data.contacts[0];
+    assert!(c.second_pass);
+    assert!((c.gap - 0.005).abs() < 1e-9, "gap {}", c.gap);
+    let advance = c.advance.unwrap();
+    assert!((advance + 2.0 * dt).abs() < 1e-9, "advance {advance}");
+
+    // A contact of the first pass stays as it was, even where the second prediction moves
+    // away from it: the first solve's impulse may be what holds it there.
+    data.qvel_pred[2] = 1.0;
+    uprise_sim::kinematics::predict_poses(&model, &mut data);
+    let added = uprise_sim::collision::collide_again(&model, &mut data, &OnePeak);
+    assert_eq!(added, 0);
+    assert_eq!(data.contacts, vec![c]);
 }
