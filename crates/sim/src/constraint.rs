@@ -592,27 +592,32 @@ fn sweep_rows(
 /// velocity `qvel = qvel_free + M^-1 J^T lambda` (velocity space keeps `qvel` current).
 fn constrained_velocity(model: &Model, data: &mut Data, space: Space, nrow: usize) {
     let nv = model.nv;
-    let f = &mut data.qfrc_constraint;
-    f.iter_mut().for_each(|x| *x = 0.0);
-    for r in 0..nrow {
-        let l = data.efc_lambda[r];
-        if l != 0.0 {
-            let m = data.efc_leaf[r] + 1;
-            axpy(&mut f[..m], l, &data.efc_j[r * nv..r * nv + m]);
+    // `out = sum_r lambda_r rows_r` over rows stored with stride `nv`, each zero past its leaf.
+    let weighted_sum = |out: &mut [f64], rows: &[f64], lambda: &[f64], leaf: &[usize]| {
+        out.iter_mut().for_each(|x| *x = 0.0);
+        for r in 0..nrow {
+            if lambda[r] != 0.0 {
+                let m = leaf[r] + 1;
+                axpy(&mut out[..m], lambda[r], &rows[r * nv..r * nv + m]);
+            }
         }
-    }
+    };
+    weighted_sum(
+        &mut data.qfrc_constraint,
+        &data.efc_j,
+        &data.efc_lambda,
+        &data.efc_leaf,
+    );
     if space == Space::Constraint {
         // M^-1 J^T lambda = L^-1 D^-1/2 Z^T lambda: the rows' Z already hold the leaves-up
         // half of the solve.
+        weighted_sum(
+            &mut data.qvel,
+            &data.efc_z,
+            &data.efc_lambda,
+            &data.efc_leaf,
+        );
         let y = &mut data.qvel;
-        y.iter_mut().for_each(|x| *x = 0.0);
-        for r in 0..nrow {
-            let l = data.efc_lambda[r];
-            if l != 0.0 {
-                let m = data.efc_leaf[r] + 1;
-                axpy(&mut y[..m], l, &data.efc_z[r * nv..r * nv + m]);
-            }
-        }
         for d in 0..nv {
             y[d] *= data.qld_isqrt[d];
         }
@@ -622,7 +627,7 @@ fn constrained_velocity(model: &Model, data: &mut Data, space: Space, nrow: usiz
         }
     }
     let dt = model.opt.dt;
-    f.iter_mut().for_each(|x| *x /= dt);
+    data.qfrc_constraint.iter_mut().for_each(|x| *x /= dt);
 }
 
 /// Constraint stage (after [`crate::forward::fwd_smooth`]): `contacts`, limits, `qvel_free`,
