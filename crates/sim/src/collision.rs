@@ -483,8 +483,7 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
 /// A second collision pass of the same step, on poses predicted at the first solve's
 /// velocity: the first pass's contacts stay as they are and also move to `contacts_prev`
 /// (warm starting the second solve); the points the new prediction brings near the ground
-/// are added.
-/// Returns how many contacts it added.
+/// are added. Returns how many.
 pub fn collide_again<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) -> usize {
     std::mem::swap(&mut data.contacts, &mut data.contacts_prev);
     data.contacts.clone_from(&data.contacts_prev);
