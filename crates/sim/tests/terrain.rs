@@ -288,6 +288,16 @@ impl Ground for OnePeak {
     }
 }
 
+/// A 0.2 m cube of 1 kg at rest with its centre at `centre`, its poses and velocities computed.
+fn box_at_rest(centre: DVec3) -> (uprise_sim::Model, Data) {
+    let model = free_box(1.0, DVec3::splat(0.1), Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(&mut data.qpos, centre, DQuat::IDENTITY);
+    uprise_sim::kinematics::fwd_position(&model, &mut data);
+    uprise_sim::kinematics::fwd_velocity(&model, &mut data);
+    (model, data)
+}
+
 #[test]
 fn a_ground_vertex_deep_in_a_box_is_pushed_along_the_face_it_entered() {
     // The peak is 12 mm into the box's bottom face (its nearest), 20 mm from a side face.
@@ -295,16 +305,7 @@ fn a_ground_vertex_deep_in_a_box_is_pushed_along_the_face_it_entered() {
     // 18 mm deep through the bottom face but only 5 mm from the side face, its nearest. The
     // contact must read the step as 6 mm deeper through the bottom, not as 7 mm of the gap
     // opening (which once let a thigh sink 18 mm onto a stair's corner).
-    let half = DVec3::new(0.1, 0.1, 0.1);
-    let model = free_box(1.0, half, Options::default());
-    let mut data = Data::new(&model);
-    set_free_pose(
-        &mut data.qpos,
-        DVec3::new(-0.08, 0.0, 0.088),
-        DQuat::IDENTITY,
-    );
-    uprise_sim::kinematics::fwd_position(&model, &mut data);
-    uprise_sim::kinematics::fwd_velocity(&model, &mut data);
+    let (model, mut data) = box_at_rest(DVec3::new(-0.08, 0.0, 0.088));
     let dt = model.opt.dt;
     data.qvel_pred.iter_mut().for_each(|v| *v = 0.0);
     data.qvel_pred[0] = -0.015 / dt;
@@ -326,12 +327,7 @@ fn a_second_collision_pass_adds_what_the_constrained_step_moves_into() {
     // sent the box down at 2 m/s (an impact elsewhere on a robot swings a link so), the
     // step along that velocity goes 5 mm into the peak: the second pass must add that
     // contact, marked as predicted along the first solve's velocity.
-    let half = DVec3::new(0.1, 0.1, 0.1);
-    let model = free_box(1.0, half, Options::default());
-    let mut data = Data::new(&model);
-    set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.105), DQuat::IDENTITY);
-    uprise_sim::kinematics::fwd_position(&model, &mut data);
-    uprise_sim::kinematics::fwd_velocity(&model, &mut data);
+    let (model, mut data) = box_at_rest(DVec3::new(0.0, 0.0, 0.105));
     let dt = model.opt.dt;
     data.qvel_pred.iter_mut().for_each(|v| *v = 0.0);
     data.qvel_pred[2] = -9.81 * dt;
