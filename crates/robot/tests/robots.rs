@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use uprise_robot::robot::lowest_point;
 use uprise_robot::{Robot, RobotSettings, WheelMode};
-use uprise_sim::kinematics::fwd_position;
+use uprise_sim::kinematics::{fwd_position, kinetic_energy, potential_energy};
 use uprise_sim::model::{set_free_pose, Actuator, Model, Options, Shape, SolverSpace};
 use uprise_sim::{step, Data, Ground, Plane, Terrain, TerrainConfig, TerrainKind};
 
@@ -161,7 +161,7 @@ fn fall(
     ground: &(impl Ground + ?Sized),
     xy: (f64, f64),
     rng: &mut ChaCha8Rng,
-) -> (bool, f64, f64, f64, f64) {
+) -> FallEnd {
     let model = &robot.model;
     let mut data = Data::new(model);
     for a in data.dof_actuator.iter_mut() {
@@ -188,18 +188,30 @@ fn fall(
     data.qpos[2] = h + 1.1 - lowest_point(model, &data);
     let mut worst_pen: f64 = 0.0;
     let mut speed_2s = 0.0;
+    let mut energy_gain: f64 = 0.0;
+    let mut energy_before = f64::INFINITY;
     let steps_2s = (2.0 / model.opt.dt) as usize;
     for k in 0..(3.0 / model.opt.dt) as usize {
+        // Mechanical energy of the state the step starts from (its kinematics stay in `data`
+        // after the step), rotor inertia included: a limp robot only loses energy, up to the
+        // integrator's error at impacts.
+        let rotors: f64 = (0..model.nv)
+            .map(|d| 0.5 * model.dof[d].armature * data.qvel[d] * data.qvel[d])
+            .sum();
         step(model, &mut data, ground);
         if !data.is_finite() {
-            return (
-                false,
-                f64::INFINITY,
-                f64::INFINITY,
-                f64::INFINITY,
-                f64::INFINITY,
-            );
+            return FallEnd {
+                finite: false,
+                worst_pen: f64::INFINITY,
+                speed_2s: f64::INFINITY,
+                speed_end: f64::INFINITY,
+                end_pen: f64::INFINITY,
+                energy_gain: f64::INFINITY,
+            };
         }
+        let energy = kinetic_energy(model, &data) + potential_energy(model, &data) + rotors;
+        energy_gain = energy_gain.max(energy - energy_before);
+        energy_before = energy;
         for c in &data.contacts {
             worst_pen = worst_pen.max(-c.gap);
         }
@@ -215,13 +227,28 @@ fn fall(
         .iter()
         .map(|c| -c.gap)
         .fold(sampled_depth(model, &data, ground), f64::max);
-    (
-        true,
+    FallEnd {
+        finite: true,
         worst_pen,
         speed_2s,
-        DVec3::from_slice(&data.qvel[..3]).length(),
+        speed_end: DVec3::from_slice(&data.qvel[..3]).length(),
         end_pen,
-    )
+        energy_gain,
+    }
+}
+
+/// What one random fall measured.
+struct FallEnd {
+    finite: bool,
+    /// Deepest contact gap at any step (m).
+    worst_pen: f64,
+    /// Base speed at 2 s, and at the end (2 s if it was at rest then, else 3 s).
+    speed_2s: f64,
+    speed_end: f64,
+    /// Deepest of the final contacts' gaps and the sampled surface points (m).
+    end_pen: f64,
+    /// Largest mechanical energy gained over one step (J).
+    energy_gain: f64,
 }
 
 /// The deepest of points sampled over every collision shape's surface below the ground:
@@ -318,7 +345,7 @@ fn random_falls_settle_on_every_terrain() {
                 }
             }
             let terrain = Terrain::generate(&[kind], 0.5, 1, 1, 11, &cfg);
-            let results: Vec<(bool, f64, f64, f64, f64)> = (0..falls)
+            let results: Vec<FallEnd> = (0..falls)
                 .into_par_iter()
                 .map(|k| {
                     let mut rng = ChaCha8Rng::seed_from_u64(k as u64);
@@ -327,20 +354,31 @@ fn random_falls_settle_on_every_terrain() {
                     fall(&robot, &terrain, xy, &mut rng)
                 })
                 .collect();
-            let finite = results.iter().all(|r| r.0);
-            let pen = results.iter().map(|r| r.1).fold(0.0, f64::max);
-            let moving_2s = results.iter().filter(|r| r.2 >= 0.05).count();
-            let moving_3s = results.iter().filter(|r| r.3 >= 0.05).count();
-            let fastest = results.iter().map(|r| r.3).fold(0.0, f64::max);
-            let end_pen = results.iter().map(|r| r.4).fold(0.0, f64::max);
+            let finite = results.iter().all(|r| r.finite);
+            let pen = results.iter().map(|r| r.worst_pen).fold(0.0, f64::max);
+            let moving_2s = results.iter().filter(|r| r.speed_2s >= 0.05).count();
+            let moving_3s = results.iter().filter(|r| r.speed_end >= 0.05).count();
+            let fastest = results.iter().map(|r| r.speed_end).fold(0.0, f64::max);
+            let end_pen = results.iter().map(|r| r.end_pen).fold(0.0, f64::max);
+            let gain = results.iter().map(|r| r.energy_gain).fold(0.0, f64::max);
             eprintln!(
-                "{name} {:<10} {falls} falls: worst penetration {:.2} mm (at rest {:.2} mm), moving at 2 s {moving_2s}, still at 3 s {moving_3s} (fastest {fastest:.3} m/s)",
+                "{name} {:<10} {falls} falls: worst penetration {:.2} mm (at rest {:.2} mm), moving at 2 s {moving_2s}, still at 3 s {moving_3s} (fastest {fastest:.3} m/s), largest energy gain in a step {gain:.2} J",
                 kind.name(),
                 pen * 1e3,
                 end_pen * 1e3
             );
             if !finite {
                 failures.push(format!("{name} on {}: non-finite state", kind.name()));
+            }
+            // Semi-implicit Euler's error at an impact of limbs turning at tens of rad/s
+            // reads up to 0.6 J per kg of robot; a contact pushing the wrong way reads
+            // tens of J per kg (236 J in one step of a 15 kg Go2-W before the rim fix).
+            let mass = robot.model.total_mass();
+            if gain > mass {
+                failures.push(format!(
+                    "{name} on {}: {gain:.1} J gained in one step ({mass:.1} kg robot)",
+                    kind.name()
+                ));
             }
             // Issue 3 asks for penetration < 1 cm and rest at 2 s everywhere; where that is not
             // met yet, the bounds are regression bounds (the gaps are in docs/physics.md).

@@ -38,8 +38,9 @@ const NORMAL_FEATURE: usize = 1 << 40;
 
 /// At most this many distinct ground normals near one shape are used (rough ground near a
 /// wheel has up to about 30; the face under the shape's centre comes first, then the cells
-/// row by row, and the first ones are kept).
-const MAX_NORMALS: usize = 12;
+/// row by row, and the first ones are kept). With 12, a KYON wheel falling onto rough ground
+/// missed the face it met: 8 of 1000 falls went deeper than 1 cm, against 4 with 40.
+const MAX_NORMALS: usize = 40;
 
 /// The feature id of a shape's `k`-th deepest point along the ground normal `m`.
 #[inline]
@@ -47,6 +48,11 @@ fn normal_feature(m: DVec3, k: usize) -> usize {
     let q = |x: f64| ((x + 1.0) * 1e4).round() as usize;
     NORMAL_FEATURE + ((q(m.x) * 20_001 + q(m.y)) * 2 + k)
 }
+
+/// At most this many of one shape end's deepest points along distinct ground normals make
+/// contacts, those of smallest gap: a link lying on rough ground meets a dozen faces at
+/// nearly one point, and their contacts would crowd out the rest of the robot's.
+const NORMAL_KEEP: usize = 4;
 
 /// Share of a wheel's lowest point's speed in any direction that counts as approach when
 /// deciding whether it needs a speculative contact. Measured over 1000 Go2-W falls and the
@@ -325,6 +331,22 @@ pub fn exit_along(shape: &Shape, q: DVec3, dir: DVec3) -> Option<f64> {
     (t.is_finite() && t >= 0.0).then_some(t)
 }
 
+/// Least in-plane share of a contact normal at a rim point for the rim's depth along it to
+/// be the point's own (60 degrees from the axis, where the cap's six fixed rim points start
+/// at about the same tilt).
+const RIM_INWARD: f64 = 0.5;
+
+/// A cylinder's rim point: the rim's tangent there, and its cap now and after the step.
+#[derive(Clone, Copy)]
+struct Rim {
+    tangent: DVec3,
+    cap: DVec3,
+    axis: DVec3,
+    cap_next: DVec3,
+    axis_next: DVec3,
+    radius: f64,
+}
+
 struct Sink<'a> {
     out: &'a mut Vec<Contact>,
     /// On a second pass, the first pass's contacts (sorted by geom and feature), which it
@@ -352,8 +374,9 @@ struct Sink<'a> {
 
 impl Sink<'_> {
     /// Adds the contact of a shape point `p`, which the unconstrained step would move to
-    /// `p_next`. A rim point passes the rim's tangent as `rim`: its normal is kept square to
-    /// it, so that a push on a wheel never spins it. A shape's deepest point along a ground
+    /// `p_next`. A rim point passes its [`Rim`]: its normal is kept square to the rim's
+    /// tangent, so that a push on a wheel never spins it, and `p_next` becomes the moved
+    /// rim's deepest point along that normal. A shape's deepest point along a ground
     /// face's normal passes that normal as `face`: it only makes a contact where it meets
     /// that face (or is below the surface), since beyond the face's edges another face, with
     /// its own deepest point, is the one it meets.
@@ -366,8 +389,8 @@ impl Sink<'_> {
         geom: usize,
         feature: usize,
         p: DVec3,
-        p_next: DVec3,
-        rim: Option<DVec3>,
+        mut p_next: DVec3,
+        rim: Option<Rim>,
         face: Option<DVec3>,
     ) {
         if self.found_before(geom, feature) {
@@ -398,11 +421,28 @@ impl Sink<'_> {
                 return;
             }
         }
-        if let Some(t) = rim {
-            let m = n - t * n.dot(t);
+        if let Some(r) = rim {
+            let m = n - r.tangent * n.dot(r.tangent);
             let l = m.length();
             if l > 0.5 {
                 n = m / l;
+            }
+            // Where `n` points well into the rim's plane at `p` (square to the rim there,
+            // inward), `p` is the rim's deepest point along `n` and stays near it as the
+            // rim turns: the gap changes over the step as the rim's depth along `n`. Where
+            // the rim nearly faces `n` its deepest point races round the rim as it tilts,
+            // and that depth change is not `p`'s: a row at `p` taking it for curvature
+            // pushed a Go2-W wheel on rough ground at 15 m/s and, pushing up the rim's rising
+            // side, tumbled it faster (600 J gained in a step). There the point moves at its
+            // velocity now (the cap's six fixed rim points carry the tilt).
+            let inward = (r.cap - p).dot(n - r.axis * n.dot(r.axis)) / r.radius;
+            p_next = ahead;
+            if inward > RIM_INWARD {
+                let q = n - r.axis_next * n.dot(r.axis_next);
+                let lq = q.length();
+                if lq > 1e-9 {
+                    p_next = r.cap_next - q * (r.radius / lq);
+                }
             }
         }
         let advance = n.dot(p_next - p);
@@ -435,6 +475,18 @@ impl Sink<'_> {
         });
     }
 
+    /// Keeps the `keep` contacts of smallest gap among those added from index `start` on
+    /// (one shape end's deepest points along the ground normals near it).
+    fn keep_deepest(&mut self, start: usize, keep: usize) {
+        let n = self.out.len();
+        if n <= start + keep {
+            return;
+        }
+        self.out[start..].select_nth_unstable_by(keep, |a, b| a.gap.total_cmp(&b.gap));
+        self.out.truncate(start + keep);
+        self.added -= n - (start + keep);
+    }
+
     /// Whether `(geom, feature)` made a contact in the first pass.
     #[inline]
     fn found_before(&self, geom: usize, feature: usize) -> bool {
@@ -445,8 +497,9 @@ impl Sink<'_> {
                 .is_ok()
     }
 
-    /// Adds `c`; when the list is full, `c` replaces the contact with the largest gap if its
-    /// own is smaller (a robot tangled on rough ground keeps its deepest points).
+    /// Adds `c`; when the list is full, `c` replaces the least urgent contact if it is more
+    /// urgent itself (a robot tangled on rough ground keeps its deepest points, and a wheel
+    /// about to hit keeps its place among contacts that merely rest).
     #[inline]
     fn add(&mut self, c: Contact) {
         if self.out.len() < MAX_CONTACTS {
@@ -459,17 +512,24 @@ impl Sink<'_> {
                 .iter()
                 .enumerate()
                 .fold((0, f64::NEG_INFINITY), |best, (k, o)| {
-                    if o.gap > best.1 {
-                        (k, o.gap)
+                    if urgency(o) > best.1 {
+                        (k, urgency(o))
                     } else {
                         best
                     }
                 });
-        if c.gap < widest {
+        if urgency(&c) < widest {
             self.out[k] = c;
             self.added += 1;
         }
     }
+}
+
+/// The smaller of a contact's gap now and after the step (its `advance`): which contacts
+/// a full list keeps.
+#[inline]
+fn urgency(c: &Contact) -> f64 {
+    c.gap.min(c.gap + c.advance.unwrap_or(0.0))
 }
 
 /// Collision stage: body poses (after [`crate::kinematics::fwd_position`]) and predicted
@@ -560,6 +620,14 @@ fn collide_pass<G: Ground + ?Sized>(
         sink.w = data.xrot[g.body] * data.cvel[g.body].ang;
         sink.v = data.xrot[g.body] * data.cvel[g.body].lin;
         sink.origin = data.xpos[g.body];
+        if again {
+            // The first solve's velocity change (common frame: its linear part is the
+            // velocity of the point at the root's origin): an impact elsewhere can whip a
+            // shape that was slow at the start of the step into the ground within it.
+            let dv = data.body_dvel[g.body];
+            sink.w += dv.ang;
+            sink.v += dv.lin + dv.ang.cross(sink.origin - data.xpos[0]);
+        }
         // Cheap rejection: the bounding sphere is clear of the ground even at full speed.
         let radius = g.shape.bounding_radius();
         let reach = sink.margin
@@ -594,11 +662,13 @@ fn collide_pass<G: Ground + ?Sized>(
         match g.shape {
             Shape::Sphere { radius } => {
                 // A sphere's deepest point moves with its centre, whatever its spin.
+                let start = sink.out.len();
                 for &m in normals {
                     let p = c - m * radius;
                     let f = normal_feature(m, 0);
                     sink.push(ground, b, gi, f, p, p + (c_next - c), None, Some(m));
                 }
+                sink.keep_deepest(start, NORMAL_KEEP);
             }
             Shape::Capsule {
                 radius,
@@ -608,11 +678,13 @@ fn collide_pass<G: Ground + ?Sized>(
                 for (k, s) in [-1.0, 1.0].into_iter().enumerate() {
                     let e = c + a * (s * half_length);
                     let e_next = c_next + rot_next.z_axis * (s * half_length);
+                    let start = sink.out.len();
                     for &m in normals {
                         let p = e - m * radius;
                         let f = normal_feature(m, k);
                         sink.push(ground, b, gi, f, p, p + (e_next - e), None, Some(m));
                     }
+                    sink.keep_deepest(start, NORMAL_KEEP);
                 }
             }
             Shape::Box { half } => {
@@ -634,6 +706,7 @@ fn collide_pass<G: Ground + ?Sized>(
                 for (k, s) in [-1.0, 1.0].into_iter().enumerate() {
                     let cap = c + a * (s * half_length);
                     let cap_next = c_next + a_next * (s * half_length);
+                    let start = sink.out.len();
                     for &m in normals {
                         // The rim point deepest along -m; a cap square to m has none (its
                         // fixed rim points below hold it).
@@ -653,10 +726,18 @@ fn collide_pass<G: Ground + ?Sized>(
                         } else {
                             p + (cap_next - cap)
                         };
-                        let tangent = a.cross(p - cap) / radius;
+                        let rim = Rim {
+                            tangent: a.cross(p - cap) / radius,
+                            cap,
+                            axis: a,
+                            cap_next,
+                            axis_next: a_next,
+                            radius,
+                        };
                         let f = normal_feature(m, k);
-                        sink.push(ground, b, gi, f, p, p_next, Some(tangent), Some(m));
+                        sink.push(ground, b, gi, f, p, p_next, Some(rim), Some(m));
                     }
+                    sink.keep_deepest(start, NORMAL_KEEP);
                 }
                 // A cap faces a ground face: six rim points fixed to the cylinder, so it can
                 // rest flat and a wobbling disk keeps constraining the same material points

@@ -303,3 +303,57 @@ fn geoms_on_world_fixed_bodies_make_no_contact() {
     }
     assert!(arm_landed, "the arm's sphere should reach the ground");
 }
+
+/// A disk lying nearly flat, tumbling through flat at 30 rad/s: its rising rim point is the
+/// lowest now, the far side dips in within the step. The lowest rim point's place races round
+/// the rim as it passes flat, and a contact taking that jump for its own path curvature once
+/// pushed the rising side up and gained energy (236 J in one step of a Go2-W fall); an
+/// impact must lose energy.
+#[test]
+fn a_disk_tumbling_through_flat_gains_no_energy() {
+    use uprise_sim::kinematics::{fwd_position, fwd_velocity, kinetic_energy, potential_energy};
+    let (r, half, m, tilt) = (0.1, 0.02, 1.0, 0.05f64);
+    let b = body(
+        "disk",
+        WORLD,
+        JointKind::Free,
+        DVec3::ZERO,
+        RigidInertia::from_com(m, DVec3::ZERO, cylinder_y_inertia(m, r, 2.0 * half)),
+    );
+    let geom = Geom {
+        body: 0,
+        shape: Shape::Cylinder {
+            radius: r,
+            half_length: half,
+        },
+        pos: DVec3::ZERO,
+        rot: z_to_y(),
+    };
+    let model = Model::new(vec![b], vec![geom], Options::default());
+    let ground = Plane::flat();
+    let energy = |data: &mut Data| {
+        fwd_position(&model, data);
+        fwd_velocity(&model, data);
+        kinetic_energy(&model, data) + potential_energy(&model, data)
+    };
+    for spin in [-30.0, 30.0] {
+        let mut data = Data::new(&model);
+        // The disk's axis (body y) tilted `tilt` from the vertical, its lowest point on the
+        // ground.
+        let z = half * tilt.cos() + r * tilt.sin();
+        set_free_pose(
+            &mut data.qpos,
+            DVec3::new(0.0, 0.0, z),
+            DQuat::from_rotation_x(std::f64::consts::FRAC_PI_2 + tilt),
+        );
+        data.qvel[3] = spin;
+        let e0 = energy(&mut data);
+        let mut gain: f64 = 0.0;
+        for _ in 0..10 {
+            step(&model, &mut data, &ground);
+            gain = gain.max(energy(&mut data) - e0);
+        }
+        eprintln!("disk tumbling at {spin} rad/s: energy {e0:.3} J, largest gain {gain:.4} J");
+        assert!(gain < 0.01 * e0, "gained {gain} J of {e0} J");
+    }
+}
