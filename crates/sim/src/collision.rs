@@ -393,9 +393,6 @@ impl Sink<'_> {
         rim: Option<Rim>,
         face: Option<DVec3>,
     ) {
-        if self.found_before(geom, feature) {
-            return;
-        }
         // The ground under the point now, and under where it will be after a step: on a
         // heightfield a point sliding over an edge meets the next triangle's plane, which the
         // current one does not know about. The nearer plane makes the contact.
@@ -458,7 +455,7 @@ impl Sink<'_> {
             }
         }
         let (t1, t2) = tangents(n);
-        self.add(Contact {
+        self.offer(Contact {
             body,
             geom,
             feature,
@@ -487,14 +484,39 @@ impl Sink<'_> {
         self.added -= n - (start + keep);
     }
 
-    /// Whether `(geom, feature)` made a contact in the first pass.
+    /// Adds `c`, or on a second pass, where the first pass made a contact of the same
+    /// point, keeps that one; but if the solved motion takes the point deeper by the margin
+    /// than the free step did, the kept contact's `advance` becomes the solved motion's (a
+    /// Go2-W thigh box whose free step read a stair corner's gap as opening by 2 mm sank
+    /// 14 mm onto it within the step).
     #[inline]
-    fn found_before(&self, geom: usize, feature: usize) -> bool {
-        self.second_pass
-            && self
-                .found
-                .binary_search_by_key(&(geom, feature), |c| (c.geom, c.feature))
-                .is_ok()
+    fn offer(&mut self, c: Contact) {
+        if !self.second_pass {
+            self.add(c);
+            return;
+        }
+        let key = (c.geom, c.feature);
+        let Ok(i) = self
+            .found
+            .binary_search_by_key(&key, |f| (f.geom, f.feature))
+        else {
+            self.add(c);
+            return;
+        };
+        let f = &self.found[i];
+        let (Some(a_new), Some(a_old)) = (c.advance, f.advance) else {
+            return;
+        };
+        let deeper = c.gap + a_new < f.gap + a_old - self.margin;
+        if deeper && !f.second_pass && c.normal.dot(f.normal) > 0.999 {
+            // `out` starts as the first pass's sorted list; only a full list's replacements
+            // move its entries.
+            if let Some(o) = self.out.get_mut(i).filter(|o| (o.geom, o.feature) == key) {
+                o.advance = Some(c.gap + a_new - o.gap);
+                o.second_pass = true;
+                self.added += 1;
+            }
+        }
     }
 
     /// Adds `c`; when the list is full, `c` replaces the least urgent contact if it is more
@@ -541,9 +563,10 @@ pub fn collide<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
 }
 
 /// A second collision pass of the same step, on poses predicted at the first solve's
-/// velocity: the first pass's contacts stay as they are and also move to `contacts_prev`
-/// (warm starting the second solve); the points the new prediction brings near the ground
-/// are added. Returns how many.
+/// velocity: the first pass's contacts stay (their `advance` taken along that velocity
+/// where it takes them deeper) and also move to `contacts_prev` (warm starting the second
+/// solve); the points the new prediction brings near the ground are added. Returns how many
+/// contacts were added or re-aimed.
 pub fn collide_again<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) -> usize {
     std::mem::swap(&mut data.contacts, &mut data.contacts_prev);
     data.contacts.clone_from(&data.contacts_prev);
@@ -768,9 +791,6 @@ fn collide_pass<G: Ground + ?Sized>(
         // a shape point, it carries the gap change along the real path, and it is kept if it
         // touches now or then, or could close the gap within two steps.
         let mut feature_contact = |feature: usize, v: DVec3| {
-            if sink.found_before(gi, feature) {
-                return;
-            }
             let (q, q_next) = (rot_t * (v - c), rot_next_t * (v - c_next));
             let (mut dist, n_local) = shape_distance(&g.shape, q);
             let mut dist_next = shape_distance(&g.shape, q_next).0;
@@ -842,7 +862,7 @@ fn collide_pass<G: Ground + ?Sized>(
                 return;
             }
             let (t1, t2) = tangents(n);
-            sink.add(Contact {
+            sink.offer(Contact {
                 body: b,
                 geom: gi,
                 feature,
