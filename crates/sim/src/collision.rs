@@ -51,7 +51,8 @@ fn normal_feature(m: DVec3, k: usize) -> usize {
 
 /// At most this many of one shape end's deepest points along distinct ground normals make
 /// contacts, those of smallest gap: a link lying on rough ground meets a dozen faces at
-/// nearly one point, and their contacts would crowd out the rest of the robot's.
+/// nearly one point, and their contacts would crowd out the rest of the robot's (with 40
+/// normals and no such bound, one KYON hip cylinder took 33 contacts).
 const NORMAL_KEEP: usize = 4;
 
 /// Share of a wheel's lowest point's speed in any direction that counts as approach when
@@ -350,7 +351,8 @@ struct Rim {
 struct Sink<'a> {
     out: &'a mut Vec<Contact>,
     /// On a second pass, the first pass's contacts (sorted by geom and feature), which it
-    /// keeps as they are: it only adds what they miss.
+    /// keeps (re-aiming those the solved motion takes deeper, [`Sink::offer`]): it adds what
+    /// they miss.
     found: &'a [Contact],
     /// This is a second pass.
     second_pass: bool,
