@@ -377,8 +377,7 @@ struct Sink<'a> {
 impl Sink<'_> {
     /// Adds the contact of a shape point `p`, which the unconstrained step would move to
     /// `p_next`. A rim point passes its [`Rim`]: its normal is kept square to the rim's
-    /// tangent, so that a push on a wheel never spins it, and `p_next` becomes the moved
-    /// rim's deepest point along that normal. A shape's deepest point along a ground
+    /// tangent, so that a push on a wheel never spins it, and its `p_next` is found here. A shape's deepest point along a ground
     /// face's normal passes that normal as `face`: it only makes a contact where it meets
     /// that face (or is below the surface), since beyond the face's edges another face, with
     /// its own deepest point, is the one it meets.
@@ -434,15 +433,16 @@ impl Sink<'_> {
             // pushed a Go2-W wheel on rough ground at 15 m/s and, pushing up the rim's rising
             // side, tumbled it faster (600 J gained in a step). There the point moves at its
             // velocity now (the cap's six fixed rim points carry the tilt).
+            // The lowest rim point is a place on the rim, not a material point (spin does
+            // not move it), so `p_next` is found here whatever the caller passed.
             let inward = (r.cap - p).dot(n - r.axis * n.dot(r.axis)) / r.radius;
-            p_next = ahead;
-            if inward > RIM_INWARD {
-                let q = n - r.axis_next * n.dot(r.axis_next);
-                let lq = q.length();
-                if lq > 1e-9 {
-                    p_next = r.cap_next - q * (r.radius / lq);
-                }
-            }
+            let q = n - r.axis_next * n.dot(r.axis_next);
+            let lq = q.length();
+            p_next = if inward > RIM_INWARD && lq > 1e-9 {
+                r.cap_next - q * (r.radius / lq)
+            } else {
+                ahead
+            };
         }
         let advance = n.dot(p_next - p);
         if gap >= self.margin && gap + advance >= self.margin {
@@ -741,16 +741,6 @@ fn collide_pass<G: Ground + ?Sized>(
                             continue;
                         }
                         let p = cap - r * (radius / l);
-                        // The lowest rim point is a place on the rim, not a material point:
-                        // after the step it is the deepest point of the moved rim (spin does
-                        // not move it).
-                        let r_next = m - a_next * m.dot(a_next);
-                        let l_next = r_next.length();
-                        let p_next = if l_next > 1e-9 {
-                            cap_next - r_next * (radius / l_next)
-                        } else {
-                            p + (cap_next - cap)
-                        };
                         let rim = Rim {
                             tangent: a.cross(p - cap) / radius,
                             cap,
@@ -759,8 +749,9 @@ fn collide_pass<G: Ground + ?Sized>(
                             axis_next: a_next,
                             radius,
                         };
+                        // Where it goes is the rim's to say (`Sink::push`).
                         let f = normal_feature(m, k);
-                        sink.push(ground, b, gi, f, p, p_next, Some(rim), Some(m));
+                        sink.push(ground, b, gi, f, p, p, Some(rim), Some(m));
                     }
                     sink.keep_deepest(start, NORMAL_KEEP);
                 }
