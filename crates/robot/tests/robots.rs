@@ -371,8 +371,9 @@ fn random_falls_settle_on_every_terrain() {
                 failures.push(format!("{name} on {}: non-finite state", kind.name()));
             }
             // Semi-implicit Euler's error at an impact of limbs turning at tens of rad/s
-            // reads up to 0.6 J per kg of robot; a contact pushing the wrong way reads
-            // tens of J per kg (236 J in one step of a 15 kg Go2-W before the rim fix).
+            // reads up to 0.45 J per kg of robot (8.7 J, Go2-W on stairs); a contact pushing
+            // the wrong way read 12 J per kg (236 J in one step of the 19.5 kg Go2-W on flat
+            // ground, before the rim fix).
             let mass = robot.model.total_mass();
             if gain > mass {
                 failures.push(format!(
