@@ -337,12 +337,12 @@ pub fn exit_along(shape: &Shape, q: DVec3, dir: DVec3) -> Option<f64> {
 /// at about the same tilt).
 const RIM_INWARD: f64 = 0.5;
 
-/// A cylinder's rim point: the rim's tangent there, and its cap now and after the step.
+/// A cylinder's rim point: the rim's tangent there, the unit vector from it towards the
+/// axis, and its cap after the step.
 #[derive(Clone, Copy)]
 struct Rim {
     tangent: DVec3,
-    cap: DVec3,
-    axis: DVec3,
+    inward: DVec3,
     cap_next: DVec3,
     axis_next: DVec3,
     radius: f64,
@@ -435,7 +435,7 @@ impl Sink<'_> {
             // velocity now (the cap's six fixed rim points carry the tilt).
             // The lowest rim point is a place on the rim, not a material point (spin does
             // not move it), so `p_next` is found here whatever the caller passed.
-            let inward = (r.cap - p).dot(n - r.axis * n.dot(r.axis)) / r.radius;
+            let inward = n.dot(r.inward);
             let q = n - r.axis_next * n.dot(r.axis_next);
             let lq = q.length();
             p_next = if inward > RIM_INWARD && lq > 1e-9 {
@@ -510,7 +510,7 @@ impl Sink<'_> {
             return;
         };
         let deeper = c.gap + a_new < f.gap + a_old - self.margin;
-        if deeper && !f.second_pass && c.normal.dot(f.normal) > 0.999 {
+        if deeper && c.normal.dot(f.normal) > 0.999 {
             // `out` starts as the first pass's sorted list; only a full list's replacements
             // move its entries.
             if let Some(o) = self.out.get_mut(i).filter(|o| (o.geom, o.feature) == key) {
@@ -536,8 +536,9 @@ impl Sink<'_> {
                 .iter()
                 .enumerate()
                 .fold((0, f64::NEG_INFINITY), |best, (k, o)| {
-                    if urgency(o) > best.1 {
-                        (k, urgency(o))
+                    let u = urgency(o);
+                    if u > best.1 {
+                        (k, u)
                     } else {
                         best
                     }
@@ -743,8 +744,7 @@ fn collide_pass<G: Ground + ?Sized>(
                         let p = cap - r * (radius / l);
                         let rim = Rim {
                             tangent: a.cross(p - cap) / radius,
-                            cap,
-                            axis: a,
+                            inward: r / l,
                             cap_next,
                             axis_next: a_next,
                             radius,
