@@ -381,27 +381,23 @@ fn random_falls_settle_on_every_terrain() {
                     kind.name()
                 ));
             }
-            // Issue 3 asks for penetration < 1 cm and rest at 2 s everywhere; where that is not
-            // met yet, the bounds are regression bounds (the gaps are in docs/physics.md).
-            if kind == TerrainKind::Flat {
-                if pen >= 0.01 {
-                    failures.push(format!("{name} on flat: penetration {pen}"));
-                }
-                if moving_3s * 50 > falls {
-                    failures.push(format!(
-                        "{name} on flat: {moving_3s} of {falls} falls not at rest after 3 s"
-                    ));
-                }
-            } else {
-                if end_pen >= 0.01 {
-                    failures.push(format!(
-                        "{name} on {}: resting penetration {end_pen}",
-                        kind.name()
-                    ));
-                }
-                if pen >= 0.025 {
-                    failures.push(format!("{name} on {}: penetration {pen}", kind.name()));
-                }
+            // Issue 3 asks for penetration < 1 cm, at every step, on every terrain.
+            if pen >= 0.01 {
+                failures.push(format!("{name} on {}: penetration {pen}", kind.name()));
+            }
+            if end_pen >= 0.01 {
+                failures.push(format!(
+                    "{name} on {}: resting penetration {end_pen}",
+                    kind.name()
+                ));
+            }
+            // It also asks for rest at 2 s, which limp robots on free wheels do not all reach
+            // on slopes and stairs (they roll down; docs/physics.md): on flat ground, a
+            // regression bound at 3 s.
+            if kind == TerrainKind::Flat && moving_3s * 50 > falls {
+                failures.push(format!(
+                    "{name} on flat: {moving_3s} of {falls} falls not at rest after 3 s"
+                ));
             }
         }
     }

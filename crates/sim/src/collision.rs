@@ -36,6 +36,14 @@ const EDGE_FEATURE: usize = 1 << 39;
 /// near).
 const NORMAL_FEATURE: usize = 1 << 40;
 
+/// Marks a point's second contact, with the face ahead of it where two faces fold up
+/// ([`Sink::push`]).
+const FOLD: usize = 1 << 61;
+
+/// Marks a second pass's contact of a point the first pass also made a contact of, along
+/// another face's normal ([`Sink::offer`]); above every other feature id.
+const OTHER_FACE: usize = 1 << 62;
+
 /// At most this many distinct ground normals near one shape are used (rough ground near a
 /// wheel has up to about 30; the face under the shape's centre comes first, then the cells
 /// row by row, and the first ones are kept). With 12, a KYON wheel falling onto rough ground
@@ -348,6 +356,62 @@ struct Rim {
     radius: f64,
 }
 
+/// A shape end's deepest point along a ground face normal `m`, and the ground under it.
+#[derive(Clone, Copy)]
+struct Face {
+    m: DVec3,
+    /// Gap to the ground under the point, and its normal there.
+    under: (f64, DVec3),
+    /// Above a face of another normal, the point still makes a contact (with that face).
+    across_edge: bool,
+}
+
+/// The [`Face`] of each of a shape end's deepest points along `normals` (`deepest(m)`,
+/// `None` where there is none). A point above a face of another normal `n`
+/// makes no contact as a rule: beyond its own face's edge, the deepest point along `n`
+/// meets that face and makes the contact. Where that one does not meet its face either, the
+/// two faces fold down from a convex edge the shape straddles, and neither point would make
+/// a contact until the shape crossed the edge (a KYON ankle cylinder, its rim 0.5 mm above a
+/// stair's tread at the nose, went 11 mm into the sloped face below within a step): then
+/// the point makes a contact with the face under it.
+fn faces_under<G: Ground + ?Sized>(
+    ground: &G,
+    normals: &[DVec3],
+    deepest: impl Fn(DVec3) -> Option<DVec3>,
+    out: &mut [Option<Face>; MAX_NORMALS],
+) {
+    // Bit k: the point deepest along `normals[k]` meets a face of that normal.
+    let mut meets = 0u64;
+    for (k, &m) in normals.iter().enumerate() {
+        out[k] = deepest(m).map(|p| {
+            let under = gap_at(ground, p);
+            if under.0 < 0.0 || under.1.dot(m) >= 1.0 - 1e-9 {
+                meets |= 1 << k;
+            }
+            Face {
+                m,
+                under,
+                across_edge: false,
+            }
+        });
+    }
+    for (k, f) in out[..normals.len()].iter_mut().enumerate() {
+        let Some(f) = f.as_mut().filter(|_| meets & (1 << k) == 0) else {
+            continue;
+        };
+        let mut rest = meets;
+        f.across_edge = true;
+        while rest != 0 {
+            let j = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            if normals[j].dot(f.under.1) > 1.0 - 1e-9 {
+                f.across_edge = false;
+                break;
+            }
+        }
+    }
+}
+
 struct Sink<'a> {
     out: &'a mut Vec<Contact>,
     /// On a second pass, the first pass's contacts (sorted by geom and feature), which it
@@ -377,10 +441,10 @@ struct Sink<'a> {
 impl Sink<'_> {
     /// Adds the contact of a shape point `p`, which the unconstrained step would move to
     /// `p_next`. A rim point passes its [`Rim`]: its normal is kept square to the rim's
-    /// tangent, so that a push on a wheel never spins it, and its `p_next` is found here. A shape's deepest point along a ground
-    /// face's normal passes that normal as `face`: it only makes a contact where it meets
-    /// that face (or is below the surface), since beyond the face's edges another face, with
-    /// its own deepest point, is the one it meets.
+    /// tangent, so that a push on a wheel never spins it, and its `p_next` is found here. A
+    /// shape's deepest point along a ground face's normal passes its [`Face`]: it makes a
+    /// contact where it meets a face of that normal (or is below the surface), and above
+    /// another face only across a convex edge ([`faces_under`]).
     #[inline]
     #[allow(clippy::too_many_arguments)]
     fn push<G: Ground + ?Sized>(
@@ -390,15 +454,16 @@ impl Sink<'_> {
         geom: usize,
         feature: usize,
         p: DVec3,
-        mut p_next: DVec3,
+        p_next: DVec3,
         rim: Option<Rim>,
-        face: Option<DVec3>,
+        face: Option<Face>,
     ) {
         // The ground under the point now, and under where it will be after a step: on a
         // heightfield a point sliding over an edge meets the next triangle's plane, which the
         // current one does not know about. The nearer plane makes the contact.
-        let (mut gap, mut n) = gap_at(ground, p);
+        let (mut gap, mut n) = face.map_or_else(|| gap_at(ground, p), |f| f.under);
         let ahead = p + (self.v + self.w.cross(p - self.origin)) * self.dt;
+        let mut fold = None;
         if !self.planar && (ahead.x - p.x).abs() + (ahead.y - p.y).abs() > 1e-9 {
             let (g2, n2) = gap_to_plane_at(ground, p, ahead);
             // A point above its face but below the next face's plane is below a ridge it
@@ -406,6 +471,15 @@ impl Sink<'_> {
             if g2 < gap && (g2 >= 0.0 || gap < 0.0) {
                 gap = g2;
                 n = n2;
+            } else if gap >= 0.0 && g2 >= gap && n2.dot(n) < 1.0 - 1e-9 {
+                // Nearer its own face, but deeper through the next face's plane after the
+                // step: the two fold up (a tread meeting the next stair's rising face), and
+                // the point makes a contact with each (a Go2-W thigh's corner 5 mm short of
+                // such a fold went 14.6 mm into the rising face within a step).
+                let d = ahead - p;
+                if g2 + n2.dot(d) < gap + n.dot(d) {
+                    fold = Some((g2, n2));
+                }
             }
         }
         if !self.planar && gap < -DEPTH_CHECK {
@@ -414,11 +488,52 @@ impl Sink<'_> {
                 n = n2;
             }
         }
-        if let Some(m) = face {
-            if gap >= 0.0 && n.dot(m) < 1.0 - 1e-9 {
-                return;
+        // Above a face of another normal, the point is a material point of the shape, not
+        // the deepest along that face's normal.
+        let (mut own, mut over_other) = (true, false);
+        if let Some(f) = face {
+            if gap >= 0.0 && n.dot(f.m) < 1.0 - 1e-9 {
+                (own, over_other) = (f.across_edge, true);
             }
         }
+        if own {
+            self.push_along(
+                body, geom, feature, p, p_next, ahead, rim, over_other, gap, n,
+            );
+        }
+        if let Some((g2, n2)) = fold {
+            self.push_along(
+                body,
+                geom,
+                feature | FOLD,
+                p,
+                p_next,
+                ahead,
+                rim,
+                true,
+                g2,
+                n2,
+            );
+        }
+    }
+
+    /// [`Sink::push`]'s contact of `p` with the ground face of normal `n` at `gap`; a
+    /// `material` point moves at its velocity now (`ahead`), whatever the rim says.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn push_along(
+        &mut self,
+        body: usize,
+        geom: usize,
+        feature: usize,
+        p: DVec3,
+        mut p_next: DVec3,
+        ahead: DVec3,
+        rim: Option<Rim>,
+        material: bool,
+        gap: f64,
+        mut n: DVec3,
+    ) {
         if let Some(r) = rim {
             let m = n - r.tangent * n.dot(r.tangent);
             let l = m.length();
@@ -438,7 +553,7 @@ impl Sink<'_> {
             let inward = n.dot(r.inward);
             let q = n - r.axis_next * n.dot(r.axis_next);
             let lq = q.length();
-            p_next = if inward > RIM_INWARD && lq > 1e-9 {
+            p_next = if inward > RIM_INWARD && lq > 1e-9 && !material {
                 r.cap_next - q * (r.radius / lq)
             } else {
                 ahead
@@ -488,9 +603,10 @@ impl Sink<'_> {
 
     /// Adds `c`, or on a second pass, where the first pass made a contact of the same
     /// point, keeps that one; but if the solved motion takes the point deeper by the margin
-    /// than the free step did, the kept contact's `advance` becomes the solved motion's (a
-    /// Go2-W thigh box whose free step read a stair corner's gap as opening by 2 mm sank
-    /// 14 mm onto it within the step).
+    /// than the free step did, along the same normal the kept contact's `advance` becomes
+    /// the solved motion's (a Go2-W thigh box whose free step read a stair corner's gap as
+    /// opening by 2 mm sank 14 mm onto it within the step), and along another `c` is added
+    /// too.
     #[inline]
     fn offer(&mut self, c: Contact) {
         if !self.second_pass {
@@ -510,7 +626,10 @@ impl Sink<'_> {
             return;
         };
         let deeper = c.gap + a_new < f.gap + a_old - self.margin;
-        if deeper && c.normal.dot(f.normal) > 0.999 {
+        if !deeper {
+            return;
+        }
+        if c.normal.dot(f.normal) > 0.999 {
             // `out` starts as the first pass's sorted list; only a full list's replacements
             // move its entries.
             if let Some(o) = self.out.get_mut(i).filter(|o| (o.geom, o.feature) == key) {
@@ -518,6 +637,14 @@ impl Sink<'_> {
                 o.second_pass = true;
                 self.added += 1;
             }
+        } else {
+            // The solved motion takes the point into another face than the free step did
+            // (a Go2-W thigh's corner, swung off a tread, went 14.6 mm into the stair's
+            // sloped face within the step): both faces hold it.
+            self.add(Contact {
+                feature: c.feature | OTHER_FACE,
+                ..c
+            });
         }
     }
 
@@ -633,6 +760,7 @@ fn collide_pass<G: Ground + ?Sized>(
         v: DVec3::ZERO,
         origin: DVec3::ZERO,
     };
+    let mut faces = [None; MAX_NORMALS];
     for (gi, g) in model.geoms.iter().enumerate() {
         // A body no dof moves (a fixed base's root link) cannot be pushed out of the ground.
         if model.body_lastdof[g.body] == usize::MAX {
@@ -689,10 +817,11 @@ fn collide_pass<G: Ground + ?Sized>(
             Shape::Sphere { radius } => {
                 // A sphere's deepest point moves with its centre, whatever its spin.
                 let start = sink.out.len();
-                for &m in normals {
+                faces_under(ground, normals, |m| Some(c - m * radius), &mut faces);
+                for (k, &m) in normals.iter().enumerate() {
                     let p = c - m * radius;
                     let f = normal_feature(m, 0);
-                    sink.push(ground, b, gi, f, p, p + (c_next - c), None, Some(m));
+                    sink.push(ground, b, gi, f, p, p + (c_next - c), None, faces[k]);
                 }
                 sink.keep_deepest(start, NORMAL_KEEP);
             }
@@ -705,10 +834,11 @@ fn collide_pass<G: Ground + ?Sized>(
                     let e = c + a * (s * half_length);
                     let e_next = c_next + rot_next.z_axis * (s * half_length);
                     let start = sink.out.len();
-                    for &m in normals {
+                    faces_under(ground, normals, |m| Some(e - m * radius), &mut faces);
+                    for (j, &m) in normals.iter().enumerate() {
                         let p = e - m * radius;
                         let f = normal_feature(m, k);
-                        sink.push(ground, b, gi, f, p, p + (e_next - e), None, Some(m));
+                        sink.push(ground, b, gi, f, p, p + (e_next - e), None, faces[j]);
                     }
                     sink.keep_deepest(start, NORMAL_KEEP);
                 }
@@ -733,25 +863,28 @@ fn collide_pass<G: Ground + ?Sized>(
                     let cap = c + a * (s * half_length);
                     let cap_next = c_next + a_next * (s * half_length);
                     let start = sink.out.len();
-                    for &m in normals {
-                        // The rim point deepest along -m; a cap square to m has none (its
-                        // fixed rim points below hold it).
+                    // The rim point deepest along -m; a cap square to m has none (its fixed
+                    // rim points below hold it).
+                    let deepest = |m: DVec3| {
                         let r = m - a * m.dot(a);
                         let l = r.length();
-                        if l < 1e-9 {
+                        (l >= 1e-9).then(|| (cap - r * (radius / l), r / l))
+                    };
+                    faces_under(ground, normals, |m| deepest(m).map(|(p, _)| p), &mut faces);
+                    for (j, &m) in normals.iter().enumerate() {
+                        let Some((p, inward)) = deepest(m) else {
                             continue;
-                        }
-                        let p = cap - r * (radius / l);
+                        };
                         let rim = Rim {
                             tangent: a.cross(p - cap) / radius,
-                            inward: r / l,
+                            inward,
                             cap_next,
                             axis_next: a_next,
                             radius,
                         };
                         // Where it goes is the rim's to say (`Sink::push`).
                         let f = normal_feature(m, k);
-                        sink.push(ground, b, gi, f, p, p, Some(rim), Some(m));
+                        sink.push(ground, b, gi, f, p, p, Some(rim), faces[j]);
                     }
                     sink.keep_deepest(start, NORMAL_KEEP);
                 }
@@ -783,7 +916,7 @@ fn collide_pass<G: Ground + ?Sized>(
         // A ground feature point `v` in the shape now and after the unconstrained step: like
         // a shape point, it carries the gap change along the real path, and it is kept if it
         // touches now or then, or could close the gap within two steps.
-        let mut feature_contact = |feature: usize, v: DVec3| {
+        let mut feature_contact = |feature: usize, v: DVec3, along: Option<DVec3>| {
             let (q, q_next) = (rot_t * (v - c), rot_next_t * (v - c_next));
             let (mut dist, n_local) = shape_distance(&g.shape, q);
             let mut dist_next = shape_distance(&g.shape, q_next).0;
@@ -845,6 +978,29 @@ fn collide_pass<G: Ground + ?Sized>(
                     }
                 }
             }
+            if let (Some(along), Shape::Cylinder { .. }) = (along, &g.shape) {
+                // An edge through a cylinder from cap to cap (a wheel across a stair's nose,
+                // its axle along the edge): nearest to the edge's deepest point is a cap, but
+                // a push along the axis leaves the edge inside the wheel (and flips from cap
+                // to cap as the point crosses the mid-plane: a Go2-W wheel sank 10.9 mm so).
+                // Square to the edge, through the tread, is the way out.
+                if dist < 0.0 && n.dot(along).abs() > 0.5 {
+                    let out = (v - c) - along * (v - c).dot(along);
+                    if let Some(push) = (-out).try_normalize() {
+                        if push.dot(ground_up(ground, v)) > 0.0 {
+                            if let Some(t) = exit_along(&g.shape, q, rot_t * push) {
+                                (dist, n) = (-t, push);
+                                if dist_next < 0.0 {
+                                    if let Some(t) = exit_along(&g.shape, q_next, rot_next_t * push)
+                                    {
+                                        dist_next = -t;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
             let approach = (-(sink.v + sink.w.cross(v - sink.origin)).dot(n))
                 .max((dist - dist_next) / sink.dt)
                 + sink.gravity_dv;
@@ -871,7 +1027,7 @@ fn collide_pass<G: Ground + ?Sized>(
             });
         };
         ground.for_each_vertex_near(c.x, c.y, reach_feature, &mut |id, v| {
-            feature_contact(VERTEX_FEATURE + id, v);
+            feature_contact(VERTEX_FEATURE + id, v, None);
         });
         ground.for_each_edge_near(c.x, c.y, reach_feature, &mut |id, a, e| {
             // The edge's point that will be deepest in (or nearest to) the shape after the
@@ -903,7 +1059,7 @@ fn collide_pass<G: Ground + ?Sized>(
             }
             let t = 0.5 * (lo + hi);
             if (EDGE_END..=1.0 - EDGE_END).contains(&t) {
-                feature_contact(EDGE_FEATURE + id, a + d * t);
+                feature_contact(EDGE_FEATURE + id, a + d * t, d.try_normalize());
             }
         });
     }

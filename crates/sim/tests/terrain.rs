@@ -363,3 +363,184 @@ fn a_second_collision_pass_adds_what_the_constrained_step_moves_into() {
     assert_eq!(added, 0);
     assert_eq!(data.contacts, vec![c]);
 }
+
+/// Flat ground at z = 0 for x >= 0; for x < 0 a plane through the y axis of slope `down`
+/// (m/m) going down away from it (a stair's nose, a convex edge) or, for negative `down`,
+/// rising (a tread meeting the next stair's face, a concave fold).
+struct Crease {
+    down: f64,
+}
+
+impl Crease {
+    fn face(&self) -> DVec3 {
+        DVec3::new(-self.down, 0.0, 1.0).normalize()
+    }
+}
+
+impl Ground for Crease {
+    fn height_normal(&self, x: f64, _y: f64) -> (f64, DVec3) {
+        if x >= 0.0 {
+            (0.0, DVec3::Z)
+        } else {
+            (self.down * x, self.face())
+        }
+    }
+    fn for_each_normal_near(&self, x: f64, _y: f64, radius: f64, f: &mut dyn FnMut(DVec3)) {
+        if x + radius >= 0.0 {
+            f(DVec3::Z);
+        }
+        if x - radius < 0.0 {
+            f(self.face());
+        }
+    }
+    fn max_height_near(&self, x: f64, _y: f64, half_side: f64) -> f64 {
+        (-self.down * (x - half_side).min(0.0)).max(0.0)
+    }
+}
+
+/// A free wheel (axis along y) of radius `r` and half-width `half` with its centre at
+/// `centre`, moving down at `vz`, its poses, velocities and free-step poses computed.
+fn wheel_at(r: f64, half: f64, centre: DVec3, vz: f64) -> (uprise_sim::Model, Data) {
+    let m = 0.5;
+    let b = body(
+        "wheel",
+        uprise_sim::model::WORLD,
+        uprise_sim::model::JointKind::Free,
+        DVec3::ZERO,
+        uprise_sim::spatial::RigidInertia::from_com(
+            m,
+            DVec3::ZERO,
+            cylinder_y_inertia(m, r, 2.0 * half),
+        ),
+    );
+    let geom = uprise_sim::model::Geom {
+        body: 0,
+        shape: uprise_sim::model::Shape::Cylinder {
+            radius: r,
+            half_length: half,
+        },
+        pos: DVec3::ZERO,
+        rot: z_to_y(),
+    };
+    let model = uprise_sim::model::Model::new(vec![b], vec![geom], Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(&mut data.qpos, centre, DQuat::IDENTITY);
+    data.qvel[2] = vz;
+    free_step_poses(&model, &mut data);
+    (model, data)
+}
+
+/// Poses and velocities of the state, and the poses after a step at its velocity.
+fn free_step_poses(model: &uprise_sim::Model, data: &mut Data) {
+    uprise_sim::kinematics::fwd_position(model, data);
+    uprise_sim::kinematics::fwd_velocity(model, data);
+    data.qvel_pred.copy_from_slice(&data.qvel);
+    uprise_sim::kinematics::predict_poses(model, data);
+}
+
+#[test]
+fn a_wheel_straddling_a_stair_nose_meets_the_tread_at_the_edge() {
+    // The rim point deepest along the nose's sloped face lies 0.4 mm beyond the edge, over
+    // the tread, 0.5 mm above it; the point deepest along the tread's normal lies over the
+    // sloped face. Each is over the other's face, and neither used to make a contact, so a
+    // wheel falling at 4 m/s met the nose only once past the edge (a KYON ankle went 11 mm
+    // into the sloped face so). The point over the tread makes the contact.
+    let nose = Crease { down: 1.4 };
+    let r = 0.05;
+    let m = nose.face();
+    let centre = DVec3::new(0.0004, 0.0, 0.0005) + m * r;
+    let (model, mut data) = wheel_at(r, 0.02, centre, -4.0);
+    uprise_sim::collision::collide(&model, &mut data, &nose);
+    let at_edge = data
+        .contacts
+        .iter()
+        .find(|c| (c.gap - 0.0005).abs() < 1e-9)
+        .unwrap_or_else(|| panic!("no contact at the edge: {:?}", data.contacts));
+    // A push on a rim point goes through the axis (it never spins the wheel).
+    assert!(
+        at_edge.normal.abs_diff_eq(m, 1e-9),
+        "normal {}",
+        at_edge.normal
+    );
+}
+
+/// Ground far below, with one ridge along y (a stair's edge) at height `z`.
+struct OneRidge {
+    z: f64,
+}
+
+impl Ground for OneRidge {
+    fn height_normal(&self, _x: f64, _y: f64) -> (f64, DVec3) {
+        (-10.0, DVec3::Z)
+    }
+    fn for_each_edge_near(
+        &self,
+        x: f64,
+        _y: f64,
+        half_side: f64,
+        f: &mut dyn FnMut(usize, DVec3, DVec3),
+    ) {
+        if x.abs() <= half_side {
+            f(
+                0,
+                DVec3::new(0.0, -0.1, self.z),
+                DVec3::new(0.0, 0.1, self.z),
+            );
+        }
+    }
+}
+
+#[test]
+fn a_ridge_through_a_wheel_from_cap_to_cap_pushes_it_out_through_the_tread() {
+    // The ridge runs along the axle 12 mm inside a wheel 20 mm wide: the caps are its
+    // nearest surface (10 mm), but a push along the axle leaves the ridge inside the wheel,
+    // and its sign flips as the ridge's deepest point crosses the wheel's mid-plane (a Go2-W
+    // wheel sank 10.9 mm on a stair's edge so). The way out is up through the tread.
+    let r = 0.05;
+    let (model, mut data) = wheel_at(r, 0.01, DVec3::new(0.0, 0.0, r - 0.012), 0.0);
+    uprise_sim::collision::collide(&model, &mut data, &OneRidge { z: 0.0 });
+    assert_eq!(data.contacts.len(), 1, "{:?}", data.contacts);
+    let c = data.contacts[0];
+    assert!(c.normal.abs_diff_eq(DVec3::Z, 1e-9), "normal {}", c.normal);
+    assert!((c.gap + 0.012).abs() < 1e-6, "gap {}", c.gap);
+}
+
+#[test]
+fn a_corner_sliding_into_a_fold_meets_the_face_ahead_too() {
+    // A 2 cm cube 9 mm above a tread, its near corners 5 mm short of where the next stair's
+    // face rises (the fold), moving 18 mm towards it and 8.5 mm down within the step: the
+    // tread's plane alone reads that as 0.5 mm of gap left, but the corners end 10 mm deep
+    // in the rising face (a Go2-W thigh went 14.6 mm in so). They meet both faces.
+    let fold = Crease { down: -1.4 };
+    let half = DVec3::splat(0.01);
+    let model = free_box(0.1, half, Options::default());
+    let mut data = Data::new(&model);
+    set_free_pose(
+        &mut data.qpos,
+        DVec3::new(0.015, 0.0, 0.019),
+        DQuat::IDENTITY,
+    );
+    data.qvel[0] = -0.018 / model.opt.dt;
+    data.qvel[2] = -0.0085 / model.opt.dt;
+    free_step_poses(&model, &mut data);
+    uprise_sim::collision::collide(&model, &mut data, &fold);
+    // (The top corners, 29 mm above the tread, meet the rising face's plane first and make
+    // their contacts with it alone, as before.)
+    let m = fold.face();
+    let on_face: Vec<_> = data
+        .contacts
+        .iter()
+        .filter(|c| c.normal.abs_diff_eq(m, 1e-9) && c.point.z < 0.015)
+        .collect();
+    assert_eq!(on_face.len(), 2, "{:?}", data.contacts);
+    for c in on_face {
+        let after = c.gap + c.advance.unwrap();
+        assert!((after + 0.0102).abs() < 5e-4, "gap after the step {after}");
+    }
+    let on_tread = data
+        .contacts
+        .iter()
+        .filter(|c| c.normal == DVec3::Z)
+        .count();
+    assert_eq!(on_tread, 4, "{:?}", data.contacts);
+}
