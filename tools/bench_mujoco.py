@@ -32,7 +32,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mj_urdf import load_spec, repo_relative, urdf_joints
+from mj_urdf import add_floor, load_spec, repo_relative, urdf_joints
 
 CHUNK = 40  # steps between target changes (0.2 s at dt = 0.005)
 
@@ -53,15 +53,7 @@ def parse_pose(arg):
 def build(urdf, args):
     """Compile the benchmark model; return (model, leg joint names, wheel joint names)."""
     spec = load_spec(urdf, floating=True)
-    opt = spec.option
-    opt.timestep = 0.005
-    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
-    for g in spec.geoms:
-        g.contype, g.conaffinity = 1, 0
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1],
-                            friction=[1.0, 0.005, 0.0001], contype=0, conaffinity=1)
+    add_floor(spec)
     info = urdf_joints(urdf)
     per_joint = json.loads(Path(args.joint_settings).read_text()) if args.joint_settings else {}
     legs, wheels = [], []

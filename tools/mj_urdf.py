@@ -39,6 +39,23 @@ def load_spec(urdf_path, floating):
     return spec
 
 
+def add_floor(spec, incline_deg=0.0):
+    """The cross-checks' physics: dt 5 ms, implicitfast, Newton, pyramidal cone, and a plane
+    of friction 1.0 (tilted about y by `incline_deg`) that the robot's geoms collide with
+    (robot: contype=1 conaffinity=0; plane: contype=0 conaffinity=1; no self-collision)."""
+    opt = spec.option
+    opt.timestep = 0.005
+    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 1, 0
+    tilt = math.radians(incline_deg)
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1],
+                            quat=[math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0],
+                            friction=[1.0, 0.005, 0.0001], contype=0, conaffinity=1)
+
+
 def urdf_joints(urdf_path):
     """Return {joint name: dict(type, lower, upper, effort, velocity)} read from the URDF XML."""
     joints = {}

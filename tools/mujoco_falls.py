@@ -17,14 +17,13 @@ Example:
 
 import argparse
 import json
-import math
 import tomllib
 
 import mujoco
 import numpy as np
 
 from bench_mujoco import lowest_point
-from mj_urdf import REPO_ROOT, load_spec, urdf_joints
+from mj_urdf import REPO_ROOT, add_floor, load_spec, urdf_joints
 
 
 def build(robot, incline_deg):
@@ -32,17 +31,7 @@ def build(robot, incline_deg):
     settings = tomllib.loads((REPO_ROOT / "assets/robots" / f"{robot}.toml").read_text())
     urdf = REPO_ROOT / "assets/robots" / settings["urdf"]
     spec = load_spec(urdf, floating=True)
-    opt = spec.option
-    opt.timestep = 0.005
-    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
-    for g in spec.geoms:
-        g.contype, g.conaffinity = 1, 0
-    tilt = math.radians(incline_deg)
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[100, 100, 0.1],
-                            quat=[math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0],
-                            friction=[1.0, 0.005, 0.0001], contype=0, conaffinity=1)
+    add_floor(spec, incline_deg)
     info = urdf_joints(urdf)
     wheels = set(settings["wheel_joints"])
     legs = []
