@@ -978,26 +978,25 @@ fn collide_pass<G: Ground + ?Sized>(
                     }
                 }
             }
-            if let (Some(along), Shape::Cylinder { .. }) = (along, &g.shape) {
-                // An edge through a cylinder from cap to cap (a wheel across a stair's nose,
-                // its axle along the edge): nearest to the edge's deepest point is a cap, but
-                // a push along the axis leaves the edge inside the wheel (and flips from cap
-                // to cap as the point crosses the mid-plane: a Go2-W wheel sank 10.9 mm so).
-                // Square to the edge, through the tread, is the way out.
-                if dist < 0.0 && n.dot(along).abs() > 0.5 {
-                    let out = (v - c) - along * (v - c).dot(along);
-                    if let Some(push) = (-out).try_normalize() {
-                        if push.dot(ground_up(ground, v)) > 0.0 {
-                            if let Some(t) = exit_along(&g.shape, q, rot_t * push) {
-                                (dist, n) = (-t, push);
-                                if dist_next < 0.0 {
-                                    if let Some(t) = exit_along(&g.shape, q_next, rot_next_t * push)
-                                    {
-                                        dist_next = -t;
-                                    }
-                                }
-                            }
-                        }
+            // An edge through a cylinder from cap to cap (a wheel across a stair's nose, its
+            // axle along the edge): nearest to the edge's deepest point is a cap, but a push
+            // along the axis leaves the edge inside the wheel (and flips from cap to cap as
+            // the point crosses the mid-plane: a Go2-W wheel sank 10.9 mm so). Square to the
+            // edge, away from the wheel's centre, through the tread, is the way out.
+            let square_push = match (along, &g.shape) {
+                (Some(along), Shape::Cylinder { .. }) if dist < 0.0 && n.dot(along).abs() > 0.5 => {
+                    (c - v - along * (c - v).dot(along))
+                        .try_normalize()
+                        .filter(|push| push.dot(ground_up(ground, v)) > 0.0)
+                }
+                _ => None,
+            };
+            if let Some(push) = square_push {
+                if let Some(t) = exit_along(&g.shape, q, rot_t * push) {
+                    (dist, n) = (-t, push);
+                    if dist_next < 0.0 {
+                        dist_next = exit_along(&g.shape, q_next, rot_next_t * push)
+                            .map_or(dist_next, |t| -t);
                     }
                 }
             }
