@@ -356,18 +356,21 @@ struct Rim {
     radius: f64,
 }
 
-/// A shape end's deepest point along a ground face normal `m`, and the ground under it.
+/// A shape end's deepest point `p` along a ground face normal `m`, and the ground under it.
 #[derive(Clone, Copy)]
 struct Face {
     m: DVec3,
+    p: DVec3,
+    /// Unit direction from `p` into the shape end (a rim point's [`Rim::inward`]).
+    inward: DVec3,
     /// Gap to the ground under the point, and its normal there.
     under: (f64, DVec3),
     /// Above a face of another normal, the point still makes a contact (with that face).
     across_edge: bool,
 }
 
-/// The [`Face`] of each of a shape end's deepest points along `normals` (`deepest(m)`,
-/// `None` where there is none). A point above a face of another normal `n`
+/// The [`Face`] of each of a shape end's deepest points along `normals` (`deepest(m)`: the
+/// point and its inward direction, `None` where there is none). A point above a face of another normal `n`
 /// makes no contact as a rule: beyond its own face's edge, the deepest point along `n`
 /// meets that face and makes the contact. Where that one does not meet its face either, the
 /// two faces fold down from a convex edge the shape straddles, and neither point would make
@@ -377,19 +380,21 @@ struct Face {
 fn faces_under<G: Ground + ?Sized>(
     ground: &G,
     normals: &[DVec3],
-    deepest: impl Fn(DVec3) -> Option<DVec3>,
+    deepest: impl Fn(DVec3) -> Option<(DVec3, DVec3)>,
     out: &mut [Option<Face>; MAX_NORMALS],
 ) {
     // Bit k: the point deepest along `normals[k]` meets a face of that normal.
     let mut meets = 0u64;
     for (k, &m) in normals.iter().enumerate() {
-        out[k] = deepest(m).map(|p| {
+        out[k] = deepest(m).map(|(p, inward)| {
             let under = gap_at(ground, p);
             if under.0 < 0.0 || under.1.dot(m) >= 1.0 - 1e-9 {
                 meets |= 1 << k;
             }
             Face {
                 m,
+                p,
+                inward,
                 under,
                 across_edge: false,
             }
@@ -817,11 +822,10 @@ fn collide_pass<G: Ground + ?Sized>(
             Shape::Sphere { radius } => {
                 // A sphere's deepest point moves with its centre, whatever its spin.
                 let start = sink.out.len();
-                faces_under(ground, normals, |m| Some(c - m * radius), &mut faces);
-                for (k, &m) in normals.iter().enumerate() {
-                    let p = c - m * radius;
-                    let f = normal_feature(m, 0);
-                    sink.push(ground, b, gi, f, p, p + (c_next - c), None, faces[k]);
+                faces_under(ground, normals, |m| Some((c - m * radius, m)), &mut faces);
+                for face in faces[..normals.len()].iter().flatten() {
+                    let (p, f) = (face.p, normal_feature(face.m, 0));
+                    sink.push(ground, b, gi, f, p, p + (c_next - c), None, Some(*face));
                 }
                 sink.keep_deepest(start, NORMAL_KEEP);
             }
@@ -834,11 +838,10 @@ fn collide_pass<G: Ground + ?Sized>(
                     let e = c + a * (s * half_length);
                     let e_next = c_next + rot_next.z_axis * (s * half_length);
                     let start = sink.out.len();
-                    faces_under(ground, normals, |m| Some(e - m * radius), &mut faces);
-                    for (j, &m) in normals.iter().enumerate() {
-                        let p = e - m * radius;
-                        let f = normal_feature(m, k);
-                        sink.push(ground, b, gi, f, p, p + (e_next - e), None, faces[j]);
+                    faces_under(ground, normals, |m| Some((e - m * radius, m)), &mut faces);
+                    for face in faces[..normals.len()].iter().flatten() {
+                        let (p, f) = (face.p, normal_feature(face.m, k));
+                        sink.push(ground, b, gi, f, p, p + (e_next - e), None, Some(*face));
                     }
                     sink.keep_deepest(start, NORMAL_KEEP);
                 }
@@ -870,21 +873,19 @@ fn collide_pass<G: Ground + ?Sized>(
                         let l = r.length();
                         (l >= 1e-9).then(|| (cap - r * (radius / l), r / l))
                     };
-                    faces_under(ground, normals, |m| deepest(m).map(|(p, _)| p), &mut faces);
-                    for (j, &m) in normals.iter().enumerate() {
-                        let Some((p, inward)) = deepest(m) else {
-                            continue;
-                        };
+                    faces_under(ground, normals, deepest, &mut faces);
+                    for face in faces[..normals.len()].iter().flatten() {
+                        let p = face.p;
                         let rim = Rim {
                             tangent: a.cross(p - cap) / radius,
-                            inward,
+                            inward: face.inward,
                             cap_next,
                             axis_next: a_next,
                             radius,
                         };
                         // Where it goes is the rim's to say (`Sink::push`).
-                        let f = normal_feature(m, k);
-                        sink.push(ground, b, gi, f, p, p, Some(rim), faces[j]);
+                        let f = normal_feature(face.m, k);
+                        sink.push(ground, b, gi, f, p, p, Some(rim), Some(*face));
                     }
                     sink.keep_deepest(start, NORMAL_KEEP);
                 }
