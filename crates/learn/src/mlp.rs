@@ -37,29 +37,28 @@ impl Activation {
         }
     }
 
-    /// `y = act(z)` element-wise (one loop per kind, so each vectorises).
-    fn apply_slice(self, z: &[f32], y: &mut [f32]) {
+    /// `y = act(y)` element-wise, in place (one loop per kind, so each vectorises).
+    fn apply_in_place(self, y: &mut [f32]) {
         match self {
-            Activation::Elu => z
-                .iter()
-                .zip(y)
-                .for_each(|(z, y)| *y = Activation::Elu.apply(*z)),
-            Activation::Relu => z.iter().zip(y).for_each(|(z, y)| *y = z.max(0.0)),
-            Activation::Tanh => z.iter().zip(y).for_each(|(z, y)| *y = z.tanh()),
+            Activation::Elu => y.iter_mut().for_each(|y| *y = Activation::Elu.apply(*y)),
+            Activation::Relu => y.iter_mut().for_each(|y| *y = y.max(0.0)),
+            Activation::Tanh => y.iter_mut().for_each(|y| *y = y.tanh()),
         }
     }
 
-    /// `d *= act'(z)` element-wise, given `y = act(z)`.
-    fn grad_slice(self, z: &[f32], y: &[f32], d: &mut [f32]) {
+    /// `d *= act'(z)` element-wise, from `y = act(z)` alone: all three derivatives are
+    /// functions of the output (ELU: `y + 1` where `y <= 0`; `z > 0` exactly where `y > 0`),
+    /// so the forward pass keeps no pre-activations.
+    fn grad_slice(self, y: &[f32], d: &mut [f32]) {
         match self {
             Activation::Elu => d
                 .iter_mut()
-                .zip(z.iter().zip(y))
-                .for_each(|(d, (z, y))| *d *= if *z > 0.0 { 1.0 } else { y + 1.0 }),
+                .zip(y)
+                .for_each(|(d, y)| *d *= if *y > 0.0 { 1.0 } else { y + 1.0 }),
             Activation::Relu => d
                 .iter_mut()
-                .zip(z)
-                .for_each(|(d, z)| *d *= if *z > 0.0 { 1.0 } else { 0.0 }),
+                .zip(y)
+                .for_each(|(d, y)| *d *= if *y > 0.0 { 1.0 } else { 0.0 }),
             Activation::Tanh => d.iter_mut().zip(y).for_each(|(d, y)| *d *= 1.0 - y * y),
         }
     }
@@ -171,6 +170,10 @@ pub fn matmul<T: Real>(
 /// Element-wise passes over at least this many entries run on the thread pool.
 const PAR_ELEMENTS: usize = 1 << 15;
 
+/// Rows per task of the parallel element-wise passes (a task per 128-wide row costs more
+/// to schedule than the row takes).
+const ROWS_PER_TASK: usize = 64;
+
 /// An MLP `sizes[0] -> ... -> sizes[L]`, linear output layer.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
@@ -182,12 +185,10 @@ pub struct Mlp {
     pub params: Vec<f32>,
 }
 
-/// Per-batch scratch of an [`Mlp`]: pre-activations and outputs of every layer.
+/// Per-batch scratch of an [`Mlp`]: the outputs of every layer.
 #[derive(Clone, Debug)]
 pub struct MlpCache {
     batch: usize,
-    /// Pre-activations per layer `[batch][out]`.
-    z: Vec<Vec<f32>>,
     /// Outputs per layer `[batch][out]` (the last is the network's output).
     y: Vec<Vec<f32>>,
     /// Gradient scratch, two buffers of the widest layer.
@@ -242,9 +243,6 @@ impl Mlp {
         let widest = *self.sizes.iter().max().unwrap();
         MlpCache {
             batch,
-            z: (1..self.sizes.len())
-                .map(|l| vec![0.0; batch * self.sizes[l]])
-                .collect(),
             y: (1..self.sizes.len())
                 .map(|l| vec![0.0; batch * self.sizes[l]])
                 .collect(),
@@ -269,34 +267,31 @@ impl Mlp {
             let b = &self.params[off + i * o..off + i * o + o];
             let (prev, rest) = cache.y.split_at_mut(l);
             let input: &[f32] = if l == 0 { x } else { &prev[l - 1][..batch * i] };
-            let z = &mut cache.z[l][..batch * o];
+            let y = &mut rest[0][..batch * o];
             matmul(
                 batch,
                 o,
                 i,
-                z,
+                y,
                 false,
                 input,
                 (i as isize, 1),
                 w,
                 (o as isize, 1),
             );
-            let y = &mut rest[0][..batch * o];
             let act = self.activation;
-            let rows = |(zr, yr): (&mut [f32], &mut [f32])| {
-                for ((zv, yv), bv) in zr.iter_mut().zip(yr.iter_mut()).zip(b) {
-                    *zv += bv;
-                    *yv = *zv;
-                }
+            let rows = |yr: &mut [f32]| {
+                yr.iter_mut().zip(b).for_each(|(y, b)| *y += b);
                 if l != last {
-                    act.apply_slice(zr, yr);
+                    act.apply_in_place(yr);
                 }
             };
             // Element-wise, so the split over threads cannot change a bit.
             if batch * o >= PAR_ELEMENTS {
-                z.par_chunks_mut(o).zip(y.par_chunks_mut(o)).for_each(rows);
+                y.par_chunks_mut(ROWS_PER_TASK * o)
+                    .for_each(|c| c.chunks_mut(o).for_each(rows));
             } else {
-                z.chunks_mut(o).zip(y.chunks_mut(o)).for_each(rows);
+                y.chunks_mut(o).for_each(rows);
             }
         }
     }
@@ -319,7 +314,7 @@ impl Mlp {
         assert_eq!(grad.len(), self.params.len());
         let n = self.layers();
         let out = self.io().1;
-        let MlpCache { z, y, g, .. } = cache;
+        let MlpCache { y, g, .. } = cache;
         let [ga, gb] = g;
         ga[..batch * out].copy_from_slice(&d_out[..batch * out]);
         for l in (0..n).rev() {
@@ -327,21 +322,15 @@ impl Mlp {
             // dz = dy * act'(z) on hidden layers (the output layer is linear).
             let dz = &mut ga[..batch * o];
             if l != n - 1 {
-                let (zl, yl) = (&z[l][..batch * o], &y[l][..batch * o]);
+                let yl = &y[l][..batch * o];
                 let act = self.activation;
-                let rows = |((d, zr), yr): ((&mut [f32], &[f32]), &[f32])| {
-                    act.grad_slice(zr, yr, d);
-                };
                 if batch * o >= PAR_ELEMENTS {
-                    dz.par_chunks_mut(o)
-                        .zip(zl.par_chunks(o))
-                        .zip(yl.par_chunks(o))
-                        .for_each(rows);
+                    let chunk = ROWS_PER_TASK * o;
+                    dz.par_chunks_mut(chunk)
+                        .zip(yl.par_chunks(chunk))
+                        .for_each(|(d, yr)| act.grad_slice(yr, d));
                 } else {
-                    dz.chunks_mut(o)
-                        .zip(zl.chunks(o))
-                        .zip(yl.chunks(o))
-                        .for_each(rows);
+                    act.grad_slice(yl, dz);
                 }
             }
             let off = self.offset(l);
@@ -359,11 +348,7 @@ impl Mlp {
                 dz,
                 (o as isize, 1),
             );
-            for r in 0..batch {
-                for c in 0..o {
-                    gbias[c] += dz[r * o + c];
-                }
-            }
+            sum_rows(dz, o, gbias);
             if l > 0 {
                 // d input = dz W^T.
                 let w = &self.params[off..off + i * o];
@@ -382,6 +367,26 @@ impl Mlp {
                 std::mem::swap(ga, gb);
             }
         }
+    }
+}
+
+/// `acc[c] += sum_r m[r][c]` over the rows of a row-major `[rows][cols]` matrix, each
+/// column summed in row order (so the result does not depend on the thread count); the
+/// columns split over the thread pool in blocks of 16.
+fn sum_rows(m: &[f32], cols: usize, acc: &mut [f32]) {
+    const BLOCK: usize = 16;
+    let block = |(b, acc): (usize, &mut [f32])| {
+        let (c0, w) = (b * BLOCK, acc.len());
+        for row in m.chunks_exact(cols) {
+            acc.iter_mut()
+                .zip(&row[c0..c0 + w])
+                .for_each(|(a, v)| *a += v);
+        }
+    };
+    if m.len() >= PAR_ELEMENTS && cols > BLOCK {
+        acc.par_chunks_mut(BLOCK).enumerate().for_each(block);
+    } else {
+        acc.chunks_mut(BLOCK).enumerate().for_each(block);
     }
 }
 

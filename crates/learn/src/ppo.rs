@@ -7,6 +7,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
@@ -187,6 +188,19 @@ fn normalize(norm: &Option<Normalizer>, v: f32) -> f32 {
         Some(nm) => nm.normalize(0, v as f64) as f32,
         None => v,
     }
+}
+
+/// `dst[r] = src[ids[r]]`, rows of `width` floats, copied on the thread pool.
+fn gather_rows(dst: &mut [f32], src: &[f32], ids: &[usize], width: usize) {
+    const ROWS: usize = 256;
+    dst[..ids.len() * width]
+        .par_chunks_mut(ROWS * width)
+        .zip(ids.par_chunks(ROWS))
+        .for_each(|(d, ids)| {
+            for (d, &i) in d.chunks_exact_mut(width).zip(ids) {
+                d.copy_from_slice(&src[i * width..(i + 1) * width]);
+            }
+        });
 }
 
 /// `x` normalised into `buf` when `norm` is set, else `x` itself.
@@ -445,12 +459,8 @@ impl Ppo {
             for m in 0..self.cfg.minibatches {
                 let ids = &self.batch.index[m * mb..(m + 1) * mb];
                 let s = &self.storage;
-                for (r, &i) in ids.iter().enumerate() {
-                    self.batch.obs[r * n_obs..(r + 1) * n_obs]
-                        .copy_from_slice(&s.obs[i * n_obs..(i + 1) * n_obs]);
-                    self.batch.critic_obs[r * n_critic..(r + 1) * n_critic]
-                        .copy_from_slice(&s.critic_obs[i * n_critic..(i + 1) * n_critic]);
-                }
+                gather_rows(&mut self.batch.obs, &s.obs, ids, n_obs);
+                gather_rows(&mut self.batch.critic_obs, &s.critic_obs, ids, n_critic);
                 self.actor.forward(&self.batch.obs, mb, &mut self.mb_actor);
                 self.critic
                     .forward(&self.batch.critic_obs, mb, &mut self.mb_critic);
@@ -465,6 +475,11 @@ impl Ppo {
                 let (mut surr_sum, mut vl_sum, mut kl_sum, mut clipped) =
                     (0.0f32, 0.0f32, 0.0f32, 0.0f32);
                 let old_std: Vec<f32> = self.rollout_log_std.iter().map(|l| l.exp()).collect();
+                let log_std_ratio: Vec<f32> = std
+                    .iter()
+                    .zip(&old_std)
+                    .map(|(s, o)| (s / o).ln())
+                    .collect();
                 for (r, &i) in ids.iter().enumerate() {
                     // log pi(a|s) under the current parameters.
                     let mut quad = 0.0;
@@ -515,7 +530,7 @@ impl Ppo {
                     // KL(old || new) of diagonal Gaussians with the rollout's means.
                     for j in 0..na {
                         let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
-                        kl_sum += (std[j] / old_std[j]).ln()
+                        kl_sum += log_std_ratio[j]
                             + (old_std[j] * old_std[j] + (mo - mn) * (mo - mn))
                                 / (2.0 * std[j] * std[j])
                             - 0.5;
