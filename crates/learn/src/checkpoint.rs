@@ -129,9 +129,37 @@ pub(crate) fn write_tensors(
         })
         .collect();
     let data = safetensors::serialize(views, Some(meta)).map_err(|e| err(path, e.to_string()))?;
+    let data = sorted_header(data).map_err(|e| err(path, e))?;
     let tmp = path.with_extension("safetensors.tmp");
     std::fs::write(&tmp, data).map_err(|e| err(&tmp, e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| err(path, e.to_string()))
+}
+
+/// `data` (a serialised safetensors file) with its JSON header's keys in sorted order. The
+/// crate writes the metadata from a `HashMap`, whose order changes from process to process;
+/// sorted, the same state gives the same bytes (a run and its resumed twin can be compared
+/// with `cmp`).
+fn sorted_header(data: Vec<u8>) -> Result<Vec<u8>, String> {
+    let bad = || "serialised header unreadable".to_string();
+    let n = u64::from_le_bytes(
+        data.get(..8)
+            .ok_or_else(bad)?
+            .try_into()
+            .map_err(|_| bad())?,
+    ) as usize;
+    let header = data.get(8..8 + n).ok_or_else(bad)?;
+    // serde_json's maps are ordered by key (no `preserve_order` feature in this workspace).
+    let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    let mut text = serde_json::to_string(&value).map_err(|e| e.to_string())?;
+    // The crate pads its header with spaces to a multiple of 8 bytes (aligned tensor data).
+    while text.len() % 8 != 0 {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + data.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&data[8 + n..]);
+    Ok(out)
 }
 
 /// Tensor bytes by name.

@@ -252,6 +252,14 @@ fn checkpoints_round_trip_and_bad_files_name_the_problem() {
     assert_eq!(fresh.critic.params, ppo.critic.params);
     assert_eq!(fresh.opt[0].m, ppo.opt[0].m);
     assert_eq!((fresh.lr, fresh.opt[1].t), (ppo.lr, ppo.opt[1].t));
+    // The same state, written again (its metadata built in a new map, whose iteration
+    // order is the hasher's), gives the same bytes.
+    let again = dir.join("again.safetensors");
+    save(&fresh, 1, &[("robot", "pendulum".into())], &again).unwrap();
+    assert!(
+        std::fs::read(&again).unwrap() == std::fs::read(&path).unwrap(),
+        "the same checkpoint written twice differs"
+    );
     // Truncated file.
     let bytes = std::fs::read(&path).unwrap();
     let cut = dir.join("cut.safetensors");
