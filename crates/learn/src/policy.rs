@@ -159,6 +159,12 @@ impl Policy {
         // Metadata first (an empty `want` only parses the file), then the tensors it implies.
         let (_, meta) = read_tensors(path, &[])?;
         let field = |k: &str| meta_field(&meta, path, k);
+        if !meta.contains_key("format") && meta.contains_key("adam_steps") {
+            return Err(err(
+                path,
+                "a training checkpoint, not a policy: use policy.safetensors from the same run folder",
+            ));
+        }
         if field("format")? != POLICY_FORMAT {
             return Err(err(
                 path,
@@ -186,8 +192,8 @@ impl Policy {
             "fixed" => WheelMode::Fixed,
             other => return Err(err(path, format!("metadata 'wheels': unknown '{other}'"))),
         };
-        let task: TaskConfig = toml::from_str(field("task_config")?)
-            .map_err(|e| err(path, format!("metadata 'task_config': {}", e.message())))?;
+        let task = TaskConfig::parse(field("task_config")?, "")
+            .map_err(|e| err(path, format!("metadata 'task_config': {}", e.message)))?;
         let iteration = field("iteration")?
             .parse()
             .map_err(|_| err(path, "metadata 'iteration' is not a number"))?;
@@ -211,6 +217,17 @@ impl Policy {
         if normalized {
             policy.obs_mean = f32s(&values["obs.mean"]);
             policy.obs_inv_std = f32s(&values["obs.inv_std"]);
+        }
+        // A diverged run's NaN weights would act as NaN targets on a robot.
+        let finite = |x: &[f32]| x.iter().all(|v| v.is_finite());
+        if !finite(&policy.actor.params) {
+            return Err(err(path, "the actor's weights hold NaN or infinite values"));
+        }
+        if !finite(&policy.obs_mean) || !finite(&policy.obs_inv_std) {
+            return Err(err(
+                path,
+                "the observation normaliser holds NaN or infinite values",
+            ));
         }
         Ok(policy)
     }

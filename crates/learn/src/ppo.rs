@@ -89,6 +89,70 @@ impl Default for PpoConfig {
     }
 }
 
+impl PpoConfig {
+    /// Checks every number for the range PPO can run with; the error names the key (as in
+    /// the training config, under `ppo.`).
+    pub fn validate(&self) -> Result<(), String> {
+        use uprise_task::config::require;
+        let pos = |x: f32| x.is_finite() && x > 0.0;
+        let unit = |x: f32| (0.0..=1.0).contains(&x);
+        require(self.num_steps >= 1, "ppo.num_steps", ">= 1", self.num_steps)?;
+        require(self.epochs >= 1, "ppo.epochs", ">= 1", self.epochs)?;
+        require(
+            self.minibatches >= 1,
+            "ppo.minibatches",
+            ">= 1",
+            self.minibatches,
+        )?;
+        require(unit(self.gamma), "ppo.gamma", "in [0, 1]", self.gamma)?;
+        require(unit(self.lambda), "ppo.lambda", "in [0, 1]", self.lambda)?;
+        require(pos(self.clip), "ppo.clip", "> 0", self.clip)?;
+        require(
+            self.value_coef.is_finite() && self.value_coef >= 0.0,
+            "ppo.value_coef",
+            ">= 0",
+            self.value_coef,
+        )?;
+        require(
+            self.entropy_coef.is_finite(),
+            "ppo.entropy_coef",
+            "finite",
+            self.entropy_coef,
+        )?;
+        require(
+            pos(self.learning_rate),
+            "ppo.learning_rate",
+            "> 0",
+            self.learning_rate,
+        )?;
+        require(
+            pos(self.desired_kl),
+            "ppo.desired_kl",
+            "> 0",
+            self.desired_kl,
+        )?;
+        require(
+            pos(self.max_grad_norm),
+            "ppo.max_grad_norm",
+            "> 0",
+            self.max_grad_norm,
+        )?;
+        require(pos(self.init_std), "ppo.init_std", "> 0", self.init_std)?;
+        for (key, sizes) in [
+            ("ppo.actor_hidden", &self.actor_hidden),
+            ("ppo.critic_hidden", &self.critic_hidden),
+        ] {
+            require(
+                sizes.iter().all(|&n| (1..=65536).contains(&n)),
+                key,
+                "layer widths in 1..=65536",
+                sizes,
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// What one update measured.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct UpdateStats {
@@ -311,6 +375,14 @@ impl Ppo {
             storage,
             batch,
         }
+    }
+
+    /// Whether every parameter of the actor, the critic and the log-std is finite (a
+    /// diverged update makes them NaN, and a NaN policy must not be saved over a good one).
+    pub fn is_finite(&self) -> bool {
+        [&self.actor.params, &self.critic.params, &self.log_std]
+            .iter()
+            .all(|p| p.iter().all(|x| x.is_finite()))
     }
 
     /// A fresh agent sized for `env`.

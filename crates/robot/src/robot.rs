@@ -53,6 +53,12 @@ pub enum RobotError {
     /// No built-in robot of that name and no such file.
     #[error("unknown robot '{0}': use one of {1:?} or the path of a settings .toml")]
     Unknown(String, Vec<&'static str>),
+    /// A path to a settings file that is not there.
+    #[error("{0}: no such robot settings file (a robot is one of {1:?} or the path of a settings .toml)")]
+    Missing(PathBuf, Vec<&'static str>),
+    /// A URDF given where its settings file belongs.
+    #[error("{0}: a URDF; pass the robot's settings .toml, which names its URDF (see assets/robots/go2w.toml)")]
+    UrdfGiven(PathBuf),
 }
 
 /// A loaded robot.
@@ -92,8 +98,17 @@ impl Robot {
             return Robot::build(name, settings, &label, urdf, &urdf_label, wheels, opt);
         }
         let path = Path::new(name_or_path);
+        let looks_like_path = name_or_path.contains(['/', '\\'])
+            || path.extension().is_some_and(|e| e == "toml" || e == "urdf");
         if !path.exists() {
-            return Err(RobotError::Unknown(name_or_path.into(), builtin_names()));
+            return Err(if looks_like_path {
+                RobotError::Missing(path.to_path_buf(), builtin_names())
+            } else {
+                RobotError::Unknown(name_or_path.into(), builtin_names())
+            });
+        }
+        if path.extension().is_some_and(|e| e == "urdf") {
+            return Err(RobotError::UrdfGiven(path.to_path_buf()));
         }
         let settings = RobotSettings::load(path)?;
         let urdf_path = path.parent().unwrap_or(Path::new(".")).join(&settings.urdf);
@@ -151,6 +166,18 @@ impl Robot {
                 return Err(err(
                     "wheel_joints",
                     format!("joint '{w}' is limited: wheels must be continuous"),
+                )
+                .into());
+            }
+            let b = free.dof_body[d];
+            if !free.geoms.iter().any(|g| g.body == b) {
+                return Err(err(
+                    "wheel_joints",
+                    format!(
+                        "joint '{w}' turns link '{}', which has no collision shape in {}: a wheel must touch the ground (give it a <cylinder> collision)",
+                        free.body_name[b],
+                        urdf_file.display()
+                    ),
                 )
                 .into());
             }

@@ -122,18 +122,29 @@ pub fn glob_match(pattern: &str, name: &str) -> bool {
 impl RobotSettings {
     /// Parses settings text; `file` names the source in errors.
     pub fn parse(text: &str, file: &Path) -> Result<RobotSettings, SettingsError> {
-        toml::from_str::<RobotSettings>(text).map_err(|e| {
-            // toml's message names the key ("unknown field `x`", "missing field `y`") and
-            // the position; keep both on one line.
+        let settings: RobotSettings = Self::parse_fields(text, file)?;
+        settings.validate(file)?;
+        Ok(settings)
+    }
+
+    fn parse_fields(text: &str, file: &Path) -> Result<RobotSettings, SettingsError> {
+        serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+            // The key path ("legs.kp"), toml's message ("unknown field `x`", "missing field
+            // `y`", "invalid type") and the line, on one line.
+            let path = e.path().to_string();
+            let e = e.into_inner();
             let msg = e.message().to_string();
             let line = e
                 .span()
                 .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-            let key = msg
-                .split('`')
-                .nth(1)
-                .map(|k| k.to_string())
-                .unwrap_or_else(|| "file".into());
+            let named = msg.split('`').nth(1).map(|k| k.to_string());
+            let key = match (path.as_str(), named) {
+                // An unknown or missing field: its name, under the table it belongs to.
+                (".", Some(k)) => k,
+                (p, Some(k)) if msg.starts_with("missing field") => format!("{p}.{k}"),
+                (".", None) => "file".into(),
+                (p, _) => p.to_string(),
+            };
             SettingsError {
                 file: file.to_path_buf(),
                 key,
@@ -143,6 +154,94 @@ impl RobotSettings {
                 },
             }
         })
+    }
+
+    /// Checks the numbers a URDF cannot: gains, scales and heights in their ranges.
+    fn validate(&self, file: &Path) -> Result<(), SettingsError> {
+        let bad = |key: &str, rule: &str, v: f64| SettingsError {
+            file: file.to_path_buf(),
+            key: key.into(),
+            message: format!("must be {rule} (got {v})"),
+        };
+        let (l, w) = (&self.legs, &self.wheels);
+        let mut checks: Vec<(String, &str, f64, bool)> = vec![
+            (
+                "standing_height".into(),
+                "> 0",
+                self.standing_height,
+                self.standing_height > 0.0,
+            ),
+            (
+                "success_height".into(),
+                "> 0",
+                self.success_height,
+                self.success_height > 0.0,
+            ),
+            ("legs.kp".into(), ">= 0", l.kp, l.kp >= 0.0),
+            ("legs.kd".into(), ">= 0", l.kd, l.kd >= 0.0),
+            (
+                "legs.action_scale".into(),
+                "> 0",
+                l.action_scale,
+                l.action_scale > 0.0,
+            ),
+            (
+                "legs.armature".into(),
+                ">= 0",
+                l.armature,
+                l.armature >= 0.0,
+            ),
+            ("legs.damping".into(), ">= 0", l.damping, l.damping >= 0.0),
+            (
+                "legs.frictionloss".into(),
+                ">= 0",
+                l.frictionloss,
+                l.frictionloss >= 0.0,
+            ),
+            ("wheels.kd".into(), ">= 0", w.kd, w.kd >= 0.0),
+            (
+                "wheels.action_scale".into(),
+                "> 0",
+                w.action_scale,
+                w.action_scale > 0.0,
+            ),
+            (
+                "wheels.armature".into(),
+                ">= 0",
+                w.armature,
+                w.armature >= 0.0,
+            ),
+            ("wheels.damping".into(), ">= 0", w.damping, w.damping >= 0.0),
+            (
+                "wheels.frictionloss".into(),
+                ">= 0",
+                w.frictionloss,
+                w.frictionloss >= 0.0,
+            ),
+        ];
+        for o in &self.overrides {
+            let key = |f: &str| format!("overrides ({}).{f}", o.joints);
+            for (f, v, ok) in [
+                ("kp", o.kp, o.kp.is_none_or(|x| x >= 0.0)),
+                ("kd", o.kd, o.kd.is_none_or(|x| x >= 0.0)),
+                (
+                    "action_scale",
+                    o.action_scale,
+                    o.action_scale.is_none_or(|x| x > 0.0),
+                ),
+            ] {
+                let rule = if f == "action_scale" { "> 0" } else { ">= 0" };
+                checks.push((key(f), rule, v.unwrap_or(0.0), ok));
+            }
+        }
+        for (k, v) in &self.default_pose {
+            checks.push((format!("default_pose.{k}"), "finite", *v, v.is_finite()));
+        }
+        // NaN fails every comparison above, so `ok` is false for it too.
+        match checks.into_iter().find(|c| !c.3 || !c.2.is_finite()) {
+            Some((key, rule, v, _)) => Err(bad(&key, rule, v)),
+            None => Ok(()),
+        }
     }
 
     /// Reads a settings file.

@@ -512,7 +512,19 @@ fn link_geoms(
                 radius: positive(cx.float(shape_node, &sw, "radius")?, shape_node)?,
                 half_length: 0.5 * positive(cx.float(shape_node, &sw, "length")?, shape_node)?,
             },
-            "mesh" => continue,
+            "mesh" => {
+                // Not an error (most URDFs carry meshes), but a link left without shapes
+                // falls through the ground: say which.
+                eprintln!(
+                    "warning: {}",
+                    cx.err(
+                        shape_node,
+                        &sw,
+                        "skipped: only box, cylinder, sphere and capsule shapes collide"
+                    )
+                );
+                continue;
+            }
             other => return Err(cx.err(shape_node, &sw, format!("unknown geometry '{other}'"))),
         };
         out.push(Geom {

@@ -495,6 +495,10 @@ fn settings_errors_name_the_file_and_key() {
     assert!(e.contains("FL_hipp_joint"), "{e}");
     let e = settings_error(|t| t.replace("success_height = 0.30\n", ""));
     assert!(e.contains("success_height"), "{e}");
+    let e = settings_error(|t| t.replace("kp = 25.0", "kp = -25.0"));
+    assert!(e.contains("legs.kp: must be >= 0"), "{e}");
+    let e = settings_error(|t| t.replace("kp = 25.0", "kp = \"x\""));
+    assert!(e.contains("legs.kp: invalid type"), "{e}");
     let e = settings_error(|t| t.replace("\"FL_foot_joint\"", "\"FL_wheel\""));
     assert!(e.contains("wheel_joints") && e.contains("FL_wheel"), "{e}");
     let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_shin\","));
@@ -515,4 +519,39 @@ fn settings_errors_name_the_file_and_key() {
         unknown.contains("no-such-robot") && unknown.contains("go2w"),
         "{unknown}"
     );
+    // A path is reported as a missing file, a URDF as the wrong kind of file.
+    let load = |p: &str| {
+        Robot::load(p, WheelMode::Active, Options::default())
+            .unwrap_err()
+            .to_string()
+    };
+    let e = load("runs/gone/kyon.toml");
+    assert!(
+        e.starts_with("runs/gone/kyon.toml: no such robot settings file"),
+        "{e}"
+    );
+    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/go2w.urdf");
+    let e = load(urdf.to_str().unwrap());
+    assert!(
+        e.contains("go2w.urdf: a URDF; pass the robot's settings .toml"),
+        "{e}"
+    );
+    // A wheel link without a collision shape could never touch the ground.
+    let dir = std::env::temp_dir().join(format!("uprise-wheel-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(&urdf).unwrap();
+    let tyre = "<collision>\n      <origin xyz=\"0 0.048 0\" rpy=\"1.5707963267948966 0 0\"/>\n      <geometry><cylinder radius=\"0.086\" length=\"0.045\"/></geometry>\n    </collision>";
+    assert!(
+        text.contains(tyre),
+        "the test's edit no longer matches go2w.urdf"
+    );
+    std::fs::write(dir.join("go2w.urdf"), text.replacen(tyre, "", 1)).unwrap();
+    let settings = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots/go2w.toml");
+    std::fs::copy(settings, dir.join("go2w.toml")).unwrap();
+    let e = load(dir.join("go2w.toml").to_str().unwrap());
+    assert!(
+        e.contains("wheel_joints") && e.contains("'FL_foot', which has no collision shape"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }

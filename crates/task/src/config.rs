@@ -246,7 +246,192 @@ pub struct ConfigError {
     pub message: String,
 }
 
+/// `Err("key: must be RULE (got VALUE)")` unless `ok`.
+pub fn require(ok: bool, key: &str, rule: &str, value: impl std::fmt::Debug) -> Result<(), String> {
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("{key}: must be {rule} (got {value:?})"))
+    }
+}
+
+/// Longest episode or fall, in control steps or physics steps: past this a typo (a time in
+/// milliseconds, say) would allocate or run for hours before anyone sees it.
+const MAX_STEPS: f64 = 1e6;
+
 impl TaskConfig {
+    /// Checks every number for the range the task can run with; the error names the key
+    /// (as in the TOML, under `task.`).
+    pub fn validate(&self) -> Result<(), String> {
+        let (e, o, r, d, s) = (
+            &self.episode,
+            &self.observation,
+            &self.reward,
+            &self.randomization,
+            &self.success,
+        );
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        let nonneg = |x: f64| x.is_finite() && x >= 0.0;
+        require(
+            pos(e.control_dt),
+            "task.episode.control_dt",
+            "> 0",
+            e.control_dt,
+        )?;
+        require(e.substeps >= 1, "task.episode.substeps", ">= 1", e.substeps)?;
+        require(
+            pos(e.episode_s) && e.episode_s >= e.control_dt,
+            "task.episode.episode_s",
+            "at least one control period (task.episode.control_dt)",
+            e.episode_s,
+        )?;
+        require(
+            e.episode_s / e.control_dt <= MAX_STEPS,
+            "task.episode.episode_s",
+            "at most 1e6 control steps",
+            e.episode_s,
+        )?;
+        require(
+            pos(e.drop_height),
+            "task.episode.drop_height",
+            "> 0",
+            e.drop_height,
+        )?;
+        require(nonneg(e.drop_s), "task.episode.drop_s", ">= 0", e.drop_s)?;
+        require(
+            nonneg(e.drop_max_s) && e.drop_max_s >= e.drop_s,
+            "task.episode.drop_max_s",
+            ">= task.episode.drop_s",
+            e.drop_max_s,
+        )?;
+        require(
+            e.drop_max_s / e.control_dt * e.substeps as f64 <= MAX_STEPS,
+            "task.episode.drop_max_s",
+            "at most 1e6 physics steps",
+            e.drop_max_s,
+        )?;
+        require(
+            e.fall_reuse >= 1,
+            "task.episode.fall_reuse",
+            ">= 1",
+            e.fall_reuse,
+        )?;
+        require(
+            o.history <= 1000,
+            "task.observation.history",
+            "at most 1000",
+            o.history,
+        )?;
+        require(
+            nonneg(o.history_spacing_s),
+            "task.observation.history_spacing_s",
+            ">= 0",
+            o.history_spacing_s,
+        )?;
+        for (k, v) in [
+            ("noise_ang_vel", o.noise_ang_vel),
+            ("noise_lin_vel", o.noise_lin_vel),
+            ("noise_gravity", o.noise_gravity),
+            ("noise_joint_vel", o.noise_joint_vel),
+            ("noise_wheel_vel", o.noise_wheel_vel),
+        ] {
+            require(nonneg(v), &format!("task.observation.{k}"), ">= 0", v)?;
+        }
+        for (k, v) in [
+            ("scale_ang_vel", o.scale_ang_vel),
+            ("scale_lin_vel", o.scale_lin_vel),
+            ("scale_joint_vel", o.scale_joint_vel),
+            ("scale_contact_force", o.scale_contact_force),
+        ] {
+            require(v.is_finite(), &format!("task.observation.{k}"), "finite", v)?;
+        }
+        for (k, v) in [
+            ("joint_pos", r.joint_pos),
+            ("base_height", r.base_height),
+            ("base_orientation", r.base_orientation),
+            ("support_state", r.support_state),
+            ("collision", r.collision),
+            ("action_rate", r.action_rate),
+            ("joint_vel", r.joint_vel),
+            ("torques", r.torques),
+            ("joint_acc", r.joint_acc),
+            ("wheel_vel", r.wheel_vel),
+            ("ed_k", r.ed_k),
+        ] {
+            require(v.is_finite(), &format!("task.reward.{k}"), "finite", v)?;
+        }
+        require(
+            pos(r.sigma_joint_pos),
+            "task.reward.sigma_joint_pos",
+            "> 0",
+            r.sigma_joint_pos,
+        )?;
+        require(
+            pos(r.sigma_base_height),
+            "task.reward.sigma_base_height",
+            "> 0",
+            r.sigma_base_height,
+        )?;
+        require(pos(r.ed_a), "task.reward.ed_a", "> 0", r.ed_a)?;
+        require(
+            pos(r.cw0) && r.cw0 <= 1.0,
+            "task.reward.cw0",
+            "in (0, 1]",
+            r.cw0,
+        )?;
+        require(
+            pos(r.cw_beta) && r.cw_beta <= 1.0,
+            "task.reward.cw_beta",
+            "in (0, 1]",
+            r.cw_beta,
+        )?;
+        require(
+            nonneg(d.base_mass),
+            "task.randomization.base_mass",
+            ">= 0",
+            d.base_mass,
+        )?;
+        require(
+            nonneg(d.link_mass) && d.link_mass < 1.0,
+            "task.randomization.link_mass",
+            "in [0, 1)",
+            d.link_mass,
+        )?;
+        require(
+            nonneg(d.friction[0]) && d.friction[1].is_finite() && d.friction[0] <= d.friction[1],
+            "task.randomization.friction",
+            "[low, high] with 0 <= low <= high",
+            d.friction,
+        )?;
+        require(nonneg(d.kp), "task.randomization.kp", ">= 0", d.kp)?;
+        require(nonneg(d.kd), "task.randomization.kd", ">= 0", d.kd)?;
+        require(
+            nonneg(d.action_noise),
+            "task.randomization.action_noise",
+            ">= 0",
+            d.action_noise,
+        )?;
+        require(
+            pos(s.joint_deviation),
+            "task.success.joint_deviation",
+            "> 0",
+            s.joint_deviation,
+        )?;
+        require(
+            pos(s.joint_speed),
+            "task.success.joint_speed",
+            "> 0",
+            s.joint_speed,
+        )?;
+        require(
+            pos(s.gravity_error),
+            "task.success.gravity_error",
+            "> 0",
+            s.gravity_error,
+        )?;
+        Ok(())
+    }
+
     /// Control steps per episode (250).
     pub fn episode_steps(&self) -> usize {
         (self.episode.episode_s / self.episode.control_dt).round() as usize
@@ -254,10 +439,21 @@ impl TaskConfig {
 
     /// Parses TOML text; `file` names the source in errors.
     pub fn parse(text: &str, file: &str) -> Result<TaskConfig, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError {
+        let error = |message: String| ConfigError {
             file: file.into(),
-            message: e.message().to_string(),
-        })
+            message,
+        };
+        let cfg: TaskConfig = serde_path_to_error::deserialize(toml::Deserializer::new(text))
+            .map_err(|e| {
+                let line = e
+                    .inner()
+                    .span()
+                    .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+                let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+                error(format!("{}: {}{at}", e.path(), e.inner().message()))
+            })?;
+        cfg.validate().map_err(error)?;
+        Ok(cfg)
     }
 
     /// Reads a TOML file.

@@ -24,10 +24,10 @@ pub enum BenchCommand {
         #[arg(long, default_value = "go2w")]
         robot: String,
         /// Environments.
-        #[arg(long, default_value_t = 4096)]
+        #[arg(long, default_value_t = 4096, value_parser = crate::count_in::<usize>(1, 1 << 20))]
         envs: usize,
         /// Timed control steps.
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, default_value_t = 50, value_parser = crate::count_in::<usize>(1, 1 << 24))]
         steps: usize,
     },
     /// Samples/s of the whole training loop (rollout + update), where the time goes, and the
@@ -37,10 +37,10 @@ pub enum BenchCommand {
         #[arg(long, default_value = "go2w")]
         robot: String,
         /// Environments.
-        #[arg(long, default_value_t = 4096)]
+        #[arg(long, default_value_t = 4096, value_parser = crate::count_in::<usize>(1, 1 << 20))]
         envs: usize,
         /// Timed iterations (after one warm-up).
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, default_value_t = 3, value_parser = crate::count_in::<usize>(1, 1000))]
         iterations: usize,
     },
     /// Physics steps/s per core (dt 5 ms) standing, lying and flailing, against MuJoCo.
@@ -49,10 +49,10 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "go2w,kyon")]
         robots: Vec<String>,
         /// Timed steps per scene.
-        #[arg(long, default_value_t = 20_000)]
+        #[arg(long, default_value_t = 20_000, value_parser = crate::count_in::<usize>(1, 1 << 30))]
         steps: usize,
         /// Environments for the thread-scaling measurement.
-        #[arg(long, default_value_t = 256)]
+        #[arg(long, default_value_t = 256, value_parser = crate::count_in::<usize>(1, 1 << 20))]
         envs: usize,
         /// Skip the MuJoCo baseline.
         #[arg(long)]

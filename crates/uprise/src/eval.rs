@@ -71,7 +71,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "flat")]
     pub terrain: String,
     /// Terrain difficulty in [0, 1] (interpolates the paper's ranges).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub difficulty: f64,
     /// active or fixed; default: the policy's.
     #[arg(long)]
@@ -137,6 +137,37 @@ impl EvalArgs {
 /// Loads a policy file (errors name the file and what is wrong).
 pub fn load_policy(path: &Path) -> Result<Policy, String> {
     Policy::load(path).map_err(|e| e.to_string())
+}
+
+/// The robot a policy runs on: `given` (`--robot`), else the one recorded in the policy. A
+/// recorded settings file that is not here (a run trained from a copied `.toml`) says so
+/// and how to choose another.
+pub fn policy_robot(
+    policy: &Policy,
+    policy_path: &Path,
+    given: Option<&str>,
+    wheels: WheelMode,
+) -> Result<Robot, String> {
+    let name = given.unwrap_or(&policy.meta.robot);
+    Robot::load(name, wheels, Options::default()).map_err(|e| match (given, &e) {
+        (None, uprise_robot::RobotError::Missing(..)) => {
+            // A kept policy carries its settings file beside it (policies/*/kyon.toml).
+            let beside = Path::new(&policy.meta.robot)
+                .file_name()
+                .map(|f| policy_path.with_file_name(f))
+                .filter(|p| p.exists());
+            let hint = match beside {
+                Some(p) => format!("pass --robot {} (the copy beside the policy)", p.display()),
+                None => "pass --robot with that robot's settings file or built-in name".into(),
+            };
+            format!(
+                "{}: trained with the robot settings file {}, which is not here; {hint}",
+                policy_path.display(),
+                policy.meta.robot
+            )
+        }
+        _ => e.to_string(),
+    })
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1587,6 +1618,8 @@ impl Progress {
 pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     // --- every input is checked before anything is computed or written ----------------------
     let policy_path = match (&args.policy, &args.run) {
+        // A folder holding a policy (a run, or one under policies/) is as good as its file.
+        (Some(p), None) if p.is_dir() => p.join("policy.safetensors"),
         (Some(p), None) => p.clone(),
         (None, Some(r)) => r.join("policy.safetensors"),
         (Some(_), Some(_)) => return Err("give --policy or --run, not both".into()),
@@ -1599,16 +1632,28 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         Some("fixed") => Some(WheelMode::Fixed),
         Some(w) => return Err(format!("unknown --wheels '{w}': use active or fixed").into()),
     };
-    if args.pushes > 0 && (args.push_interval <= 0.0 || !args.push_speed.is_finite()) {
-        return Err("--push-interval must be > 0 and --push-speed finite".into());
+    let finite_pos = |x: f64| x.is_finite() && x > 0.0;
+    if args.pushes > 0
+        && (!finite_pos(args.push_interval)
+            || !args.push_speed.is_finite()
+            || !args.push_spin.is_finite())
+    {
+        return Err("--push-interval must be > 0 and --push-speed, --push-spin finite".into());
+    }
+    if args.pushes > 10_000 {
+        return Err(format!("--pushes {}: at most 10000 per episode", args.pushes).into());
     }
     if args.episodes == 0 || args.batch == 0 {
         return Err("--episodes and --batch must be > 0".into());
     }
     let mut policy = load_policy(&policy_path)?;
-    let robot_name = args.robot.clone().unwrap_or(policy.meta.robot.clone());
     let wheels = wheels.unwrap_or(policy.meta.wheels);
-    let robot = Arc::new(Robot::load(&robot_name, wheels, Options::default())?);
+    let robot = Arc::new(policy_robot(
+        &policy,
+        &policy_path,
+        args.robot.as_deref(),
+        wheels,
+    )?);
     let mut task = policy.meta.task.clone();
     if let Some(s) = args.episode_s {
         if s.is_nan() || s <= 0.0 {
@@ -1616,6 +1661,14 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         }
         task.episode.episode_s = s;
     }
+    task.validate().map_err(|e| {
+        let what = if args.episode_s.is_some() {
+            "--episode-s, or the policy's task_config"
+        } else {
+            "the policy's task_config"
+        };
+        format!("{}: {what}: {e}", policy_path.display())
+    })?;
     let out = args.out.clone().unwrap_or_else(|| {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -1631,6 +1684,8 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     if out.exists() {
         return Err(format!("{} already exists: choose another --out", out.display()).into());
     }
+    // Fail now, not after every episode has run, if the results cannot be written there.
+    drop(Staging::new(&out).map_err(|e| format!("--out {}: {e}", out.display()))?);
     let label = if task.reward.episode_factor {
         "ED"
     } else {

@@ -2,13 +2,13 @@
 //! on the robot needs to use it in its metadata (joint order, default pose, action scales,
 //! PD gains, control period, observation layout and scales).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use clap::Args;
 use uprise_learn::onnx::to_onnx;
 use uprise_learn::policy::Policy;
 use uprise_robot::{Robot, WheelMode};
-use uprise_sim::model::{Actuator, Options};
+use uprise_sim::model::Actuator;
 use uprise_task::RecoveryEnv;
 
 /// Arguments of `uprise export`.
@@ -20,6 +20,10 @@ pub struct ExportArgs {
     /// Output ONNX file.
     #[arg(long)]
     out: PathBuf,
+    /// Robot (built-in name or settings file), when not the one the policy records (a run
+    /// trained from a settings file this checkout lacks).
+    #[arg(long)]
+    robot: Option<String>,
     /// Also write this many observations and the policy's actions for them as JSON (for
     /// checking the ONNX model in another runtime: tools/check_onnx.py).
     #[arg(long, value_name = "FILE")]
@@ -141,16 +145,15 @@ fn samples_json(policy: &mut Policy, robot: Robot) -> String {
     .to_string()
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
-}
-
 /// Runs `uprise export`.
 pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut policy = Policy::load(&args.policy)?;
-    let robot = Robot::load(&policy.meta.robot, policy.meta.wheels, Options::default())?;
+    let robot = crate::eval::policy_robot(
+        &policy,
+        &args.policy,
+        args.robot.as_deref(),
+        policy.meta.wheels,
+    )?;
     let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
     if policy.num_actions() != want {
         return Err(format!(
@@ -162,7 +165,7 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         .into());
     }
     let bytes = to_onnx(&policy, &metadata(&policy, &robot));
-    write_atomic(&args.out, &bytes)?;
+    crate::write_atomic(&args.out, &bytes)?;
     println!(
         "{} -> {} ({} bytes, opset 17): obs [batch, {}] -> actions [batch, {}]",
         args.policy.display(),
@@ -172,7 +175,7 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         policy.num_actions()
     );
     if let Some(path) = &args.samples {
-        write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
+        crate::write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
         println!("samples -> {}", path.display());
     }
     Ok(())
@@ -200,6 +203,7 @@ mod tests {
             policy: policy_path.clone(),
             out: out.clone(),
             samples: Some(dir.join("s.json")),
+            robot: None,
         })
         .unwrap();
         let bytes = std::fs::read(&out).unwrap();
@@ -219,6 +223,7 @@ mod tests {
             policy: cut,
             out: out2.clone(),
             samples: None,
+            robot: None,
         })
         .unwrap_err()
         .to_string();

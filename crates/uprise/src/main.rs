@@ -15,6 +15,31 @@ mod trajectory;
 
 use clap::{Parser, Subcommand};
 
+/// Writes `bytes` to `path` atomically: a temporary file beside it, renamed into place, so
+/// a kill never leaves half a file. Errors name `path`, the file the user asked for.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let fail = |e: std::io::Error| format!("{}: {e}", path.display());
+    std::fs::write(&tmp, bytes).map_err(fail)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        fail(e)
+    })
+}
+
+/// A count option limited to `lo..=hi`, checked while parsing (`--envs 0` is an error that
+/// names the option, not a division by zero later).
+pub fn count_in<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
+    lo: u64,
+    hi: u64,
+) -> clap::builder::RangedU64ValueParser<T> {
+    clap::builder::RangedU64ValueParser::<T>::new().range(lo..=hi)
+}
+
 #[derive(Parser)]
 #[command(
     name = "uprise",

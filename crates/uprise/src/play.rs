@@ -45,25 +45,25 @@ pub struct PlayArgs {
     #[arg(long, default_value = "flat")]
     pub terrain: String,
     /// Terrain difficulty in [0, 1].
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub difficulty: f64,
     /// Seed of the falls and of the terrain.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Episodes to play.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::count_in::<usize>(1, 10_000))]
     pub episodes: usize,
     /// Output folder.
     #[arg(long, default_value = "play")]
     pub out: PathBuf,
     /// Render this trajectory file again instead of simulating.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["policy", "random"])]
     pub replay: Option<PathBuf>,
     /// Rendered frame width (pixels; the GIF and filmstrip frames are half of it).
-    #[arg(long, default_value_t = 640)]
+    #[arg(long, default_value_t = 640, value_parser = crate::count_in::<usize>(16, 8192))]
     pub width: usize,
     /// Rendered frame height (pixels).
-    #[arg(long, default_value_t = 480)]
+    #[arg(long, default_value_t = 480, value_parser = crate::count_in::<usize>(16, 8192))]
     pub height: usize,
     /// Also write a Rerun recording (.rrd) of the first episode (needs the `rerun` feature).
     #[arg(long)]
@@ -856,16 +856,17 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
             } else {
                 p.clone()
             };
-            Some((Policy::load(&file)?, file.display().to_string()))
+            Some((Policy::load(&file)?, file))
         }
         None => None,
     };
-    let (robot_name, wheels, cfg) = match &policy {
+    let (robot, robot_name, wheels, cfg) = match &policy {
         Some((p, file)) => {
             if let Some(w) = &args.wheels {
                 if parse_wheels(w)? != p.meta.wheels {
                     return Err(format!(
-                        "{file} was trained with {} wheels",
+                        "{} was trained with {} wheels",
+                        file.display(),
                         wheel_name(p.meta.wheels)
                     )
                     .into());
@@ -874,20 +875,23 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
             // As in `eval`, --robot may name another settings file than the one the policy
             // records (a run's copy that this checkout lacks); the policy's observation and
             // action sizes are checked against the robot before the first step.
-            let robot = args.robot.clone().unwrap_or_else(|| p.meta.robot.clone());
-            (robot, p.meta.wheels, p.meta.task.clone())
+            let name = args.robot.clone().unwrap_or_else(|| p.meta.robot.clone());
+            let robot = crate::eval::policy_robot(p, file, args.robot.as_deref(), p.meta.wheels)?;
+            (robot, name, p.meta.wheels, p.meta.task.clone())
         }
-        None => (
-            args.robot.clone().unwrap_or_else(|| "go2w".into()),
-            args.wheels
+        None => {
+            let wheels = args
+                .wheels
                 .as_deref()
                 .map(parse_wheels)
                 .transpose()?
-                .unwrap_or_default(),
-            TaskConfig::default(),
-        ),
+                .unwrap_or_default();
+            let name = args.robot.clone().unwrap_or_else(|| "go2w".into());
+            let robot = Robot::load(&name, wheels, Options::default())?;
+            (robot, name, wheels, TaskConfig::default())
+        }
     };
-    let robot = Arc::new(Robot::load(&robot_name, wheels, Options::default())?);
+    let robot = Arc::new(robot);
     let spec = WorldSpec {
         kind,
         difficulty: args.difficulty,
@@ -895,7 +899,7 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     let world = Arc::new(spec.build());
     let mut ctrl = match policy {
-        Some((p, file)) => Controller::Policy(Box::new(p), file),
+        Some((p, file)) => Controller::Policy(Box::new(p), file.display().to_string()),
         None if args.random => {
             Controller::Random(Box::new(ChaCha8Rng::seed_from_u64(args.seed ^ 0xACE)))
         }

@@ -1570,6 +1570,24 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         )
         .into());
     }
+    if out.exists() {
+        // An old report is replaced whole; anything else kept in it would go with it.
+        let foreign = std::fs::read_dir(&out)
+            .map_err(|e| format!("{}: {e}", out.display()))?
+            .filter_map(|f| f.ok())
+            .find(|f| {
+                let p = f.path();
+                !p.is_file() || !p.extension().is_some_and(|e| e == "md" || e == "png")
+            });
+        if let Some(f) = foreign {
+            return Err(format!(
+                "{}: holds {}, which a report does not write, and the report would replace the folder: move it, or choose another --out",
+                out.display(),
+                f.file_name().to_string_lossy()
+            )
+            .into());
+        }
+    }
     let staging = crate::eval::Staging::new_replacing(&out)?;
     let t0 = std::time::Instant::now();
     let report = build(staging.path(), &inputs, &runs)?;

@@ -13,7 +13,7 @@ pub struct TerrainArgs {
     #[arg(long, default_value = "stairs")]
     kind: String,
     /// Difficulty in [0, 1].
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     difficulty: f64,
     /// Seed of the random terrains.
     #[arg(long, default_value_t = 0)]
@@ -22,7 +22,7 @@ pub struct TerrainArgs {
     #[arg(long)]
     png: PathBuf,
     /// Image side in pixels.
-    #[arg(long, default_value_t = 640)]
+    #[arg(long, default_value_t = 640, value_parser = crate::count_in::<u32>(16, 8192))]
     size: u32,
 }
 
@@ -68,7 +68,7 @@ pub fn render_tile(terrain: &Terrain, size: u32) -> Vec<u8> {
 pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), String> {
     let tmp = path.with_extension("png.tmp");
     let result = (|| -> Result<(), String> {
-        let file = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
+        let file = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", path.display()))?;
         let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);

@@ -131,24 +131,52 @@ fn set_key(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String
 fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig, String> {
     let base = resumed.unwrap_or_default();
     let mut table: toml::Table = toml::Table::try_from(&base).map_err(|e| e.to_string())?;
-    let mut source = "defaults".to_string();
+    let mut file_keys = toml::Table::new();
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let file: toml::Table = text
             .parse()
             .map_err(|e: toml::de::Error| format!("{}: {}", path.display(), e.message()))?;
-        merge(&mut table, file);
-        source = path.display().to_string();
+        merge(&mut table, file.clone());
+        file_keys = file;
     }
+    let mut set_keys = Vec::new();
     for s in &args.set {
         let (k, v) = s
             .split_once('=')
             .ok_or_else(|| format!("--set {s}: expected KEY=VALUE"))?;
         set_key(&mut table, k.trim(), v.trim())?;
-        source = format!("{source} + --set");
+        set_keys.push(k.trim().to_string());
     }
-    let mut cfg: TrainConfig = TrainConfig::deserialize(toml::Value::Table(table))
-        .map_err(|e| format!("{source}: {}", e.message()))?;
+    // Which input a bad key came from: the last `--set` at or under it, else the file.
+    let blame = |key: &str| -> String {
+        if key == "envs" && args.envs.is_some() {
+            return "--envs".into();
+        }
+        let under = |k: &String| k == key || key.is_empty() || k.starts_with(&format!("{key}."));
+        if let Some(k) = set_keys.iter().rev().find(|k| under(k)) {
+            return format!("--set {k}");
+        }
+        match &args.config {
+            Some(path) if key.is_empty() || lookup(&file_keys, key) => path.display().to_string(),
+            _ => "defaults".to_string(),
+        }
+    };
+    // "SOURCE: KEY: MESSAGE", the key left out where the source already names it.
+    let say = |key: &str, msg: &str| -> String {
+        let source = blame(key);
+        if key.is_empty() || source == format!("--set {key}") || source == format!("--{key}") {
+            format!("{source}: {msg}")
+        } else {
+            format!("{source}: {key}: {msg}")
+        }
+    };
+    let mut cfg: TrainConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
+        .map_err(|e| {
+            let key = e.path().to_string();
+            let key = if key == "." { String::new() } else { key };
+            say(&key, e.inner().message())
+        })?;
     if let Some(r) = &args.robot {
         cfg.robot = r.clone();
     }
@@ -161,16 +189,61 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
-    if cfg.envs == 0
-        || cfg.ppo.minibatches == 0
-        || !(cfg.envs * cfg.ppo.num_steps).is_multiple_of(cfg.ppo.minibatches)
-    {
+    cfg.validate().map_err(|e| {
+        let (key, msg) = e.split_once(": ").unwrap_or(("", &e));
+        say(key, msg)
+    })?;
+    if !(cfg.envs * cfg.ppo.num_steps).is_multiple_of(cfg.ppo.minibatches) {
         return Err(format!(
             "envs x ppo.num_steps ({} x {}) must be a positive multiple of ppo.minibatches ({})",
             cfg.envs, cfg.ppo.num_steps, cfg.ppo.minibatches
         ));
     }
     Ok(cfg)
+}
+
+/// Whether the dotted `key` names an entry of `table`.
+fn lookup(table: &toml::Table, key: &str) -> bool {
+    let mut t = table;
+    let mut parts = key.split('.').peekable();
+    while let Some(p) = parts.next() {
+        match t.get(p) {
+            Some(toml::Value::Table(sub)) if parts.peek().is_some() => t = sub,
+            Some(_) => return parts.peek().is_none(),
+            None => return false,
+        }
+    }
+    false
+}
+
+impl TrainConfig {
+    /// Checks every number for the range a run can use; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        use uprise_task::config::require;
+        // Each environment holds its own simulator and history (tens of kB): past this a
+        // typo would exhaust memory rather than train.
+        const MAX_ENVS: usize = 1 << 20;
+        require(
+            (1..=MAX_ENVS).contains(&self.envs),
+            "envs",
+            "in 1..=1048576",
+            self.envs,
+        )?;
+        require(
+            self.checkpoint_every >= 1,
+            "checkpoint_every",
+            ">= 1",
+            self.checkpoint_every,
+        )?;
+        require(
+            self.eval_every == 0 || (1..=MAX_ENVS).contains(&self.eval_episodes),
+            "eval_episodes",
+            "in 1..=1048576 (or eval_every = 0)",
+            self.eval_episodes,
+        )?;
+        self.task.validate()?;
+        self.ppo.validate()
+    }
 }
 
 fn merge(base: &mut toml::Table, over: toml::Table) {
@@ -196,9 +269,7 @@ pub fn git_commit() -> String {
 }
 
 fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+    crate::write_atomic(path, text.as_bytes())
 }
 
 /// Success rate of the deterministic policy (mean actions, no noise or randomisation) on
@@ -249,6 +320,16 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         None => None,
     };
+    if let (Some(r), Some(o)) = (&args.resume, &args.out) {
+        if r != o {
+            return Err(format!(
+                "--resume {} --out {}: a resumed run goes on in its own folder; leave out --out",
+                r.display(),
+                o.display()
+            )
+            .into());
+        }
+    }
     let cfg = resolve(&args, resumed_cfg)?;
     let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default())?);
     let dir = match (&args.resume, &args.out) {
@@ -262,11 +343,47 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             PathBuf::from(format!("runs/{}-{secs}", robot.name))
         }
     };
+    let ckpt = dir.join("checkpoint.safetensors");
+    let env_path = dir.join("env_state.bin");
+    if args.resume.is_none() {
+        // A new run never writes over another one's files.
+        let held = [
+            "checkpoint.safetensors",
+            "policy.safetensors",
+            "metrics.csv",
+            "config.toml",
+        ];
+        if let Some(f) = held.iter().find(|f| dir.join(f).exists()) {
+            return Err(format!(
+                "{}: already holds a run ({f}); continue it with --resume {}, or choose another --out",
+                dir.display(),
+                dir.display()
+            )
+            .into());
+        }
+    }
+
+    // --- environment and agent (a resumed run's checkpoint is read before anything is written) ---
+    let world = Arc::new(World::Flat(Plane::flat()));
+    let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
+    let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
+    let mut start = 0;
+    if args.resume.is_some() {
+        start = checkpoint::load(&mut ppo, &ckpt)?.0;
+    }
+    if start >= cfg.iterations {
+        return Err(match args.resume {
+            Some(_) => format!(
+                "{}: the run is at iteration {start} already; pass --iterations N with N > {start} to go on",
+                ckpt.display()
+            ),
+            None => format!("--iterations {}: nothing to train", cfg.iterations),
+        }
+        .into());
+    }
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     write_atomic(&dir.join("config.toml"), &toml::to_string(&cfg)?)?;
     write_atomic(&dir.join("git_commit.txt"), &format!("{}\n", git_commit()))?;
-
-    // --- environment and agent ----------------------------------------------------------------
     println!(
         "uprise train: {} ({:?} wheels), {} envs, {} iterations -> {}",
         robot.name,
@@ -276,21 +393,14 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         dir.display()
     );
     let t_setup = Instant::now();
-    let world = Arc::new(World::Flat(Plane::flat()));
-    let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
     env.reset();
     println!(
         "fall pool of {} drops ready in {:.1} s",
         cfg.envs,
         t_setup.elapsed().as_secs_f64()
     );
-    let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
-    let ckpt = dir.join("checkpoint.safetensors");
-    let mut start = 0;
-    let env_path = dir.join("env_state.bin");
     if args.resume.is_some() {
-        let (it, _) = checkpoint::load(&mut ppo, &ckpt)?;
-        start = it;
+        let it = start;
         // The environments' snapshot is written just before the checkpoint; a kill between
         // the two leaves one from a later iteration, which is refused.
         match read_env_state(&env_path) {
@@ -389,6 +499,19 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
                 returns += r.ret;
             }
         });
+        if !ppo.is_finite() {
+            let last = start.max(it - it % cfg.checkpoint_every);
+            let kept = if last > 0 {
+                format!("{} from iteration {last} is kept", ckpt.display())
+            } else {
+                "no checkpoint was written".to_string()
+            };
+            return Err(format!(
+                "training diverged at iteration {}: the networks' parameters are no longer finite (a smaller ppo.learning_rate or ppo.max_grad_norm may help); {kept}",
+                it + 1
+            )
+            .into());
+        }
         let mean_reward = mean_reward as f64;
         let step_samples = n * cfg.ppo.num_steps;
         samples += step_samples;
@@ -474,9 +597,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         if (it + 1) % cfg.checkpoint_every.max(1) == 0 || it + 1 == cfg.iterations {
             let mut bytes = ((it + 1) as u64).to_le_bytes().to_vec();
             bytes.extend(env.save_state());
-            let tmp = env_path.with_extension("bin.tmp");
-            std::fs::write(&tmp, &bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
-            std::fs::rename(&tmp, &env_path).map_err(|e| format!("{}: {e}", env_path.display()))?;
+            crate::write_atomic(&env_path, &bytes)?;
             checkpoint::save(&ppo, it + 1, &meta(it + 1), &ckpt)?;
             let policy_meta = PolicyMeta {
                 robot: cfg.robot.clone(),
@@ -585,6 +706,7 @@ mod tests {
     #[test]
     fn a_stopped_and_resumed_run_ends_bitwise_equal_to_an_unstopped_one() {
         let base = std::env::temp_dir().join(format!("uprise-resume-{}", std::process::id()));
+        std::fs::remove_dir_all(&base).ok();
         let (whole, split) = (base.join("whole"), base.join("split"));
         run(tiny(&whole, 4, false)).unwrap();
         // Stopped after the checkpoint at iteration 2 (what a kill anywhere in iterations 3-4
@@ -628,7 +750,91 @@ mod tests {
         assert_eq!(a.2, b.2, "logs differ");
         assert!(a.1 == b.1, "environment states differ");
         assert!(a.0 == b.0, "agent tensors differ");
+
+        // Nothing saved is lost to a mistaken command: a new run aimed at a finished one's
+        // folder, and a resume whose checkpoint is truncated, both stop before writing.
+        let listing = |dir: &Path| -> Vec<(String, Vec<u8>)> {
+            let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+                .unwrap()
+                .map(|f| {
+                    let f = f.unwrap();
+                    let name = f.file_name().to_string_lossy().to_string();
+                    (name, std::fs::read(f.path()).unwrap())
+                })
+                .collect();
+            files.sort();
+            files
+        };
+        let before = listing(&whole);
+        let e = run(tiny(&whole, 4, false)).unwrap_err().to_string();
+        assert!(e.contains("already holds a run"), "{e}");
+        assert!(
+            listing(&whole) == before,
+            "a refused new run changed the folder"
+        );
+        let ckpt = whole.join("checkpoint.safetensors");
+        let bytes = std::fs::read(&ckpt).unwrap();
+        std::fs::write(&ckpt, &bytes[..bytes.len() / 3]).unwrap();
+        let before = listing(&whole);
+        let e = run(tiny(&whole, 6, true)).unwrap_err().to_string();
+        assert!(e.contains("checkpoint.safetensors"), "{e}");
+        assert!(
+            listing(&whole) == before,
+            "a failed resume changed the folder"
+        );
+        let e = run(tiny(&split, 4, true)).unwrap_err().to_string();
+        assert!(e.contains("iteration 4 already"), "{e}");
         std::fs::remove_dir_all(&base).ok();
+    }
+
+    #[test]
+    fn bad_values_name_their_key_and_where_they_came_from() {
+        let e = resolve(&args(&["task.reward.joint_pos=abc"]), None).unwrap_err();
+        assert!(
+            e.starts_with("--set task.reward.joint_pos: invalid type"),
+            "{e}"
+        );
+        let e = resolve(&args(&["task.reward.bogus=1"]), None).unwrap_err();
+        assert!(
+            e.contains("--set task.reward.bogus") && e.contains("bogus"),
+            "{e}"
+        );
+        for (set, key) in [
+            ("task.episode.control_dt=0", "task.episode.control_dt"),
+            ("task.episode.episode_s=0", "task.episode.episode_s"),
+            (
+                "task.randomization.friction=[1.3, 0.7]",
+                "task.randomization.friction",
+            ),
+            ("ppo.actor_hidden=[0]", "ppo.actor_hidden"),
+            ("ppo.num_steps=0", "ppo.num_steps"),
+            ("ppo.learning_rate=nan", "ppo.learning_rate"),
+            ("ppo.init_std=-1", "ppo.init_std"),
+            ("ppo.gamma=2", "ppo.gamma"),
+            ("checkpoint_every=0", "checkpoint_every"),
+        ] {
+            let e = resolve(&args(&[set]), None).unwrap_err();
+            assert!(
+                e.starts_with(&format!("--set {key}: must be")),
+                "{set}: {e}"
+            );
+        }
+        let dir = std::env::temp_dir().join(format!("uprise-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("c.toml");
+        std::fs::write(&file, "[ppo]\nepochs = \"five\"\n").unwrap();
+        let mut a = args(&["ppo.learning_rate=3e-4"]);
+        a.config = Some(file.clone());
+        let e = resolve(&a, None).unwrap_err();
+        assert!(
+            e.starts_with(&format!("{}: ppo.epochs: invalid type", file.display())),
+            "{e}"
+        );
+        let mut a = args(&[]);
+        a.envs = Some(0);
+        let e = resolve(&a, None).unwrap_err();
+        assert!(e.starts_with("--envs: must be"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
