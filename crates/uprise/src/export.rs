@@ -165,6 +165,10 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         .into());
     }
     let bytes = to_onnx(&policy, &metadata(&policy, &robot));
+    // The samples first: a samples path that cannot be written leaves no model behind.
+    if let Some(path) = &args.samples {
+        crate::write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
+    }
     crate::write_atomic(&args.out, &bytes)?;
     println!(
         "{} -> {} ({} bytes, opset 17): obs [batch, {}] -> actions [batch, {}]",
@@ -175,7 +179,6 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         policy.num_actions()
     );
     if let Some(path) = &args.samples {
-        crate::write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
         println!("samples -> {}", path.display());
     }
     Ok(())
