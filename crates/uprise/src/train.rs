@@ -363,7 +363,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
 
-    // --- environment and agent (a resumed run's checkpoint is read before anything is written) ---
+    // --- environment and agent (a resume reads its checkpoint and snapshot first) -----------
     let world = Arc::new(World::Flat(Plane::flat()));
     let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
     let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
@@ -381,9 +381,6 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         .into());
     }
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    write_atomic(&dir.join("config.toml"), &toml::to_string(&cfg)?)?;
-    write_atomic(&dir.join("git_commit.txt"), &format!("{}\n", git_commit()))?;
     println!(
         "uprise train: {} ({:?} wheels), {} envs, {} iterations -> {}",
         robot.name,
@@ -420,6 +417,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             ),
         }
     }
+    // Only now, with every input read, does the run folder change.
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    write_atomic(&dir.join("config.toml"), &toml::to_string(&cfg)?)?;
+    write_atomic(&dir.join("git_commit.txt"), &format!("{}\n", git_commit()))?;
     let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
     let meta = |it: usize| -> Vec<(&'static str, String)> {
         vec![
@@ -781,6 +782,17 @@ mod tests {
         assert!(
             listing(&whole) == before,
             "a failed resume changed the folder"
+        );
+        // The checkpoint whole again, but the environments' snapshot is of 4 envs, not 8.
+        std::fs::write(&ckpt, &bytes).unwrap();
+        let before = listing(&whole);
+        let mut wider = tiny(&whole, 6, true);
+        wider.envs = Some(8);
+        let e = run(wider).unwrap_err().to_string();
+        assert!(e.contains("env_state.bin"), "{e}");
+        assert!(
+            listing(&whole) == before,
+            "a resume with other envs changed the folder"
         );
         let e = run(tiny(&split, 4, true)).unwrap_err().to_string();
         assert!(e.contains("iteration 4 already"), "{e}");
