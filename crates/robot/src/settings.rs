@@ -158,90 +158,49 @@ impl RobotSettings {
 
     /// Checks the numbers a URDF cannot: gains, scales and heights in their ranges.
     fn validate(&self, file: &Path) -> Result<(), SettingsError> {
+        let (l, w) = (&self.legs, &self.wheels);
+        let mut positive = vec![
+            ("standing_height".to_string(), self.standing_height),
+            ("success_height".to_string(), self.success_height),
+            ("legs.action_scale".to_string(), l.action_scale),
+            ("wheels.action_scale".to_string(), w.action_scale),
+        ];
+        let mut nonnegative = vec![
+            ("legs.kp".to_string(), l.kp),
+            ("legs.kd".to_string(), l.kd),
+            ("legs.armature".to_string(), l.armature),
+            ("legs.damping".to_string(), l.damping),
+            ("legs.frictionloss".to_string(), l.frictionloss),
+            ("wheels.kd".to_string(), w.kd),
+            ("wheels.armature".to_string(), w.armature),
+            ("wheels.damping".to_string(), w.damping),
+            ("wheels.frictionloss".to_string(), w.frictionloss),
+        ];
+        for o in &self.overrides {
+            let key = |f: &str| format!("overrides ({}).{f}", o.joints);
+            positive.extend(o.action_scale.map(|v| (key("action_scale"), v)));
+            nonnegative.extend(o.kp.map(|v| (key("kp"), v)));
+            nonnegative.extend(o.kd.map(|v| (key("kd"), v)));
+        }
         let bad = |key: &str, rule: &str, v: f64| SettingsError {
             file: file.to_path_buf(),
             key: key.into(),
             message: format!("must be {rule} (got {v})"),
         };
-        let (l, w) = (&self.legs, &self.wheels);
-        let mut checks: Vec<(String, &str, f64, bool)> = vec![
-            (
-                "standing_height".into(),
-                "> 0",
-                self.standing_height,
-                self.standing_height > 0.0,
-            ),
-            (
-                "success_height".into(),
-                "> 0",
-                self.success_height,
-                self.success_height > 0.0,
-            ),
-            ("legs.kp".into(), ">= 0", l.kp, l.kp >= 0.0),
-            ("legs.kd".into(), ">= 0", l.kd, l.kd >= 0.0),
-            (
-                "legs.action_scale".into(),
-                "> 0",
-                l.action_scale,
-                l.action_scale > 0.0,
-            ),
-            (
-                "legs.armature".into(),
-                ">= 0",
-                l.armature,
-                l.armature >= 0.0,
-            ),
-            ("legs.damping".into(), ">= 0", l.damping, l.damping >= 0.0),
-            (
-                "legs.frictionloss".into(),
-                ">= 0",
-                l.frictionloss,
-                l.frictionloss >= 0.0,
-            ),
-            ("wheels.kd".into(), ">= 0", w.kd, w.kd >= 0.0),
-            (
-                "wheels.action_scale".into(),
-                "> 0",
-                w.action_scale,
-                w.action_scale > 0.0,
-            ),
-            (
-                "wheels.armature".into(),
-                ">= 0",
-                w.armature,
-                w.armature >= 0.0,
-            ),
-            ("wheels.damping".into(), ">= 0", w.damping, w.damping >= 0.0),
-            (
-                "wheels.frictionloss".into(),
-                ">= 0",
-                w.frictionloss,
-                w.frictionloss >= 0.0,
-            ),
-        ];
-        for o in &self.overrides {
-            let key = |f: &str| format!("overrides ({}).{f}", o.joints);
-            for (f, v, ok) in [
-                ("kp", o.kp, o.kp.is_none_or(|x| x >= 0.0)),
-                ("kd", o.kd, o.kd.is_none_or(|x| x >= 0.0)),
-                (
-                    "action_scale",
-                    o.action_scale,
-                    o.action_scale.is_none_or(|x| x > 0.0),
-                ),
-            ] {
-                let rule = if f == "action_scale" { "> 0" } else { ">= 0" };
-                checks.push((key(f), rule, v.unwrap_or(0.0), ok));
-            }
+        // `!(v > 0)` rather than `v <= 0`, so that NaN fails too.
+        if let Some((k, v)) = positive.iter().find(|(_, v)| !(*v > 0.0 && v.is_finite())) {
+            return Err(bad(k, "> 0", *v));
         }
-        for (k, v) in &self.default_pose {
-            checks.push((format!("default_pose.{k}"), "finite", *v, v.is_finite()));
+        if let Some((k, v)) = nonnegative
+            .iter()
+            .find(|(_, v)| !(*v >= 0.0 && v.is_finite()))
+        {
+            return Err(bad(k, ">= 0", *v));
         }
-        // NaN fails every comparison above, so `ok` is false for it too.
-        match checks.into_iter().find(|c| !c.3 || !c.2.is_finite()) {
-            Some((key, rule, v, _)) => Err(bad(&key, rule, v)),
-            None => Ok(()),
+        if let Some((k, v)) = self.default_pose.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(bad(&format!("default_pose.{k}"), "finite", *v));
         }
+        Ok(())
     }
 
     /// Reads a settings file.

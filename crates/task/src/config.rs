@@ -270,36 +270,73 @@ impl TaskConfig {
             &self.randomization,
             &self.success,
         );
-        let pos = |x: f64| x.is_finite() && x > 0.0;
-        let nonneg = |x: f64| x.is_finite() && x >= 0.0;
+        let positive = [
+            ("episode.control_dt", e.control_dt),
+            ("episode.episode_s", e.episode_s),
+            ("episode.drop_height", e.drop_height),
+            ("reward.sigma_joint_pos", r.sigma_joint_pos),
+            ("reward.sigma_base_height", r.sigma_base_height),
+            ("reward.ed_a", r.ed_a),
+            ("reward.cw0", r.cw0),
+            ("reward.cw_beta", r.cw_beta),
+            ("success.joint_deviation", s.joint_deviation),
+            ("success.joint_speed", s.joint_speed),
+            ("success.gravity_error", s.gravity_error),
+        ];
+        let nonnegative = [
+            ("episode.drop_s", e.drop_s),
+            ("episode.drop_max_s", e.drop_max_s),
+            ("observation.history_spacing_s", o.history_spacing_s),
+            ("observation.noise_ang_vel", o.noise_ang_vel),
+            ("observation.noise_lin_vel", o.noise_lin_vel),
+            ("observation.noise_gravity", o.noise_gravity),
+            ("observation.noise_joint_vel", o.noise_joint_vel),
+            ("observation.noise_wheel_vel", o.noise_wheel_vel),
+            ("randomization.base_mass", d.base_mass),
+            ("randomization.link_mass", d.link_mass),
+            ("randomization.friction", d.friction[0]),
+            ("randomization.kp", d.kp),
+            ("randomization.kd", d.kd),
+            ("randomization.action_noise", d.action_noise),
+        ];
+        let finite = [
+            ("observation.scale_ang_vel", o.scale_ang_vel),
+            ("observation.scale_lin_vel", o.scale_lin_vel),
+            ("observation.scale_joint_vel", o.scale_joint_vel),
+            ("observation.scale_contact_force", o.scale_contact_force),
+            ("reward.joint_pos", r.joint_pos),
+            ("reward.base_height", r.base_height),
+            ("reward.base_orientation", r.base_orientation),
+            ("reward.support_state", r.support_state),
+            ("reward.collision", r.collision),
+            ("reward.action_rate", r.action_rate),
+            ("reward.joint_vel", r.joint_vel),
+            ("reward.torques", r.torques),
+            ("reward.joint_acc", r.joint_acc),
+            ("reward.wheel_vel", r.wheel_vel),
+            ("reward.ed_k", r.ed_k),
+            ("randomization.friction", d.friction[1]),
+        ];
+        let key = |k: &str| format!("task.{k}");
+        // `!(v > 0)` rather than `v <= 0`, so that NaN fails too.
+        for (k, v) in positive {
+            require(v > 0.0 && v.is_finite(), &key(k), "> 0", v)?;
+        }
+        for (k, v) in nonnegative {
+            require(v >= 0.0 && v.is_finite(), &key(k), ">= 0", v)?;
+        }
+        for (k, v) in finite {
+            require(v.is_finite(), &key(k), "finite", v)?;
+        }
+        let steps = e.episode_s / e.control_dt;
         require(
-            pos(e.control_dt),
-            "task.episode.control_dt",
-            "> 0",
-            e.control_dt,
-        )?;
-        require(e.substeps >= 1, "task.episode.substeps", ">= 1", e.substeps)?;
-        require(
-            pos(e.episode_s) && e.episode_s >= e.control_dt,
+            (1.0..=MAX_STEPS).contains(&steps.round()),
             "task.episode.episode_s",
-            "at least one control period (task.episode.control_dt)",
+            "1 to 1e6 control periods (task.episode.control_dt)",
             e.episode_s,
         )?;
         require(
-            e.episode_s / e.control_dt <= MAX_STEPS,
-            "task.episode.episode_s",
-            "at most 1e6 control steps",
-            e.episode_s,
-        )?;
-        require(
-            pos(e.drop_height),
-            "task.episode.drop_height",
-            "> 0",
-            e.drop_height,
-        )?;
-        require(nonneg(e.drop_s), "task.episode.drop_s", ">= 0", e.drop_s)?;
-        require(
-            nonneg(e.drop_max_s) && e.drop_max_s >= e.drop_s,
+            e.drop_max_s >= e.drop_s,
             "task.episode.drop_max_s",
             ">= task.episode.drop_s",
             e.drop_max_s,
@@ -310,6 +347,7 @@ impl TaskConfig {
             "at most 1e6 physics steps",
             e.drop_max_s,
         )?;
+        require(e.substeps >= 1, "task.episode.substeps", ">= 1", e.substeps)?;
         require(
             e.fall_reuse >= 1,
             "task.episode.fall_reuse",
@@ -322,112 +360,24 @@ impl TaskConfig {
             "at most 1000",
             o.history,
         )?;
+        require(r.cw0 <= 1.0, "task.reward.cw0", "in (0, 1]", r.cw0)?;
         require(
-            nonneg(o.history_spacing_s),
-            "task.observation.history_spacing_s",
-            ">= 0",
-            o.history_spacing_s,
-        )?;
-        for (k, v) in [
-            ("noise_ang_vel", o.noise_ang_vel),
-            ("noise_lin_vel", o.noise_lin_vel),
-            ("noise_gravity", o.noise_gravity),
-            ("noise_joint_vel", o.noise_joint_vel),
-            ("noise_wheel_vel", o.noise_wheel_vel),
-        ] {
-            require(nonneg(v), &format!("task.observation.{k}"), ">= 0", v)?;
-        }
-        for (k, v) in [
-            ("scale_ang_vel", o.scale_ang_vel),
-            ("scale_lin_vel", o.scale_lin_vel),
-            ("scale_joint_vel", o.scale_joint_vel),
-            ("scale_contact_force", o.scale_contact_force),
-        ] {
-            require(v.is_finite(), &format!("task.observation.{k}"), "finite", v)?;
-        }
-        for (k, v) in [
-            ("joint_pos", r.joint_pos),
-            ("base_height", r.base_height),
-            ("base_orientation", r.base_orientation),
-            ("support_state", r.support_state),
-            ("collision", r.collision),
-            ("action_rate", r.action_rate),
-            ("joint_vel", r.joint_vel),
-            ("torques", r.torques),
-            ("joint_acc", r.joint_acc),
-            ("wheel_vel", r.wheel_vel),
-            ("ed_k", r.ed_k),
-        ] {
-            require(v.is_finite(), &format!("task.reward.{k}"), "finite", v)?;
-        }
-        require(
-            pos(r.sigma_joint_pos),
-            "task.reward.sigma_joint_pos",
-            "> 0",
-            r.sigma_joint_pos,
-        )?;
-        require(
-            pos(r.sigma_base_height),
-            "task.reward.sigma_base_height",
-            "> 0",
-            r.sigma_base_height,
-        )?;
-        require(pos(r.ed_a), "task.reward.ed_a", "> 0", r.ed_a)?;
-        require(
-            pos(r.cw0) && r.cw0 <= 1.0,
-            "task.reward.cw0",
-            "in (0, 1]",
-            r.cw0,
-        )?;
-        require(
-            pos(r.cw_beta) && r.cw_beta <= 1.0,
+            r.cw_beta <= 1.0,
             "task.reward.cw_beta",
             "in (0, 1]",
             r.cw_beta,
         )?;
         require(
-            nonneg(d.base_mass),
-            "task.randomization.base_mass",
-            ">= 0",
-            d.base_mass,
-        )?;
-        require(
-            nonneg(d.link_mass) && d.link_mass < 1.0,
+            d.link_mass < 1.0,
             "task.randomization.link_mass",
             "in [0, 1)",
             d.link_mass,
         )?;
         require(
-            nonneg(d.friction[0]) && d.friction[1].is_finite() && d.friction[0] <= d.friction[1],
+            d.friction[0] <= d.friction[1],
             "task.randomization.friction",
             "[low, high] with 0 <= low <= high",
             d.friction,
-        )?;
-        require(nonneg(d.kp), "task.randomization.kp", ">= 0", d.kp)?;
-        require(nonneg(d.kd), "task.randomization.kd", ">= 0", d.kd)?;
-        require(
-            nonneg(d.action_noise),
-            "task.randomization.action_noise",
-            ">= 0",
-            d.action_noise,
-        )?;
-        require(
-            pos(s.joint_deviation),
-            "task.success.joint_deviation",
-            "> 0",
-            s.joint_deviation,
-        )?;
-        require(
-            pos(s.joint_speed),
-            "task.success.joint_speed",
-            "> 0",
-            s.joint_speed,
-        )?;
-        require(
-            pos(s.gravity_error),
-            "task.success.gravity_error",
-            "> 0",
-            s.gravity_error,
         )?;
         Ok(())
     }
