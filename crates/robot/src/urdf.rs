@@ -451,14 +451,47 @@ fn link_inertia(cx: &Ctx, link: &Link, required: bool) -> Result<Option<RigidIne
         DVec3::new(ixy, iyy, iyz),
         DVec3::new(ixz, iyz, izz),
     );
-    // Positive semi-definite with the triangle inequality of principal moments.
+    // Positive semi-definite, and the principal moments satisfy the triangle inequality
+    // (as MuJoCo requires: no rigid body has A + B < C; a URDF that breaks it has a typo).
     let tr = ixx + iyy + izz;
     let (m1, m2, m3) = (ixx * iyy - ixy * ixy, i.determinant(), ixx);
     if mass > 0.0 && (m3 < 0.0 || m1 < -1e-15 || m2 < -1e-18 || tr < 0.0) {
         return Err(cx.err(inode, w, "inertia tensor is not positive semi-definite"));
     }
+    let [a, b, c] = principal_moments(i);
+    if mass > 0.0 && b + c < a - 1e-9 * tr.max(1e-12) {
+        return Err(cx.err(
+            inode,
+            w,
+            format!(
+                "principal moments {a:.3e}, {b:.3e}, {c:.3e} break the triangle inequality (no rigid body has one moment above the sum of the other two)"
+            ),
+        ));
+    }
     let i_link = rot * i * rot.transpose();
     Ok(Some(RigidInertia::from_com(mass, pos, i_link)))
+}
+
+/// Eigenvalues of a symmetric 3x3 matrix, largest first (the closed form of Smith 1961).
+fn principal_moments(m: DMat3) -> [f64; 3] {
+    let (a, b, c) = (m.x_axis.x, m.y_axis.y, m.z_axis.z);
+    let (d, e, f) = (m.y_axis.x, m.z_axis.x, m.z_axis.y);
+    let off = d * d + e * e + f * f;
+    if off == 0.0 {
+        let mut v = [a, b, c];
+        v.sort_by(|x, y| y.total_cmp(x));
+        return v;
+    }
+    let q = (a + b + c) / 3.0;
+    let p = (((a - q).powi(2) + (b - q).powi(2) + (c - q).powi(2) + 2.0 * off) / 6.0).sqrt();
+    let r = ((m - DMat3::from_diagonal(DVec3::splat(q))) * (1.0 / p))
+        .determinant()
+        .clamp(-2.0, 2.0)
+        / 2.0;
+    let phi = r.acos() / 3.0;
+    let hi = q + 2.0 * p * phi.cos();
+    let lo = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    [hi, 3.0 * q - hi - lo, lo]
 }
 
 /// Appends the link's collision primitives, placed in the body frame.

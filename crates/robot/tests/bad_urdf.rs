@@ -73,6 +73,25 @@ fn negative_mass_names_the_element() {
 }
 
 #[test]
+fn inertia_breaking_the_triangle_inequality_names_the_element() {
+    // Positive definite, but 0.05 > 0.01 + 0.01: no rigid body has these moments.
+    let msg = err(&robot(
+        r#"<link name="leg"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.05"/></inertial></link>
+  <joint name="hip" type="continuous"><parent link="base"/><child link="leg"/></joint>"#,
+    ));
+    assert!(
+        msg.contains("link 'leg' <inertial> <inertia>") && msg.contains("triangle inequality"),
+        "{msg}"
+    );
+    // Rotated off the axes (the same moments, with products of inertia), still caught.
+    let msg = err(&robot(
+        r#"<link name="leg"><inertial><mass value="1"/><inertia ixx="0.03" ixy="0.02" iyy="0.03" izz="0.01"/></inertial></link>
+  <joint name="hip" type="continuous"><parent link="base"/><child link="leg"/></joint>"#,
+    ));
+    assert!(msg.contains("triangle inequality"), "{msg}");
+}
+
+#[test]
 fn loop_is_rejected() {
     let msg = err(&robot(&format!(
         r#"<link name="a">{GOOD_LINK}</link><link name="b">{GOOD_LINK}</link>
