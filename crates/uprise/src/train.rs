@@ -751,6 +751,18 @@ mod tests {
         assert_eq!(a.2, b.2, "logs differ");
         assert!(a.1 == b.1, "environment states differ");
         assert!(a.0 == b.0, "agent tensors differ");
+        // Byte for byte, too: the files' headers are written in a fixed order.
+        for f in [
+            "checkpoint.safetensors",
+            "policy.safetensors",
+            "policy_4.safetensors",
+        ] {
+            let (x, y) = (whole.join(f), split.join(f));
+            assert!(
+                std::fs::read(&x).unwrap() == std::fs::read(&y).unwrap(),
+                "{f} differs between the stopped-and-resumed run and the unstopped one"
+            );
+        }
 
         // Nothing saved is lost to a mistaken command: a new run aimed at a finished one's
         // folder, and a resume whose checkpoint is truncated, both stop before writing.
