@@ -812,6 +812,26 @@ mod tests {
     }
 
     #[test]
+    fn a_diverging_run_stops_without_saving_its_parameters() {
+        let dir = std::env::temp_dir().join(format!("uprise-diverge-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        let mut a = tiny(&dir, 4, false);
+        a.set.extend(
+            [
+                "ppo.learning_rate=1e6",
+                "ppo.adaptive_lr=false",
+                "ppo.max_grad_norm=1e30",
+            ]
+            .map(String::from),
+        );
+        let e = run(a).unwrap_err().to_string();
+        assert!(e.contains("training diverged at iteration"), "{e}");
+        assert!(!dir.join("checkpoint.safetensors").exists());
+        assert!(!dir.join("policy.safetensors").exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn bad_values_name_their_key_and_where_they_came_from() {
         let e = resolve(&args(&["task.reward.joint_pos=abc"]), None).unwrap_err();
         assert!(
