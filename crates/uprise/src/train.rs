@@ -268,10 +268,6 @@ pub fn git_commit() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-fn write_atomic(path: &Path, text: &str) -> Result<(), String> {
-    crate::write_atomic(path, text.as_bytes())
-}
-
 /// Success rate of the deterministic policy (mean actions, no noise or randomisation) on
 /// `eval_episodes` fresh falls, the same falls every time.
 fn deterministic_success(cfg: &TrainConfig, env: &RecoveryEnv, ppo: &mut Ppo) -> f64 {
@@ -419,8 +415,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     // Only now, with every input read, does the run folder change.
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    write_atomic(&dir.join("config.toml"), &toml::to_string(&cfg)?)?;
-    write_atomic(&dir.join("git_commit.txt"), &format!("{}\n", git_commit()))?;
+    crate::write_atomic(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+    crate::write_atomic(
+        &dir.join("git_commit.txt"),
+        format!("{}\n", git_commit()).as_bytes(),
+    )?;
     let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
     let meta = |it: usize| -> Vec<(&'static str, String)> {
         vec![
@@ -459,7 +458,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             .and_then(|row| row.split(',').nth(2))
             .and_then(|x| x.parse::<f64>().ok())
             .unwrap_or(0.0);
-        write_atomic(&log_path, &(kept.join("\n") + "\n"))?;
+        crate::write_atomic(&log_path, (kept.join("\n") + "\n").as_bytes())?;
     }
     let new_log = !log_path.exists();
     let mut log = std::fs::OpenOptions::new()
@@ -778,34 +777,26 @@ mod tests {
             files.sort();
             files
         };
-        let before = listing(&whole);
-        let e = run(tiny(&whole, 4, false)).unwrap_err().to_string();
+        // Runs `args`, which must fail, and checks that the folder is byte for byte as before.
+        let refused = |args: TrainArgs, what: &str| -> String {
+            let before = listing(&whole);
+            let e = run(args).unwrap_err().to_string();
+            assert!(listing(&whole) == before, "{what} changed the folder");
+            e
+        };
+        let e = refused(tiny(&whole, 4, false), "a refused new run");
         assert!(e.contains("already holds a run"), "{e}");
-        assert!(
-            listing(&whole) == before,
-            "a refused new run changed the folder"
-        );
         let ckpt = whole.join("checkpoint.safetensors");
         let bytes = std::fs::read(&ckpt).unwrap();
         std::fs::write(&ckpt, &bytes[..bytes.len() / 3]).unwrap();
-        let before = listing(&whole);
-        let e = run(tiny(&whole, 6, true)).unwrap_err().to_string();
+        let e = refused(tiny(&whole, 6, true), "a failed resume");
         assert!(e.contains("checkpoint.safetensors"), "{e}");
-        assert!(
-            listing(&whole) == before,
-            "a failed resume changed the folder"
-        );
         // The checkpoint whole again, but the environments' snapshot is of 4 envs, not 8.
         std::fs::write(&ckpt, &bytes).unwrap();
-        let before = listing(&whole);
         let mut wider = tiny(&whole, 6, true);
         wider.envs = Some(8);
-        let e = run(wider).unwrap_err().to_string();
+        let e = refused(wider, "a resume with other envs");
         assert!(e.contains("env_state.bin"), "{e}");
-        assert!(
-            listing(&whole) == before,
-            "a resume with other envs changed the folder"
-        );
         let e = run(tiny(&split, 4, true)).unwrap_err().to_string();
         assert!(e.contains("iteration 4 already"), "{e}");
         std::fs::remove_dir_all(&base).ok();
