@@ -914,6 +914,15 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
         ctrl.name(),
         args.out.display()
     );
+    // Files of an earlier play in the same folder are kept: numbering goes on after them.
+    let first = next_episode_number(&args.out);
+    if first > 0 {
+        println!(
+            "{} holds episodes up to {:03}: these are numbered from {first:03}",
+            args.out.display(),
+            first - 1
+        );
+    }
     for ep in 0..args.episodes {
         let t = Instant::now();
         let mut traj = record_episode(&robot, &world, &spec, &cfg, &mut ctrl, args.seed, ep)?;
@@ -929,7 +938,7 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
             -traj.frames[0].time,
             t.elapsed().as_secs_f64()
         );
-        let stem = format!("episode-{ep:03}");
+        let stem = format!("episode-{:03}", first + ep);
         write_outputs(&args.out, &stem, &traj, &robot, &world, &args, true)?;
         #[cfg(feature = "rerun")]
         if ep == 0 {
@@ -940,6 +949,25 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     Ok(())
+}
+
+/// One past the highest `episode-NNN` that a file in `dir` is named for (0 if none).
+fn next_episode_number(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .filter_map(|e| {
+            let name = e.ok()?.file_name().into_string().ok()?;
+            let digits: String = name
+                .strip_prefix("episode-")?
+                .chars()
+                .take_while(|c| c.is_ascii_digit())
+                .collect();
+            digits.parse::<usize>().ok().map(|n| n + 1)
+        })
+        .max()
+        .unwrap_or(0)
 }
 
 /// `play --replay FILE`: renders a saved trajectory without simulating.
@@ -1386,6 +1414,25 @@ mod tests {
             canvas == want,
             "the composited GIF differs from the last frame"
         );
+    }
+
+    #[test]
+    fn a_second_play_numbers_its_episodes_after_the_first() {
+        let dir = std::env::temp_dir().join(format!("uprise-play-num-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(next_episode_number(&dir), 0, "a missing folder");
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(next_episode_number(&dir), 0, "an empty folder");
+        for f in [
+            "episode-000.gif",
+            "episode-002-filmstrip.png",
+            "notes.txt",
+            "episode-x",
+        ] {
+            std::fs::write(dir.join(f), b"").unwrap();
+        }
+        assert_eq!(next_episode_number(&dir), 3);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

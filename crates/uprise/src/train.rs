@@ -1,6 +1,7 @@
 //! `uprise train`: asymmetric PPO on the recovery task, with a run folder people can read:
 //! the resolved config, the git commit, a CSV log per iteration and atomic checkpoints.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -257,6 +258,45 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The keys (dotted) whose values differ between two configs, with both values; the run
+/// length is left out (a resume that only goes further changes nothing else).
+fn changed_keys(before: &TrainConfig, after: &TrainConfig) -> Vec<(String, String, String)> {
+    fn flatten(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, String>) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(sub) => flatten(&key, sub, out),
+                v => {
+                    out.insert(key, v.to_string());
+                }
+            }
+        }
+    }
+    let flat = |c: &TrainConfig| {
+        let mut out = BTreeMap::new();
+        if let Ok(t) = toml::Table::try_from(c) {
+            flatten("", &t, &mut out);
+        }
+        out.remove("iterations");
+        out
+    };
+    let (a, b) = (flat(before), flat(after));
+    let keys: BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let none = || "(none)".to_string();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| {
+            let old = a.get(k).cloned().unwrap_or_else(none);
+            let new = b.get(k).cloned().unwrap_or_else(none);
+            (k.clone(), old, new)
+        })
+        .collect()
+}
+
 /// The checked-out commit, or "unknown".
 pub fn git_commit() -> String {
     std::process::Command::new("git")
@@ -326,7 +366,13 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             .into());
         }
     }
-    let cfg = resolve(&args, resumed_cfg)?;
+    let cfg = resolve(&args, resumed_cfg.clone())?;
+    // A resume may change settings (a fine-tune); the changes are printed and the config the
+    // run was trained with so far is kept beside the new one.
+    let changed = resumed_cfg
+        .as_ref()
+        .map(|before| changed_keys(before, &cfg))
+        .unwrap_or_default();
     let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default())?);
     let dir = match (&args.resume, &args.out) {
         (Some(d), _) => d.clone(),
@@ -415,11 +461,36 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     // Only now, with every input read, does the run folder change.
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    if !changed.is_empty() {
+        let kept = dir.join(format!("config-to-{start}.toml"));
+        let before = std::fs::read(dir.join("config.toml"))
+            .map_err(|e| format!("{}: {e}", dir.join("config.toml").display()))?;
+        crate::write_atomic(&kept, &before)?;
+        println!(
+            "settings changed on resume (the config of iterations 1-{start} is kept as {}):",
+            kept.display()
+        );
+        for (k, old, new) in &changed {
+            println!("  {k}: {old} -> {new}");
+        }
+    }
     crate::write_atomic(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
-    crate::write_atomic(
-        &dir.join("git_commit.txt"),
-        format!("{}\n", git_commit()).as_bytes(),
-    )?;
+    // One line per commit the run was trained with: a resume on another commit adds one.
+    let commit_path = dir.join("git_commit.txt");
+    let mut commits = if args.resume.is_some() {
+        std::fs::read_to_string(&commit_path).unwrap_or_default()
+    } else {
+        String::new()
+    };
+    let commit = git_commit();
+    if commits.lines().last().map(|l| l.split_whitespace().next()) != Some(Some(&commit)) {
+        if commits.is_empty() {
+            commits = format!("{commit}\n");
+        } else {
+            commits.push_str(&format!("{commit} from iteration {}\n", start + 1));
+        }
+    }
+    crate::write_atomic(&commit_path, commits.as_bytes())?;
     let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
     let meta = |it: usize| -> Vec<(&'static str, String)> {
         vec![
@@ -799,6 +870,20 @@ mod tests {
         assert!(e.contains("env_state.bin"), "{e}");
         let e = run(tiny(&split, 4, true)).unwrap_err().to_string();
         assert!(e.contains("iteration 4 already"), "{e}");
+
+        // A resume with the same settings keeps one config; a fine-tune that changes one
+        // keeps the config of the iterations before it beside the new one.
+        let kept = split.join("config-to-4.toml");
+        assert!(!kept.exists(), "a plain resume kept a second config");
+        let before = std::fs::read(split.join("config.toml")).unwrap();
+        let mut tune = tiny(&split, 6, true);
+        tune.set.push("ppo.entropy_coef=0.0".into());
+        run(tune).unwrap();
+        assert!(std::fs::read(&kept).unwrap() == before, "{kept:?}");
+        let now: TrainConfig =
+            toml::from_str(&std::fs::read_to_string(split.join("config.toml")).unwrap()).unwrap();
+        assert_eq!(now.ppo.entropy_coef, 0.0);
+        assert_eq!(now.iterations, 6);
         std::fs::remove_dir_all(&base).ok();
     }
 
