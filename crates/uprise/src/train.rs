@@ -297,15 +297,9 @@ fn changed_keys(before: &TrainConfig, after: &TrainConfig) -> Vec<(String, Strin
         .collect()
 }
 
-/// The checked-out commit, or "unknown".
+/// The commit this binary was built from (by `build.rs`), or "unknown" outside a checkout.
 pub fn git_commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
+    env!("UPRISE_GIT_COMMIT").to_string()
 }
 
 /// Success rate of the deterministic policy (mean actions, no noise or randomisation) on
@@ -885,6 +879,21 @@ mod tests {
         assert_eq!(now.ppo.entropy_coef, 0.0);
         assert_eq!(now.iterations, 6);
         std::fs::remove_dir_all(&base).ok();
+    }
+
+    #[test]
+    fn the_recorded_commit_is_the_one_the_binary_was_built_from() {
+        // build.rs reruns when HEAD moves, so a test binary built now names HEAD.
+        let head = std::process::Command::new("git")
+            .args(["rev-parse", "HEAD"])
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+        match head {
+            Some(h) => assert_eq!(git_commit(), h),
+            None => assert_eq!(git_commit(), "unknown"),
+        }
     }
 
     #[test]
