@@ -386,6 +386,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         let held = [
             "checkpoint.safetensors",
             "policy.safetensors",
+            "policy_best.safetensors",
             "metrics.csv",
             "config.toml",
         ];
@@ -404,8 +405,16 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
     let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
     let mut start = 0;
+    // The deterministic success and iteration of `policy_best.safetensors`, carried in the
+    // checkpoint (exactly: the log rounds it).
+    let mut best: Option<(f64, usize)> = None;
     if args.resume.is_some() {
-        start = checkpoint::load(&mut ppo, &ckpt)?.0;
+        let (it, meta) = checkpoint::load(&mut ppo, &ckpt)?;
+        start = it;
+        let get = |k: &str| meta.get(k).and_then(|v| v.parse().ok());
+        if let (Some(b), Some(i)) = (get("best_eval"), get("best_iteration")) {
+            best = Some((b, i as usize));
+        }
     }
     if start >= cfg.iterations {
         return Err(match args.resume {
@@ -486,15 +495,27 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     crate::write_atomic(&commit_path, commits.as_bytes())?;
     let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
-    let meta = |it: usize| -> Vec<(&'static str, String)> {
-        vec![
+    let meta = |it: usize, best: Option<(f64, usize)>| -> Vec<(&'static str, String)> {
+        let mut m = vec![
             ("robot", robot.name.clone()),
             ("wheels", format!("{:?}", cfg.wheels)),
             ("num_obs", num_obs.to_string()),
             ("num_critic_obs", num_critic_obs.to_string()),
             ("num_actions", num_actions.to_string()),
             ("iteration_done", it.to_string()),
-        ]
+        ];
+        if let Some((b, i)) = best {
+            m.push(("best_eval", b.to_string()));
+            m.push(("best_iteration", i.to_string()));
+        }
+        m
+    };
+
+    let policy_meta = |it: usize| PolicyMeta {
+        robot: cfg.robot.clone(),
+        wheels: cfg.wheels,
+        task: cfg.task.clone(),
+        iteration: it,
     };
 
     // --- log ----------------------------------------------------------------------------------
@@ -643,6 +664,14 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
                 eval_success * 100.0,
                 cfg.eval_episodes
             );
+            // The deterministic success is not monotone in the iteration (a run can learn
+            // to stand and later to chatter): the best policy seen is kept apart. Ties go
+            // to the later, longer-trained one.
+            if best.is_none_or(|(b, _)| eval_success >= b) {
+                best = Some((eval_success, it + 1));
+                Policy::from_ppo(&ppo, policy_meta(it + 1))
+                    .save(&dir.join("policy_best.safetensors"))?;
+            }
         }
         let done_its = it + 1 - start;
         let eta = since_start / done_its as f64 * (cfg.iterations - it - 1) as f64;
@@ -663,17 +692,9 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             let mut bytes = ((it + 1) as u64).to_le_bytes().to_vec();
             bytes.extend(env.save_state());
             crate::write_atomic(&env_path, &bytes)?;
-            checkpoint::save(&ppo, it + 1, &meta(it + 1), &ckpt)?;
-            let policy_meta = PolicyMeta {
-                robot: cfg.robot.clone(),
-                wheels: cfg.wheels,
-                task: cfg.task.clone(),
-                iteration: it + 1,
-            };
-            // The latest policy, and each checkpoint's kept (as rsl_rl keeps model_N.pt): the
-            // deterministic success is not monotone in the iteration, so the best may be
-            // an earlier one.
-            let policy = Policy::from_ppo(&ppo, policy_meta);
+            checkpoint::save(&ppo, it + 1, &meta(it + 1, best), &ckpt)?;
+            // The latest policy, and each checkpoint's kept (as rsl_rl keeps model_N.pt).
+            let policy = Policy::from_ppo(&ppo, policy_meta(it + 1));
             policy.save(&dir.join("policy.safetensors"))?;
             policy.save(&dir.join(format!("policy_{}.safetensors", it + 1)))?;
         }
@@ -683,6 +704,14 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         ckpt.display(),
         dir.display()
     );
+    if let Some((b, i)) = best {
+        println!(
+            "best deterministic success: {:.1}% of {} falls at iteration {i} -> {}",
+            b * 100.0,
+            cfg.eval_episodes,
+            dir.join("policy_best.safetensors").display()
+        );
+    }
     Ok(())
 }
 
@@ -820,6 +849,7 @@ mod tests {
             "checkpoint.safetensors",
             "policy.safetensors",
             "policy_4.safetensors",
+            "policy_best.safetensors",
         ] {
             let (x, y) = (whole.join(f), split.join(f));
             assert!(
@@ -827,6 +857,20 @@ mod tests {
                 "{f} differs between the stopped-and-resumed run and the unstopped one"
             );
         }
+
+        // policy_best is the policy of the iteration with the highest logged deterministic
+        // success (ties to the later one).
+        let log_text = std::fs::read_to_string(whole.join("metrics.csv")).unwrap();
+        let mut want = (f64::NEG_INFINITY, 0);
+        for row in log_text.lines().skip(1) {
+            let cols: Vec<&str> = row.split(',').collect();
+            let e: f64 = cols[7].parse().unwrap();
+            if e.is_finite() && e >= want.0 {
+                want = (e, cols[0].parse().unwrap());
+            }
+        }
+        let best = Policy::load(&whole.join("policy_best.safetensors")).unwrap();
+        assert_eq!(best.meta.iteration, want.1, "{log_text}");
 
         // Nothing saved is lost to a mistaken command: a new run aimed at a finished one's
         // folder, and a resume whose checkpoint is truncated, both stop before writing.
