@@ -55,7 +55,7 @@ pub const TERRAINS: [&str; 7] = [
 /// Arguments of `uprise eval`.
 #[derive(Args, Clone, Debug)]
 pub struct EvalArgs {
-    /// Policy file (`policy.safetensors` of a run).
+    /// Policy file, or a folder holding `policy.safetensors` (a run, or one under policies/).
     #[arg(long)]
     pub policy: Option<PathBuf>,
     /// Run folder: shortcut for `--policy DIR/policy.safetensors`.
@@ -1614,13 +1614,29 @@ impl Progress {
     }
 }
 
+/// The policy a `--policy` argument names: the file itself, or a folder's (a run, or one
+/// under policies/) `policy.safetensors`, the latest; a note says when the folder also holds
+/// the trainer's `policy_best.safetensors`.
+pub fn policy_file(p: &Path) -> PathBuf {
+    if !p.is_dir() {
+        return p.to_path_buf();
+    }
+    if p.join("policy_best.safetensors").exists() {
+        println!(
+            "{}: using policy.safetensors (the latest); the folder also holds policy_best.safetensors, the trainer's best deterministic policy",
+            p.display()
+        );
+    }
+    p.join("policy.safetensors")
+}
+
 /// Runs `uprise eval`; returns the results folder.
 pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     // --- every input is checked before anything is computed or written ----------------------
     let policy_path = match (&args.policy, &args.run) {
         // A folder holding a policy (a run, or one under policies/) is as good as its file.
-        (Some(p), None) if p.is_dir() => p.join("policy.safetensors"),
-        (Some(p), None) => p.clone(),
+        (Some(p), None) => policy_file(p),
+        (None, Some(r)) if r.is_dir() => policy_file(r),
         (None, Some(r)) => r.join("policy.safetensors"),
         (Some(_), Some(_)) => return Err("give --policy or --run, not both".into()),
         (None, None) => return Err("give --policy FILE (or --run DIR)".into()),

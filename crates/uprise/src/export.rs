@@ -14,7 +14,7 @@ use uprise_task::RecoveryEnv;
 /// Arguments of `uprise export`.
 #[derive(Args)]
 pub struct ExportArgs {
-    /// Policy file (`policy.safetensors` of a run).
+    /// Policy file, or a folder holding `policy.safetensors` (a run, or one under policies/).
     #[arg(long)]
     policy: PathBuf,
     /// Output ONNX file.
@@ -147,18 +147,15 @@ fn samples_json(policy: &mut Policy, robot: Robot) -> String {
 
 /// Runs `uprise export`.
 pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let mut policy = Policy::load(&args.policy)?;
-    let robot = crate::eval::policy_robot(
-        &policy,
-        &args.policy,
-        args.robot.as_deref(),
-        policy.meta.wheels,
-    )?;
+    let file = crate::eval::policy_file(&args.policy);
+    let mut policy = Policy::load(&file)?;
+    let robot =
+        crate::eval::policy_robot(&policy, &file, args.robot.as_deref(), policy.meta.wheels)?;
     let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
     if policy.num_actions() != want {
         return Err(format!(
             "{}: {} actions, robot '{}' has {want} actuated joints",
-            args.policy.display(),
+            file.display(),
             policy.num_actions(),
             robot.name
         )
@@ -172,7 +169,7 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     crate::write_atomic(&args.out, &bytes)?;
     println!(
         "{} -> {} ({} bytes, opset 17): obs [batch, {}] -> actions [batch, {}]",
-        args.policy.display(),
+        file.display(),
         args.out.display(),
         bytes.len(),
         policy.num_obs(),

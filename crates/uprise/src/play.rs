@@ -851,11 +851,7 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     let policy = match &args.policy {
         Some(p) => {
-            let file = if p.is_dir() {
-                p.join("policy.safetensors")
-            } else {
-                p.clone()
-            };
+            let file = crate::eval::policy_file(p);
             Some((Policy::load(&file)?, file))
         }
         None => None,
