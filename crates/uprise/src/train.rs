@@ -268,12 +268,16 @@ fn changed_keys(before: &TrainConfig, after: &TrainConfig) -> Vec<(String, Strin
             } else {
                 format!("{prefix}.{k}")
             };
-            match v {
-                toml::Value::Table(sub) => flatten(&key, sub, out),
-                v => {
-                    out.insert(key, v.to_string());
+            let text = match v {
+                toml::Value::Table(sub) => {
+                    flatten(&key, sub, out);
+                    continue;
                 }
-            }
+                // An f32 setting reads as its f32 (0.001, not 0.0010000000474974513).
+                toml::Value::Float(x) if (*x as f32) as f64 == *x => (*x as f32).to_string(),
+                v => v.to_string(),
+            };
+            out.insert(key, text);
         }
     }
     let flat = |c: &TrainConfig| {
