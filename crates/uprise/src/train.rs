@@ -930,18 +930,29 @@ mod tests {
     }
 
     #[test]
-    fn the_recorded_commit_is_the_one_the_binary_was_built_from() {
-        // build.rs reruns when HEAD moves, so a test binary built now names HEAD.
-        let head = std::process::Command::new("git")
-            .args(["rev-parse", "HEAD"])
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
-        match head {
-            Some(h) => assert_eq!(git_commit(), h),
-            None => assert_eq!(git_commit(), "unknown"),
+    fn the_recorded_commit_is_a_commit_of_this_checkout() {
+        // build.rs embeds HEAD as it was at build time: HEAD itself, or one of its ancestors
+        // if commits came after the build (so the test does not race a commit).
+        let git = |args: &[&str]| {
+            std::process::Command::new("git")
+                .args(args)
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+        };
+        let built = git_commit();
+        if git(&["rev-parse", "HEAD"]).is_none() {
+            assert_eq!(built, "unknown");
+            return;
         }
+        assert!(
+            built.len() == 40 && built.bytes().all(|b| b.is_ascii_hexdigit()),
+            "{built:?}"
+        );
+        assert!(
+            git(&["merge-base", "--is-ancestor", &built, "HEAD"]).is_some(),
+            "{built} is not HEAD or an ancestor of it"
+        );
     }
 
     #[test]
