@@ -490,12 +490,14 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         String::new()
     };
     let commit = git_commit();
-    if commits.lines().last().map(|l| l.split_whitespace().next()) != Some(Some(&commit)) {
-        if commits.is_empty() {
-            commits = format!("{commit}\n");
-        } else {
-            commits.push_str(&format!("{commit} from iteration {}\n", start + 1));
-        }
+    let last = commits
+        .lines()
+        .last()
+        .and_then(|l| l.split_whitespace().next());
+    if commits.is_empty() {
+        commits = format!("{commit}\n");
+    } else if last != Some(commit.as_str()) {
+        commits.push_str(&format!("{commit} from iteration {}\n", start + 1));
     }
     crate::write_atomic(&commit_path, commits.as_bytes())?;
     let (num_obs, num_critic_obs, num_actions) = (env.num_obs, env.num_critic_obs, env.num_actions);
