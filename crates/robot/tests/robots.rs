@@ -411,7 +411,11 @@ fn random_falls_settle_on_every_terrain() {
 #[test]
 fn both_solver_spaces_take_the_same_step() {
     for name in ["go2w", "kyon"] {
-        let robot = load(name);
+        let mut robot = load(name);
+        // A 1 cm contact margin keeps the points near the ground in the solve (the default
+        // 1 mm leaves most of them out until they would close), so that a robot lying on the
+        // ground reaches the many-row regime.
+        robot.model.opt.contact_margin = 0.01;
         let in_space = |space| {
             let mut m = robot.model.clone();
             m.opt.solver_space = space;

@@ -633,11 +633,117 @@ fn constrained_velocity(model: &Model, data: &mut Data, space: Space, nrow: usiz
 /// Constraint stage (after [`crate::forward::fwd_smooth`]): `contacts`, limits, `qvel_free`,
 /// factor `qld` => `qvel` (the constrained next velocity), contact impulses,
 /// `body_contact_force`, `qfrc_constraint`.
+///
+/// Speculative contacts whose gap is at least the contact margin and which the free step
+/// would not close are left out of the solve; after it, any that the solved velocity
+/// would close join, and the solve runs again from its own impulses. In the flailing and
+/// training scenes a quarter to a third of the contacts are such, and about one in twenty
+/// of them ends with an impulse: leaving the rest out gives the same solution (an inactive
+/// constraint does not change it) for fewer rows.
 pub fn fwd_constraint(model: &Model, data: &mut Data) {
+    warm_start_contacts(data);
+    let mut ncon = if model.opt.defer_speculative_contacts {
+        defer_speculative(model, data)
+    } else {
+        data.contacts.len()
+    };
+    loop {
+        solve_included(model, data, ncon);
+        let more = include_violated(model, data, ncon);
+        if more == ncon {
+            break;
+        }
+        ncon = more;
+    }
+    for c in &mut data.contacts[ncon..] {
+        c.impulse = [0.0; 3];
+    }
+    // Warm starting and the second collision pass match contacts by (geom, feature) in
+    // sorted order.
+    data.contacts.sort_unstable_by_key(|c| (c.geom, c.feature));
+}
+
+/// Each contact's `impulse` from the previous step's contact of the same (geom, feature),
+/// or zero: the solve's warm start. Both lists are sorted by that key.
+fn warm_start_contacts(data: &mut Data) {
+    let mut k = 0;
+    let prev = &data.contacts_prev;
+    for c in &mut data.contacts {
+        let key = (c.geom, c.feature);
+        while k < prev.len() && (prev[k].geom, prev[k].feature) < key {
+            k += 1;
+        }
+        c.impulse = match prev.get(k) {
+            Some(p) if (p.geom, p.feature) == key => p.impulse,
+            _ => [0.0; 3],
+        };
+    }
+}
+
+/// The normal row's velocity `J_n v` of contact `c`, and its target (see
+/// [`fwd_constraint`]'s rows).
+fn normal_row(model: &Model, data: &Data, c: &Contact, v: &[f64]) -> (f64, f64) {
+    let rel = c.point - data.xpos[0];
+    let leaf = model.body_lastdof[c.body];
+    let (mut jv, mut jv_adv) = (0.0, 0.0);
+    let v_adv = if c.second_pass {
+        &data.qvel_pred
+    } else {
+        &data.qvel_free
+    };
+    for &d in model.dof_path(leaf) {
+        let s = data.dof_motion_w[d];
+        let j = (s.lin + s.ang.cross(rel)).dot(c.normal);
+        jv += j * v[d];
+        jv_adv += j * v_adv[d];
+    }
+    let opt = &model.opt;
+    let mut target = gap_target(c.gap, opt.dt, opt.contact_erp, opt.contact_slop);
+    if let Some(advance) = c.advance {
+        target -= advance / opt.dt - jv_adv;
+    }
+    (jv, target)
+}
+
+/// Moves the contacts the solve can leave out (gap at least the margin, and the free
+/// velocity meets their normal row) behind the others; returns how many stay in.
+fn defer_speculative(model: &Model, data: &mut Data) -> usize {
+    let mut ncon = 0;
+    for ci in 0..data.contacts.len() {
+        let c = data.contacts[ci];
+        let keep = c.gap < model.opt.contact_margin || {
+            let (jv, target) = normal_row(model, data, &c, &data.qvel_free);
+            jv < target
+        };
+        if keep {
+            data.contacts.swap(ncon, ci);
+            ncon += 1;
+        }
+    }
+    ncon
+}
+
+/// Moves the left-out contacts whose normal row the solved velocity `qvel` violates next
+/// to the included ones; returns the new number included.
+fn include_violated(model: &Model, data: &mut Data, included: usize) -> usize {
+    let mut ncon = included;
+    for ci in included..data.contacts.len() {
+        let c = data.contacts[ci];
+        let (jv, target) = normal_row(model, data, &c, &data.qvel);
+        if jv < target {
+            data.contacts.swap(ncon, ci);
+            ncon += 1;
+        }
+    }
+    ncon
+}
+
+/// The solve over contacts `..ncon` (warm-started from their `impulse`), limits and friction
+/// loss.
+fn solve_included(model: &Model, data: &mut Data, ncon: usize) {
     let nv = model.nv;
     let opt = &model.opt;
     let dt = opt.dt;
-    let ncon = data.contacts.len();
 
     // --- rows: three per contact, then limits and friction loss -------------------------
     for ci in 0..ncon {
@@ -704,23 +810,10 @@ pub fn fwd_constraint(model: &Model, data: &mut Data) {
     let space = Space::for_rows(opt.solver_space, nrow, nv);
     prepare_rows(model, data, space, ncon, 0, nrow);
 
-    // --- warm start from the previous step's impulses of the same (geom, feature) ---------
-    let mut k = 0;
+    // --- warm start: the contacts' impulses (the last step's, or the last solve's) --------
     for ci in 0..ncon {
-        let c = data.contacts[ci];
-        let key = (c.geom, c.feature);
-        while k < data.contacts_prev.len()
-            && (data.contacts_prev[k].geom, data.contacts_prev[k].feature) < key
-        {
-            k += 1;
-        }
-        let lam = match data.contacts_prev.get(k) {
-            Some(p) if (p.geom, p.feature) == key => p.impulse,
-            _ => [0.0; 3],
-        };
-        for (m, l) in lam.into_iter().enumerate() {
-            data.efc_lambda[3 * ci + m] = l;
-        }
+        let lam = data.contacts[ci].impulse;
+        data.efc_lambda[3 * ci..3 * ci + 3].copy_from_slice(&lam);
     }
     // Joint rows from the same dof's impulse of the last step (a row that was not active
     // then starts at zero), inside this step's bounds.

@@ -252,6 +252,10 @@ pub struct Options {
     /// measured, along the constrained step instead of the unconstrained one (an impact
     /// elsewhere can swing a link into a stair's edge that the free motion would miss).
     pub second_contact_pass: bool,
+    /// Leave out of the solve the speculative contacts (gap at least `contact_margin`) that
+    /// the free step would not close, and add those the solved velocity would close before
+    /// solving again: the same solution with fewer rows (docs/physics.md).
+    pub defer_speculative_contacts: bool,
 }
 
 impl Default for Options {
@@ -269,6 +273,7 @@ impl Default for Options {
             friction: 1.0,
             solver_space: SolverSpace::Auto,
             second_contact_pass: true,
+            defer_speculative_contacts: true,
         }
     }
 }

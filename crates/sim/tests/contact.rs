@@ -357,3 +357,74 @@ fn a_disk_tumbling_through_flat_gains_no_energy() {
         assert!(gain < 0.01 * e0, "gained {gain} J of {e0} J");
     }
 }
+
+/// A rod strikes the ground with one end while its other end, 2 mm up, comes down at
+/// 0.3 m/s: the free step would not close that gap, so the solve first leaves its contacts
+/// out; but the impact at the first end swings the second end down at over 1 m/s, so they
+/// must join the solve. They do: the second end is stopped at the surface with an impulse,
+/// and the step equals the one solved with every contact from the start (to 1e-9 m/s).
+#[test]
+fn a_speculative_contact_the_solve_would_close_joins_it() {
+    let half = DVec3::new(0.25, 0.02, 0.02);
+    let ground = Plane::flat();
+    let run = |defer: bool| {
+        // Solved to convergence, so that the two row sets' solutions can be compared (12
+        // sweeps leave this impact 2e-4 m/s from either).
+        let opt = Options {
+            defer_speculative_contacts: defer,
+            solver_iterations: 2000,
+            solver_tolerance: 1e-12,
+            ..Options::default()
+        };
+        let model = free_box(1.0, half, opt);
+        let mut data = Data::new(&model);
+        // Frictionless, so that the step is unique (four corners' friction is not) and the
+        // two solves must agree.
+        data.friction = 0.0;
+        // The -x end 0.2 mm above the ground, the +x end 2 mm higher.
+        let tilt = 0.002 / (2.0 * half.x);
+        let rot = DQuat::from_rotation_y(-tilt);
+        set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.5), rot);
+        step_to_pose(&model, &mut data);
+        let lift = 0.0002 - min_corner_gap(&data, half, &ground);
+        set_free_pose(&mut data.qpos, DVec3::new(0.0, 0.0, 0.5 + lift), rot);
+        // Down at 1 m/s, turning so that the -x end comes down at 1.7 m/s and the +x end at
+        // 0.3 m/s (body-frame angular velocity about y).
+        data.qvel[2] = -1.0;
+        data.qvel[4] = -2.8;
+        step(&model, &mut data, &ground);
+        // The poses after the step (a step leaves those it started from).
+        step_to_pose(&model, &mut data);
+        data
+    };
+    let (deferred, all) = (run(true), run(false));
+    let far_end = |d: &Data| {
+        d.contacts
+            .iter()
+            .filter(|c| c.point.x > 0.2)
+            .map(|c| c.impulse[0])
+            .sum::<f64>()
+    };
+    let gap = min_corner_gap(&deferred, half, &ground);
+    eprintln!(
+        "far end's normal impulse {:.4} N s (all contacts from the start: {:.4}); lowest corner after the step {:.3} mm",
+        far_end(&deferred),
+        far_end(&all),
+        gap * 1e3
+    );
+    assert!(far_end(&deferred) > 0.01, "the far end took no impulse");
+    assert!(gap > -0.0005, "a corner went {:.2} mm deep", -gap * 1e3);
+    for (a, b) in deferred.qvel.iter().zip(&all.qvel) {
+        assert!(
+            (a - b).abs() < 1e-9,
+            "{:?} vs {:?}",
+            deferred.qvel,
+            all.qvel
+        );
+    }
+}
+
+/// Poses (`xpos`, `xrot`) from `qpos` without stepping.
+fn step_to_pose(model: &Model, data: &mut Data) {
+    uprise_sim::kinematics::fwd_position(model, data);
+}
