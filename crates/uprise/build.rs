@@ -25,4 +25,10 @@ fn main() {
     }
     let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=UPRISE_GIT_COMMIT={commit}");
+    // `uprise --version`: the package version and the commit's first 12 digits.
+    let short: String = commit.chars().take(12).collect();
+    println!(
+        "cargo:rustc-env=UPRISE_VERSION={} ({short})",
+        std::env::var("CARGO_PKG_VERSION").unwrap_or_default()
+    );
 }

@@ -43,7 +43,7 @@ pub fn count_in<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
 #[derive(Parser)]
 #[command(
     name = "uprise",
-    version,
+    version = env!("UPRISE_VERSION"),
     about = "Fall recovery for wheeled-legged robots, trained on a CPU"
 )]
 struct Cli {

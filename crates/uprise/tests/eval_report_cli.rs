@@ -211,3 +211,23 @@ fn play_takes_another_settings_file_for_the_policys_robot() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `uprise --version` names the build's commit, so a bug report can say which code ran.
+#[test]
+fn version_names_the_commit() {
+    let out = uprise(&["--version"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let (version, commit) = text
+        .trim()
+        .strip_prefix("uprise ")
+        .and_then(|t| t.split_once(" ("))
+        .unwrap_or_else(|| panic!("unexpected --version output {text:?}"));
+    assert_eq!(version, env!("CARGO_PKG_VERSION"));
+    let commit = commit.trim_end_matches(')');
+    assert!(
+        commit == "unknown"
+            || (commit.len() == 12 && commit.chars().all(|c| c.is_ascii_hexdigit())),
+        "commit {commit:?}"
+    );
+}
