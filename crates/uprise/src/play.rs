@@ -1248,11 +1248,12 @@ mod tests {
 
     #[test]
     fn key_frames_of_a_recovery_that_rears_up_before_it_turns_over() {
-        // The committed KYON filmstrip's episode: the robot rears up on its rear legs (base
-        // high, body vertical) and then falls forward onto its wheels and stands. Every stage
-        // is reached, in order, and "rising" comes after "turning over".
+        // A KYON episode (`policies/kyon-ed`, seed 3, episode 3; the README's filmstrip until
+        // the seventeenth session): the robot rears up on its rear legs (base high, body
+        // vertical) and then falls forward onto its wheels and stands. Every stage is
+        // reached, in order, and "rising" comes after "turning over".
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        let traj = Trajectory::load(&root.join("docs/play/kyon-recovery.traj")).unwrap();
+        let traj = Trajectory::load(&root.join("tests/fixtures/kyon-rears-up.traj")).unwrap();
         let world = Arc::new(
             WorldSpec {
                 kind: TerrainKind::Flat,
