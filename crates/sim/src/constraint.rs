@@ -686,23 +686,36 @@ fn normal_row(model: &Model, data: &Data, c: &Contact, v: &[f64]) -> (f64, f64) 
     let rel = c.point - data.xpos[0];
     let leaf = model.body_lastdof[c.body];
     let (mut jv, mut jv_adv) = (0.0, 0.0);
-    let v_adv = if c.second_pass {
-        &data.qvel_pred
-    } else {
-        &data.qvel_free
-    };
+    let v_adv = prediction_velocity(data, c);
     for &d in model.dof_path(leaf) {
         let s = data.dof_motion_w[d];
         let j = (s.lin + s.ang.cross(rel)).dot(c.normal);
         jv += j * v[d];
         jv_adv += j * v_adv[d];
     }
+    (jv, normal_target(model, c, || jv_adv))
+}
+
+/// The velocity contact `c`'s `advance` was predicted with.
+fn prediction_velocity<'a>(data: &'a Data, c: &Contact) -> &'a [f64] {
+    if c.second_pass {
+        &data.qvel_pred
+    } else {
+        &data.qvel_free
+    }
+}
+
+/// Target of contact `c`'s normal row; `jv_pred` gives `J_n` times its
+/// [`prediction_velocity`]. The gap changes by `advance` over the step at that velocity, but
+/// the row sees only `dt J v`: the rest is the curvature of the path (a swinging link, a
+/// tilting wheel), which the target takes up.
+fn normal_target(model: &Model, c: &Contact, jv_pred: impl FnOnce() -> f64) -> f64 {
     let opt = &model.opt;
     let mut target = gap_target(c.gap, opt.dt, opt.contact_erp, opt.contact_slop);
     if let Some(advance) = c.advance {
-        target -= advance / opt.dt - jv_adv;
+        target -= advance / opt.dt - jv_pred();
     }
-    (jv, target)
+    target
 }
 
 /// Moves the contacts the solve can leave out (gap at least the margin, and the free
@@ -749,19 +762,12 @@ fn solve_included(model: &Model, data: &mut Data, ncon: usize) {
     for ci in 0..ncon {
         let c = data.contacts[ci];
         contact_rows(model, data, 3 * ci, c.body, c.point, [c.normal, c.t1, c.t2]);
-        let mut target = gap_target(c.gap, dt, opt.contact_erp, opt.contact_slop);
-        if let Some(advance) = c.advance {
-            // The gap changes by `advance` over the step at the velocity it was predicted
-            // with, but the row sees only `dt J v`: the rest is the curvature of the path (a
-            // swinging link, a tilting wheel), which the target takes up.
-            let v = if c.second_pass {
-                &data.qvel_pred
-            } else {
-                &data.qvel_free
-            };
-            let jv = dot(&data.efc_j[3 * ci * nv..(3 * ci + 1) * nv], v);
-            target -= advance / dt - jv;
-        }
+        let target = normal_target(model, &c, || {
+            dot(
+                &data.efc_j[3 * ci * nv..(3 * ci + 1) * nv],
+                prediction_velocity(data, &c),
+            )
+        });
         data.efc_target[3 * ci] = target;
         data.efc_target[3 * ci + 1] = 0.0;
         data.efc_target[3 * ci + 2] = 0.0;
