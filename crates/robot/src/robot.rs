@@ -226,6 +226,13 @@ impl Robot {
                 .into());
             }
         }
+        let overrides = |jname: &str| {
+            let jname = jname.to_string();
+            settings
+                .overrides
+                .iter()
+                .filter(move |o| glob_match(&o.joints, &jname))
+        };
         let mut leg_dofs = Vec::new();
         let mut wheel_dofs = Vec::new();
         let mut leg_names = Vec::new();
@@ -240,6 +247,12 @@ impl Robot {
                 model.dof[d].armature = w.armature;
                 model.dof[d].damping = w.damping;
                 model.dof[d].frictionloss = w.frictionloss;
+                model.dof[d].saturation = w.saturation_effort.unwrap_or(f64::INFINITY);
+                for o in overrides(&jname) {
+                    if let Some(s) = o.saturation_effort {
+                        model.dof[d].saturation = s;
+                    }
+                }
                 wheel_dofs.push(d);
                 continue;
             }
@@ -252,19 +265,18 @@ impl Robot {
             };
             let l = &settings.legs;
             let (mut kp, mut kd, mut scale) = (l.kp, l.kd, l.action_scale);
-            for o in settings
-                .overrides
-                .iter()
-                .filter(|o| glob_match(&o.joints, &jname))
-            {
+            let mut saturation = l.saturation_effort.unwrap_or(f64::INFINITY);
+            for o in overrides(&jname) {
                 kp = o.kp.unwrap_or(kp);
                 kd = o.kd.unwrap_or(kd);
                 scale = o.action_scale.unwrap_or(scale);
+                saturation = o.saturation_effort.unwrap_or(saturation);
             }
             model.dof_actuator[d] = Actuator::Position { kp, kd };
             model.dof[d].armature = l.armature;
             model.dof[d].damping = l.damping;
             model.dof[d].frictionloss = l.frictionloss;
+            model.dof[d].saturation = saturation;
             leg_dofs.push(d);
             leg_names.push(jname);
             default_leg_pos.push(q0);

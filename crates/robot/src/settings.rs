@@ -23,6 +23,11 @@ pub struct LegSettings {
     pub damping: f64,
     /// Coulomb joint friction (N m).
     pub frictionloss: f64,
+    /// Stall torque of the motors' torque-speed line (N m; Isaac Lab's DC motor
+    /// `saturation_effort`): torque falls linearly to zero at the URDF's velocity limit.
+    /// Absent: the torque range is the effort limit at any speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation_effort: Option<f64>,
 }
 
 /// Wheel velocity controller and joint properties.
@@ -39,6 +44,11 @@ pub struct WheelSettings {
     pub damping: f64,
     /// Coulomb joint friction (N m).
     pub frictionloss: f64,
+    /// Stall torque of the motors' torque-speed line (N m; Isaac Lab's DC motor
+    /// `saturation_effort`): torque falls linearly to zero at the URDF's velocity limit.
+    /// Absent: the torque range is the effort limit at any speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation_effort: Option<f64>,
 }
 
 /// Gains for joints matching a pattern (`*` matches any run of characters).
@@ -53,6 +63,9 @@ pub struct Override {
     pub kd: Option<f64>,
     /// Action scale.
     pub action_scale: Option<f64>,
+    /// Stall torque of the torque-speed line (N m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation_effort: Option<f64>,
 }
 
 /// The contents of a robot settings file.
@@ -165,6 +178,14 @@ impl RobotSettings {
             ("legs.action_scale".to_string(), l.action_scale),
             ("wheels.action_scale".to_string(), w.action_scale),
         ];
+        positive.extend(
+            l.saturation_effort
+                .map(|v| ("legs.saturation_effort".into(), v)),
+        );
+        positive.extend(
+            w.saturation_effort
+                .map(|v| ("wheels.saturation_effort".into(), v)),
+        );
         let mut nonnegative = vec![
             ("legs.kp".to_string(), l.kp),
             ("legs.kd".to_string(), l.kd),
@@ -179,6 +200,7 @@ impl RobotSettings {
         for o in &self.overrides {
             let key = |f: &str| format!("overrides ({}).{f}", o.joints);
             positive.extend(o.action_scale.map(|v| (key("action_scale"), v)));
+            positive.extend(o.saturation_effort.map(|v| (key("saturation_effort"), v)));
             nonnegative.extend(o.kp.map(|v| (key("kp"), v)));
             nonnegative.extend(o.kd.map(|v| (key("kd"), v)));
         }

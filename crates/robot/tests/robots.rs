@@ -501,6 +501,8 @@ fn settings_errors_name_the_file_and_key() {
     assert!(e.contains("success_height"), "{e}");
     let e = settings_error(|t| t.replace("kp = 25.0", "kp = -25.0"));
     assert!(e.contains("legs.kp: must be >= 0"), "{e}");
+    let e = settings_error(|t| t.replace("[legs]\n", "[legs]\nsaturation_effort = 0.0\n"));
+    assert!(e.contains("legs.saturation_effort: must be > 0"), "{e}");
     let e = settings_error(|t| t.replace("kp = 25.0", "kp = \"x\""));
     assert!(e.contains("legs.kp: invalid type"), "{e}");
     let e = settings_error(|t| t.replace("\"FL_foot_joint\"", "\"FL_wheel\""));
@@ -557,5 +559,36 @@ fn settings_errors_name_the_file_and_key() {
         e.contains("wheel_joints") && e.contains("'FL_foot', which has no collision shape"),
         "{e}"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn saturation_effort_gives_the_joints_a_torque_speed_line() {
+    let dir = std::env::temp_dir().join(format!("uprise-saturation-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots");
+    std::fs::copy(assets.join("go2w.urdf"), dir.join("go2w.urdf")).unwrap();
+    let text = std::fs::read_to_string(assets.join("go2w.toml")).unwrap();
+    let text = text.replace("[legs]\n", "[legs]\nsaturation_effort = 20.0\n")
+        + "\n[[overrides]]\njoints = \"*_calf_joint\"\nsaturation_effort = 30.0\n";
+    std::fs::write(dir.join("go2w.toml"), text).unwrap();
+    let robot = Robot::load(
+        dir.join("go2w.toml").to_str().unwrap(),
+        WheelMode::Active,
+        Options::default(),
+    )
+    .unwrap();
+    let m = &robot.model;
+    let calf = m.joint_dof("FL_calf_joint").unwrap();
+    let hip = m.joint_dof("FL_hip_joint").unwrap();
+    assert_eq!(m.dof[calf].saturation, 30.0);
+    assert_eq!(m.dof[hip].saturation, 20.0);
+    // Wheels were given none: the effort limit at any speed.
+    for &d in &robot.wheel_dofs {
+        assert!(m.dof[d].saturation.is_infinite());
+    }
+    // The shipped settings give none.
+    let plain = load("go2w");
+    assert!((6..plain.model.nv).all(|d| plain.model.dof[d].saturation.is_infinite()));
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -6,6 +6,11 @@
 //! force. This keeps stiff wheel velocity loops (KYON: kd 60 on a 0.1 kg m^2 wheel) stable at
 //! 5 ms, where explicit Euler would diverge. A saturated actuator applies its clamped torque
 //! explicitly and contributes no implicit term.
+//!
+//! An actuator's torque range is its effort limit, narrowed, when the joint has a
+//! torque-speed line, to what the motor gives at the step's starting speed
+//! ([`crate::model::DofProps::torque_range`]): the line is evaluated explicitly, as Isaac
+//! Lab's DC motor model evaluates it at the current joint velocity.
 
 use crate::data::Data;
 use crate::model::{Actuator, Model};
@@ -19,28 +24,30 @@ pub fn fwd_actuation(model: &Model, data: &mut Data) {
         let props = &model.dof[d];
         let v = data.qvel[d];
         let u = data.ctrl[d];
-        let effort = props.effort;
+        let (lo, hi) = props.torque_range(v);
+        data.actuator_range[d] = [lo, hi];
+        let inside = |tau: f64| (lo..=hi).contains(&tau);
         // (explicit force, implicit gain K) such that force(v') = explicit - K v'.
         let (explicit, gain) = match data.dof_actuator[d] {
             Actuator::None => (0.0, 0.0),
             Actuator::Position { kp, kd } => {
                 let q = data.qpos[model.dof_qposadr(d)];
                 let tau = kp * (u - q) - kd * v;
-                if tau.abs() <= effort {
+                if inside(tau) {
                     (kp * (u - q), kd + dt * kp)
                 } else {
-                    (tau.clamp(-effort, effort), 0.0)
+                    (tau.clamp(lo, hi), 0.0)
                 }
             }
             Actuator::Velocity { kd } => {
                 let tau = kd * (u - v);
-                if tau.abs() <= effort {
+                if inside(tau) {
                     (kd * u, kd)
                 } else {
-                    (tau.clamp(-effort, effort), 0.0)
+                    (tau.clamp(lo, hi), 0.0)
                 }
             }
-            Actuator::Torque => (u.clamp(-effort, effort), 0.0),
+            Actuator::Torque => (u.clamp(lo, hi), 0.0),
         };
         let k = gain + props.damping;
         data.qdamp[d] = dt * k;
@@ -62,11 +69,11 @@ pub fn fwd_actuation(model: &Model, data: &mut Data) {
 pub const FRICTION_SLIDE_SPEED: f64 = 0.5;
 
 /// After the step's new velocity `qvel` is known: the torque each actuator really applied,
-/// `explicit - K v'`, clamped to the effort limit (the readout used by rewards).
+/// `explicit - K v'`, clamped to the step's torque range (the readout used by rewards).
 pub fn actuator_readout(model: &Model, data: &mut Data) {
     let dt = model.opt.dt;
     for d in 0..model.nv {
-        let effort = model.dof[d].effort;
+        let [lo, hi] = data.actuator_range[d];
         let v = data.qvel[d];
         let u = data.ctrl[d];
         data.qfrc_actuator[d] = match data.dof_actuator[d] {
@@ -74,10 +81,10 @@ pub fn actuator_readout(model: &Model, data: &mut Data) {
             Actuator::Position { kp, kd } => {
                 let q = data.qpos[model.dof_qposadr(d)];
                 let tau = kp * (u - q) - (kd + dt * kp) * v;
-                tau.clamp(-effort, effort)
+                tau.clamp(lo, hi)
             }
-            Actuator::Velocity { kd } => (kd * (u - v)).clamp(-effort, effort),
-            Actuator::Torque => u.clamp(-effort, effort),
+            Actuator::Velocity { kd } => (kd * (u - v)).clamp(lo, hi),
+            Actuator::Torque => u.clamp(lo, hi),
         };
     }
 }
@@ -89,14 +96,14 @@ pub fn explicit_force(model: &Model, data: &mut Data) {
         let props = &model.dof[d];
         let v = data.qvel[d];
         let u = data.ctrl[d];
-        let effort = props.effort;
+        let (lo, hi) = props.torque_range(v);
         let tau = match data.dof_actuator[d] {
             Actuator::None => 0.0,
             Actuator::Position { kp, kd } => kp * (u - data.qpos[model.dof_qposadr(d)]) - kd * v,
             Actuator::Velocity { kd } => kd * (u - v),
             Actuator::Torque => u,
         };
-        data.qfrc_actuator[d] = tau.clamp(-effort, effort);
+        data.qfrc_actuator[d] = tau.clamp(lo, hi);
         data.qfrc_smooth[d] = data.qfrc_actuator[d] - props.damping * v + data.qfrc_applied[d];
     }
 }

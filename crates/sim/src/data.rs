@@ -187,6 +187,9 @@ pub struct Data {
     pub efc_inv_diag: Vec<f64>,
     /// Whether each dof's friction loss was applied as a sliding force this step, `[nv]`.
     pub dof_sliding: Vec<bool>,
+    /// Each actuator's torque range `[lo, hi]` this step (the effort limit, narrowed by the
+    /// torque-speed line at the step's starting speed), `[nv]`.
+    pub actuator_range: Vec<[f64; 2]>,
     /// Each dof's lower-limit, upper-limit and friction-loss impulses of the last step, for
     /// warm starting its rows, `[nv]`.
     pub dof_impulse: Vec<[f64; 3]>,
@@ -286,6 +289,7 @@ impl Data {
             efc_inv_diag: vec![0.0; rows],
             limit_rows: vec![0; nv],
             dof_sliding: vec![false; nv],
+            actuator_range: vec![[0.0; 2]; nv],
             dof_impulse: vec![[0.0; 3]; nv],
             efc_slot: vec![0; rows],
             solver_iterations: 0,

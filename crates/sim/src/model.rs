@@ -170,8 +170,32 @@ pub struct DofProps {
     pub range: Option<(f64, f64)>,
     /// Effort limit (N m); actuator torques are clamped to it.
     pub effort: f64,
-    /// Velocity limit (rad/s), reported, not enforced.
+    /// Velocity limit (rad/s). Enforced only through the torque-speed line below; without
+    /// one it is reported, not enforced.
     pub velocity: f64,
+    /// Stall torque of the motor's torque-speed line (N m; Isaac Lab's DC motor
+    /// `saturation_effort`): the actuator's torque is kept within
+    /// `[sat (-1 - v / velocity), sat (1 - v / velocity)]` as well as within the effort
+    /// limit, so it falls to zero at the velocity limit when turning the way it pushes.
+    /// Infinite: no torque-speed line (the torque range is the effort limit at any speed).
+    pub saturation: f64,
+}
+
+impl DofProps {
+    /// The torque range `(lo, hi)` an actuator has at joint speed `v`: the effort limit,
+    /// narrowed by the torque-speed line when there is one.
+    #[inline]
+    pub fn torque_range(&self, v: f64) -> (f64, f64) {
+        let e = self.effort;
+        if self.saturation.is_finite() && self.velocity.is_finite() {
+            let s = v / self.velocity;
+            let hi = (self.saturation * (1.0 - s)).clamp(0.0, e);
+            let lo = (self.saturation * (-1.0 - s)).clamp(-e, 0.0);
+            (lo, hi)
+        } else {
+            (-e, e)
+        }
+    }
 }
 
 impl Default for DofProps {
@@ -183,6 +207,7 @@ impl Default for DofProps {
             range: None,
             effort: f64::INFINITY,
             velocity: f64::INFINITY,
+            saturation: f64::INFINITY,
         }
     }
 }
