@@ -912,6 +912,10 @@ pub struct Metrics {
     pub robot: String,
     /// `active` or `fixed`.
     pub wheels: String,
+    /// `dc` when some motor has a torque-speed line (`saturation_effort` in the robot's
+    /// settings), `ideal` when every one gives its effort limit at any speed.
+    #[serde(default = "ideal_motors")]
+    pub motors: String,
     /// The `--terrain` name.
     pub terrain: String,
     /// Terrain difficulty.
@@ -1097,6 +1101,7 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
         label: info.label.clone(),
         robot: robot.name.clone(),
         wheels: wheel_name(robot.wheels).into(),
+        motors: motor_name(&robot.model).into(),
         terrain: spec.terrain.clone(),
         difficulty: spec.difficulty,
         criterion: if matches!(&*spec.world, World::Terrain(_)) {
@@ -1450,6 +1455,20 @@ impl Table {
             Some(c) => self.rows.iter().map(|r| r[c].clone()).collect(),
             None => Vec::new(),
         }
+    }
+}
+
+/// Results written before `motors` was recorded had ideal motors.
+fn ideal_motors() -> String {
+    "ideal".into()
+}
+
+/// `dc` when some joint has a torque-speed line, else `ideal`.
+pub fn motor_name(model: &uprise_sim::Model) -> &'static str {
+    if model.dof.iter().any(|d| d.saturation.is_finite()) {
+        "dc"
+    } else {
+        "ideal"
     }
 }
 

@@ -515,7 +515,12 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
             tag.push('_');
         }
         if p.join("metrics.json").exists() {
-            let res = Results::load(p)?;
+            let mut res = Results::load(p)?;
+            // Motors with torque-speed lines are another robot for every table: a group
+            // of their own, beside the same robot's ideal-motor results.
+            if res.metrics.motors == "dc" {
+                res.metrics.robot.push_str("-dc");
+            }
             let m = &res.metrics;
             let mut desc = format!("{} {} {}", m.robot, m.label, m.wheels);
             if m.terrain != "flat" {
@@ -566,7 +571,7 @@ fn opt_num(x: Option<f64>, digits: usize) -> String {
 }
 
 fn paper_robot(robot: &str) -> Option<&'static str> {
-    match robot {
+    match robot.strip_suffix("-dc").unwrap_or(robot) {
         "go2w" => Some("go2w"),
         "kyon" => Some("kyon"),
         _ => None,
@@ -574,6 +579,9 @@ fn paper_robot(robot: &str) -> Option<&'static str> {
 }
 
 fn robot_title(robot: &str) -> String {
+    if let Some(r) = robot.strip_suffix("-dc") {
+        return format!("{}, DC motors", robot_title(r));
+    }
     match robot {
         "go2w" => "Go2-W".into(),
         "kyon" => "KYON".into(),
@@ -1651,6 +1659,16 @@ mod tests {
             eval(&fixed, "fixed", &|_| {}),
             eval(&ed, "ed-mixed", &|a| a.terrain = "mixed".into()),
             eval(&base, "base-mixed", &|a| a.terrain = "mixed".into()),
+            // The same policy with every motor on a torque-speed line.
+            eval(&base, "base-dc", &|a| {
+                a.robot = Some(
+                    concat!(
+                        env!("CARGO_MANIFEST_DIR"),
+                        "/../../assets/robots/dc/go2w.toml"
+                    )
+                    .into(),
+                )
+            }),
         ];
         // A run folder: its training curve.
         let run = dir.join("run");
@@ -1716,6 +1734,15 @@ mod tests {
             assert!(md.contains(paper), "paper's {paper} missing");
         }
         let ed_metrics = crate::eval::Results::load(&folders[0]).unwrap().metrics;
+        assert_eq!(ed_metrics.motors, "ideal");
+        let dc_metrics = crate::eval::Results::load(&folders[5]).unwrap().metrics;
+        assert_eq!(dc_metrics.motors, "dc");
+        // DC motors are a group of their own, with the paper's figures beside them.
+        assert!(md.contains(&format!(
+            "| go2w-dc baseline active | Go2-W, DC motors | baseline | active | 12 | {} | ",
+            pct(dc_metrics.success_rate)
+        )));
+        assert!(md.contains("torque_go2w-dc.png"));
         assert!(md.contains(&format!(
             "| go2w ED active | Go2-W | ED | active | 12 | {} |",
             pct(ed_metrics.success_rate)
