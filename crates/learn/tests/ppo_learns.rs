@@ -300,4 +300,5 @@ fn checkpoints_round_trip_and_bad_files_name_the_problem() {
     assert!(e.contains("nope.safetensors"), "{e}");
     // No temporary file left behind by the atomic write.
     assert!(!dir.join("model.safetensors.tmp").exists());
+    std::fs::remove_dir_all(&dir).ok();
 }

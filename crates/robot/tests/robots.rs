@@ -484,6 +484,7 @@ fn settings_error(edit: impl Fn(String) -> String) -> String {
     )
     .unwrap_err()
     .to_string();
+    std::fs::remove_dir_all(&dir).ok();
     assert!(
         err.contains("broken.toml"),
         "error does not name the file: {err}"

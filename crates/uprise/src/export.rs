@@ -1,6 +1,7 @@
 //! `uprise export`: a trained policy out for a robot, as ONNX with everything a controller
 //! on the robot needs to use it in its metadata (joint order, default pose, action scales,
-//! PD gains, control period, observation layout and scales).
+//! PD gains, effort and velocity limits and the motor model, control period, observation
+//! layout and scales).
 
 use std::path::PathBuf;
 
@@ -106,6 +107,21 @@ fn metadata(policy: &Policy, robot: &Robot) -> Vec<(String, String)> {
             "leg_kd".into(),
             join(robot.leg_dofs.iter().map(|&d| gains(d).1)),
         ),
+        (
+            "leg_effort_limit".into(),
+            join(robot.leg_dofs.iter().map(|&d| model.dof[d].effort)),
+        ),
+        (
+            "leg_velocity_limit".into(),
+            join(robot.leg_dofs.iter().map(|&d| model.dof[d].velocity)),
+        ),
+        // `dc`: trained on motors whose torque falls to zero at the velocity limit
+        // (`leg_saturation_effort` at rest); `ideal`: the effort limit at any speed.
+        ("motors".into(), crate::eval::motor_name(model).into()),
+        (
+            "leg_saturation_effort".into(),
+            join(robot.leg_dofs.iter().map(|&d| model.dof[d].saturation)),
+        ),
         ("wheel_joints".into(), join(&wheel_names)),
         (
             "wheel_action_scale".into(),
@@ -210,6 +226,7 @@ mod tests {
         assert_eq!(&bytes[..2], &[0x08, 8], "starts with ir_version 8");
         let text = String::from_utf8_lossy(&bytes);
         assert!(text.contains("FL_hip_joint") && text.contains("leg_action_scale"));
+        assert!(text.contains("leg_velocity_limit") && text.contains("motors"));
         let s: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("s.json")).unwrap()).unwrap();
         assert_eq!(s["obs"][0].as_array().unwrap().len(), 90);

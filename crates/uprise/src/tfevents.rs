@@ -147,5 +147,6 @@ mod tests {
         }
         assert_eq!(records, 2);
         assert!(bytes.windows(12).any(|w| w == b"train/reward"));
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
