@@ -80,6 +80,20 @@ impl Normalizer {
         y * (self.var[j].sqrt() + EPS) + self.mean[j]
     }
 
+    /// Statistics that apply the affine map `(mean, inv_std)` of [`Normalizer::affine`] (a
+    /// saved policy's), weighted as `count` vectors seen against those merged later.
+    pub fn from_affine(mean: &[f32], inv_std: &[f32], count: f64) -> Normalizer {
+        let var = inv_std
+            .iter()
+            .map(|&inv| (1.0 / inv as f64 - EPS).max(0.0).powi(2))
+            .collect();
+        Normalizer {
+            mean: mean.iter().map(|&m| m as f64).collect(),
+            var,
+            count,
+        }
+    }
+
     /// The affine map as f32 `(mean, 1 / (std + eps))`, for exporting.
     pub fn affine(&self) -> (Vec<f32>, Vec<f32>) {
         let mean = self.mean.iter().map(|m| *m as f32).collect();
@@ -118,5 +132,15 @@ mod tests {
         norm.apply(&data, 30, &mut out);
         let m0: f32 = (0..30).map(|r| out[r * 2]).sum::<f32>() / 30.0;
         assert!(m0.abs() < 1e-5, "normalised mean {m0}");
+
+        // Rebuilt from its exported map, it normalises the same way.
+        let (mean, inv) = norm.affine();
+        let back = Normalizer::from_affine(&mean, &inv, norm.count);
+        let mut again = vec![0.0f32; 60];
+        back.apply(&data, 30, &mut again);
+        for (a, b) in again.iter().zip(&out) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+        assert_eq!(back.count, 30.0);
     }
 }

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::Adam;
 use crate::mlp::{Activation, Mlp, MlpCache};
 use crate::normalizer::Normalizer;
+use crate::policy::Policy;
 use crate::VecEnv;
 
 /// PPO hyperparameters; defaults are rsl_rl's and the paper's lineage.
@@ -223,6 +224,9 @@ pub struct Ppo {
     pub value_norm: Option<Normalizer>,
     /// Sampling and shuffling.
     pub rng: ChaCha8Rng,
+    /// Update the critic only (a run started from a trained policy lets its fresh critic
+    /// learn the returns before their advantages move the actor).
+    pub critic_only: bool,
     n_envs: usize,
     n_obs: usize,
     n_critic: usize,
@@ -367,6 +371,7 @@ impl Ppo {
             actor,
             critic,
             log_std,
+            critic_only: false,
             rng,
             n_envs,
             n_obs,
@@ -516,6 +521,45 @@ impl Ppo {
             .for_each(|a| *a = (*a - mean) * inv);
     }
 
+    /// Starts the actor from a trained policy: its weights and, when both normalise, its
+    /// observation statistics, weighted as `samples` observations against those to come.
+    /// The critic, the log-std (`init_std`) and the optimiser stay fresh. Errors say what
+    /// does not match.
+    pub fn init_actor(&mut self, policy: &Policy, samples: f64) -> Result<(), String> {
+        if policy.actor.sizes != self.actor.sizes {
+            return Err(format!(
+                "actor layers {:?}, but this run's are {:?} (observation, ppo.actor_hidden, actions)",
+                policy.actor.sizes, self.actor.sizes
+            ));
+        }
+        if policy.actor.activation != self.actor.activation {
+            return Err(format!(
+                "activation {:?}, but this run's ppo.activation is {:?}",
+                policy.actor.activation, self.actor.activation
+            ));
+        }
+        match (&mut self.obs_norm, policy.obs_mean.is_empty()) {
+            (Some(norm), false) => {
+                *norm = Normalizer::from_affine(&policy.obs_mean, &policy.obs_inv_std, samples)
+            }
+            (None, true) => {}
+            (Some(_), true) => {
+                return Err(
+                    "no observation normaliser, but this run's ppo.obs_normalization is true"
+                        .into(),
+                )
+            }
+            (None, false) => {
+                return Err(
+                    "an observation normaliser, but this run's ppo.obs_normalization is false"
+                        .into(),
+                )
+            }
+        }
+        self.actor.params.copy_from_slice(&policy.actor.params);
+        Ok(())
+    }
+
     /// `epochs` passes of `minibatches` clipped-PPO steps over the stored rollout; empties the
     /// storage.
     pub fn update(&mut self) -> UpdateStats {
@@ -649,7 +693,7 @@ impl Ppo {
                 }
                 // Adaptive learning rate (rsl_rl): /1.5 above 2x the KL target, x1.5 below half.
                 let kl = kl_sum / mb as f32;
-                if self.cfg.adaptive_lr {
+                if self.cfg.adaptive_lr && !self.critic_only {
                     if kl > 2.0 * self.cfg.desired_kl {
                         self.lr = (self.lr / 1.5).max(1e-5);
                     } else if kl < 0.5 * self.cfg.desired_kl && kl > 0.0 {
@@ -657,9 +701,11 @@ impl Ppo {
                     }
                 }
                 let lr = self.lr;
-                self.opt[0].step(&mut self.actor.params, &self.grads[0], lr);
+                if !self.critic_only {
+                    self.opt[0].step(&mut self.actor.params, &self.grads[0], lr);
+                    self.opt[2].step(&mut self.log_std, &self.grads[2], lr);
+                }
                 self.opt[1].step(&mut self.critic.params, &self.grads[1], lr);
-                self.opt[2].step(&mut self.log_std, &self.grads[2], lr);
                 stats.surrogate += surr_sum * inv_b;
                 stats.value_loss += vl_sum * inv_b;
                 stats.clip_fraction += clipped * inv_b;

@@ -302,3 +302,90 @@ fn checkpoints_round_trip_and_bad_files_name_the_problem() {
     assert!(!dir.join("model.safetensors.tmp").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn an_agent_started_from_a_saved_policy_acts_like_it_and_first_trains_only_its_critic() {
+    use uprise_learn::policy::{Policy, PolicyMeta};
+    let cfg = PpoConfig {
+        obs_normalization: true,
+        value_normalization: true,
+        ..small_config()
+    };
+    let mut env = Pendulum::new(64, 6);
+    env.reset();
+    let mut trained = Ppo::new(cfg.clone(), 64, 3, 3, 1, 11);
+    let mut actions = Vec::new();
+    for _ in 0..20 {
+        trained.iteration(&mut env, &mut actions, |_| {});
+    }
+    let meta = PolicyMeta {
+        robot: "pendulum".into(),
+        wheels: uprise_robot::WheelMode::Active,
+        task: uprise_task::TaskConfig::default(),
+        iteration: 20,
+    };
+    let policy = Policy::from_ppo(&trained, meta);
+
+    // A fresh agent (another seed) started from the policy gives its mean actions.
+    let mut fresh = Ppo::new(cfg.clone(), 64, 3, 3, 1, 12);
+    fresh.init_actor(&policy, 1e6).unwrap();
+    let obs = env.obs.clone();
+    let (mut want, mut got) = (vec![0.0; 64], vec![0.0; 64]);
+    trained.act_mean(&obs, 64, &mut want);
+    fresh.act_mean(&obs, 64, &mut got);
+    let worst = want
+        .iter()
+        .zip(&got)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "actions differ by {worst}");
+    assert!(want.iter().any(|a| a.abs() > 1e-3), "a trained policy acts");
+
+    // Critic-only iterations leave the actor and its std bit for bit, and move the critic.
+    fresh.critic_only = true;
+    let (actor, log_std, critic) = (
+        fresh.actor.params.clone(),
+        fresh.log_std.clone(),
+        fresh.critic.params.clone(),
+    );
+    for _ in 0..2 {
+        fresh.iteration(&mut env, &mut actions, |_| {});
+    }
+    assert_eq!(fresh.actor.params, actor);
+    assert_eq!(fresh.log_std, log_std);
+    assert_ne!(fresh.critic.params, critic);
+    fresh.critic_only = false;
+    fresh.iteration(&mut env, &mut actions, |_| {});
+    assert_ne!(fresh.actor.params, actor);
+
+    // Layers or normalisation that do not match are refused, naming what differs.
+    let mut wider = Ppo::new(
+        PpoConfig {
+            actor_hidden: vec![64, 32],
+            ..cfg.clone()
+        },
+        64,
+        3,
+        3,
+        1,
+        1,
+    );
+    let e = wider.init_actor(&policy, 1e6).unwrap_err();
+    assert!(
+        e.contains("actor layers") && e.contains("ppo.actor_hidden"),
+        "{e}"
+    );
+    let mut plain = Ppo::new(
+        PpoConfig {
+            obs_normalization: false,
+            ..cfg
+        },
+        64,
+        3,
+        3,
+        1,
+        1,
+    );
+    let e = plain.init_actor(&policy, 1e6).unwrap_err();
+    assert!(e.contains("ppo.obs_normalization"), "{e}");
+}

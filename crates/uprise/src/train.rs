@@ -40,6 +40,12 @@ pub struct TrainConfig {
     pub eval_every: usize,
     /// Falls per such evaluation (always the same ones).
     pub eval_episodes: usize,
+    /// The policy file the actor started from (`--init`); none: from scratch.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init: Option<String>,
+    /// With `init`, the first this many iterations train only the fresh critic, so that
+    /// its first guesses of the returns do not steer the trained actor.
+    pub init_critic_iterations: usize,
     /// The recovery task.
     pub task: TaskConfig,
     /// The learner.
@@ -58,6 +64,8 @@ impl Default for TrainConfig {
             checkpoint_every: 50,
             eval_every: 50,
             eval_episodes: 256,
+            init: None,
+            init_critic_iterations: 20,
             task: TaskConfig::default(),
             // The task's returns run into the thousands, where rsl_rl's value-loss clipping
             // (0.2 per update) stalls the critic: measured on Go2-W with 1024 envs, the mean
@@ -105,6 +113,10 @@ pub struct TrainArgs {
     /// Continue the run in this folder from its last checkpoint.
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Start a new run's actor from a trained policy (a file, or a folder holding
+    /// policy.safetensors): a fine-tune on other settings, e.g. another motor model.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 /// Sets `key` (dotted) to `value` (parsed as TOML, else as a string) in `table`.
@@ -189,6 +201,9 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     }
     if let Some(s) = args.seed {
         cfg.seed = s;
+    }
+    if let Some(p) = &args.init {
+        cfg.init = Some(crate::eval::policy_file(p).display().to_string());
     }
     cfg.validate().map_err(|e| {
         let (key, msg) = e.split_once(": ").unwrap_or(("", &e));
@@ -354,6 +369,13 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         None => None,
     };
+    if let (Some(r), Some(_)) = (&args.resume, &args.init) {
+        return Err(format!(
+            "--resume {} --init: a resumed run goes on from its own checkpoint; --init starts a new run",
+            r.display()
+        )
+        .into());
+    }
     if let (Some(r), Some(o)) = (&args.resume, &args.out) {
         if r != o {
             return Err(format!(
@@ -412,6 +434,23 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     // The deterministic success and iteration of `policy_best.safetensors`, carried in the
     // checkpoint (exactly: the log rounds it).
     let mut best: Option<(f64, usize)> = None;
+    if let (None, Some(path)) = (&args.resume, &cfg.init) {
+        let policy = Policy::load(Path::new(path))?;
+        // The policy's normaliser counts as the samples of its training at this run's size.
+        let seen = (policy.meta.iteration * cfg.envs * cfg.ppo.num_steps) as f64;
+        ppo.init_actor(&policy, seen.max(1.0))
+            .map_err(|e| format!("{path}: {e}"))?;
+        println!(
+            "actor from {path} (iteration {}, robot {}); the first {} iterations train only the critic",
+            policy.meta.iteration, policy.meta.robot, cfg.init_critic_iterations
+        );
+        let mut trained_with = cfg.clone();
+        trained_with.task = policy.meta.task.clone();
+        trained_with.robot = policy.meta.robot.clone();
+        for (k, old, new) in changed_keys(&trained_with, &cfg) {
+            println!("  {k}: {old} (the policy's) -> {new}");
+        }
+    }
     if args.resume.is_some() {
         let (it, meta) = checkpoint::load(&mut ppo, &ckpt)?;
         start = it;
@@ -578,6 +617,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut samples = start * n * cfg.ppo.num_steps;
     for it in start..cfg.iterations {
         let t_it = Instant::now();
+        ppo.critic_only = cfg.init.is_some() && it < cfg.init_critic_iterations;
         let (mut episodes, mut successes, mut returns) = (0usize, 0usize, 0.0f64);
         let mut terms = [0.0f64; TERM_NAMES.len()];
         let steps = cfg.ppo.num_steps as f64;
@@ -735,6 +775,7 @@ mod tests {
             seed: None,
             out: None,
             resume: None,
+            init: None,
         }
     }
 
@@ -928,6 +969,36 @@ mod tests {
             toml::from_str(&std::fs::read_to_string(split.join("config.toml")).unwrap()).unwrap();
         assert_eq!(now.ppo.entropy_coef, 0.0);
         assert_eq!(now.iterations, 6);
+
+        // A new run started from the finished run's policy keeps its actor through the
+        // critic-only iterations, and its config says where it started.
+        let tuned = base.join("init");
+        let mut from = tiny(&tuned, 2, false);
+        from.init = Some(whole.clone());
+        from.set.push("init_critic_iterations=2".into());
+        run(from).unwrap();
+        let before = Policy::load(&whole.join("policy.safetensors")).unwrap();
+        let after = Policy::load(&tuned.join("policy.safetensors")).unwrap();
+        assert!(before.actor.params == after.actor.params, "the actor moved");
+        let cfg: TrainConfig =
+            toml::from_str(&std::fs::read_to_string(tuned.join("config.toml")).unwrap()).unwrap();
+        let want = whole.join("policy.safetensors").display().to_string();
+        assert_eq!(cfg.init, Some(want));
+        // A policy of other layers is refused before anything is written, naming the file.
+        let wide = base.join("init-wide");
+        let mut other = tiny(&wide, 2, false);
+        other.init = Some(whole.clone());
+        other.set.push("ppo.actor_hidden=[8]".into());
+        let e = run(other).unwrap_err().to_string();
+        assert!(
+            e.contains("policy.safetensors") && e.contains("actor layers"),
+            "{e}"
+        );
+        assert!(!wide.exists(), "a refused run made its folder");
+        let mut both = tiny(&split, 8, true);
+        both.init = Some(whole.clone());
+        let e = run(both).unwrap_err().to_string();
+        assert!(e.contains("--init starts a new run"), "{e}");
         std::fs::remove_dir_all(&base).ok();
     }
 
