@@ -21,6 +21,7 @@ use std::sync::Once;
 use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::eval::{JointStats, Results, Table};
 use crate::pca::Pca;
@@ -205,11 +206,26 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
         1.0
     };
     let width = (160 + n as u32 * (g as u32 + 1) * 22).clamp(800, 1600);
-    render(path, width, 560, |root| {
+    // Labels wider than their category's slot are set vertically, below the axis.
+    let longest = b
+        .categories
+        .iter()
+        .map(|c| c.chars().count())
+        .max()
+        .unwrap_or(0) as u32;
+    let vertical = longest * 7 > (width - 100) / n.max(1) as u32;
+    let label_area = if vertical { 16 + longest * 7 } else { 40 };
+    register_font(); // the styles below look the font up now, before `render`
+    let label_style = if vertical {
+        (FONT, 13).into_font().transform(FontTransform::Rotate90)
+    } else {
+        (FONT, 13).into_font()
+    };
+    render(path, width, 520 + label_area, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(&b.title, (FONT, 22))
             .margin(12)
-            .x_label_area_size(40)
+            .x_label_area_size(label_area)
             .y_label_area_size(70)
             .build_cartesian_2d((0..segs).into_segmented(), 0f64..ymax)?;
         let cats = b.categories.clone();
@@ -219,7 +235,7 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
             .disable_x_mesh()
             .x_labels(segs as usize + 1)
             .x_label_formatter(&move |v| match v {
-                SegmentValue::CenterOf(i) if i.rem_euclid(slots) == mid => {
+                SegmentValue::CenterOf(i) if i.rem_euclid(slots) == mid && !vertical => {
                     cats.get((i / slots) as usize).cloned().unwrap_or_default()
                 }
                 _ => String::new(),
@@ -228,6 +244,16 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
             .label_style((FONT, 13))
             .axis_desc_style((FONT, 15))
             .draw()?;
+        if vertical {
+            // Drawn here: plotters centres its axis labels on the tick, so a turned one
+            // would reach up into the plot.
+            let style = TextStyle::from(label_style.clone()).pos(Pos::new(HPos::Left, VPos::Top));
+            for (i, c) in b.categories.iter().enumerate() {
+                let seg = i as i32 * slots + mid;
+                let (x, y) = chart.backend_coord(&(SegmentValue::CenterOf(seg), 0.0));
+                root.draw(&Text::new(c.clone(), (x + 7, y + 8), style.clone()))?;
+            }
+        }
         for (s, (name, vals, errs)) in b.series.iter().enumerate() {
             let c = color(s);
             chart
@@ -918,10 +944,11 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         "\n## 3. Base height over the episode (Fig. \"height\")\n"
     );
     let _ = writeln!(w.md, "Paper (KYON, 2048 episodes): both modes reach the 0.42 m target within 0.7 s; the fixed-wheel (pure legged) group fluctuates more, variance 0.102 at t = 1 s; the wheel-leg group has lower variance in both phases.\n");
-    let _ = writeln!(w.md, "| results | mean at 0.7 s (m) | variance at 1 s (m^2) | variance over 0.7..1.5 s (mean, m^2) | first time the mean passes the success height (s) | final mean (m) |");
-    let _ = writeln!(w.md, "|---|---:|---:|---:|---:|---:|");
     for r in &robots {
         let group: Vec<&&Input> = flat.iter().filter(|i| &i.res.metrics.robot == r).collect();
+        // A header per robot: a figure between two tables ends the first.
+        let _ = writeln!(w.md, "| results | mean at 0.7 s (m) | variance at 1 s (m^2) | variance over 0.7..1.5 s (mean, m^2) | first time the mean passes the success height (s) | final mean (m) |");
+        let _ = writeln!(w.md, "|---|---:|---:|---:|---:|---:|");
         let mut series = Vec::new();
         for i in &group {
             let m = &i.res.metrics;
@@ -1088,8 +1115,6 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     // --- 5. PCA -------------------------------------------------------------------------------------
     let _ = writeln!(w.md, "\n## 5. PCA of the action sequences (Fig. \"pca\")\n");
     let _ = writeln!(w.md, "Each episode's mean actions over the recovery phase, flattened (steps x actions), one sample per episode; PCA by subspace iteration (the leading two eigenpairs), variances normalised by n - 1. \"own\": PCA of that folder alone (the paper's per-policy figures); \"joint\": the variance of its projections on the PCs fitted to all folders of the robot together (the scatter). Paper (KYON, 2048 episodes): ED PC1 20.91, PC2 9.72; baseline PC1 17.33, PC2 5.22.\n");
-    let _ = writeln!(w.md, "| results | samples x dims | ours own: var PC1 | var PC2 | PC1+PC2 share of total | ours joint: var PC1 | var PC2 | paper: var PC1 | var PC2 |");
-    let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
     for r in &robots {
         let group: Vec<&&Input> = flat
             .iter()
@@ -1098,6 +1123,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         if group.is_empty() {
             continue;
         }
+        let _ = writeln!(w.md, "| results | samples x dims | ours own: var PC1 | var PC2 | PC1+PC2 share of total | ours joint: var PC1 | var PC2 | paper: var PC1 | var PC2 |");
+        let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
         let dim = group[0].res.action_len;
         let group: Vec<&&&Input> = group.iter().filter(|i| i.res.action_len == dim).collect();
         let mut pooled: Vec<f32> = Vec::new();
@@ -1743,6 +1770,15 @@ mod tests {
             pct(dc_metrics.success_rate)
         )));
         assert!(md.contains("torque_go2w-dc.png"));
+        // Every table has its header: each run of table lines starts with one, then "|---".
+        let lines: Vec<&str> = md.lines().collect();
+        for (k, l) in lines.iter().enumerate() {
+            let starts = l.starts_with('|') && (k == 0 || !lines[k - 1].starts_with('|'));
+            if starts {
+                let next = lines.get(k + 1).copied().unwrap_or("");
+                assert!(next.starts_with("|---"), "a table without its header: {l}");
+            }
+        }
         assert!(md.contains(&format!(
             "| go2w ED active | Go2-W | ED | active | 12 | {} |",
             pct(ed_metrics.success_rate)
