@@ -215,12 +215,6 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
         .unwrap_or(0) as u32;
     let vertical = longest * 7 > (width - 100) / n.max(1) as u32;
     let label_area = if vertical { 16 + longest * 7 } else { 40 };
-    register_font(); // the styles below look the font up now, before `render`
-    let label_style = if vertical {
-        (FONT, 13).into_font().transform(FontTransform::Rotate90)
-    } else {
-        (FONT, 13).into_font()
-    };
     render(path, width, 520 + label_area, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(&b.title, (FONT, 22))
@@ -247,7 +241,8 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
         if vertical {
             // Drawn here: plotters centres its axis labels on the tick, so a turned one
             // would reach up into the plot.
-            let style = TextStyle::from(label_style.clone()).pos(Pos::new(HPos::Left, VPos::Top));
+            let style = TextStyle::from((FONT, 13).into_font().transform(FontTransform::Rotate90))
+                .pos(Pos::new(HPos::Left, VPos::Top));
             for (i, c) in b.categories.iter().enumerate() {
                 let seg = i as i32 * slots + mid;
                 let (x, y) = chart.backend_coord(&(SegmentValue::CenterOf(seg), 0.0));
