@@ -114,7 +114,9 @@ pub struct TrainArgs {
     #[arg(long)]
     resume: Option<PathBuf>,
     /// Start a new run's actor from a trained policy (a file, or a folder holding
-    /// policy.safetensors): a fine-tune on other settings, e.g. another motor model.
+    /// policy.safetensors): a fine-tune on other settings, e.g. another motor model. The
+    /// action std and curriculum weight start where the policy's run had them (its
+    /// metrics.csv), unless set.
     #[arg(long)]
     init: Option<PathBuf>,
 }
@@ -203,7 +205,36 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         cfg.seed = s;
     }
     if let Some(p) = &args.init {
-        cfg.init = Some(crate::eval::policy_file(p).display().to_string());
+        let file = crate::eval::policy_file(p);
+        // A fine-tune goes on from where the policy's own run left its exploration and its
+        // curriculum, unless the inputs say otherwise.
+        let open = ["ppo.init_std", "task.reward.cw0"].map(|k| blame(k) == "defaults");
+        if open.iter().any(|&o| o) {
+            let iteration = Policy::load(&file)
+                .map_err(|e| e.to_string())?
+                .meta
+                .iteration;
+            match policy_run_state(&file, iteration)? {
+                Some((std, cw)) => {
+                    let (log, _) = run_log(&file);
+                    if open[0] {
+                        cfg.ppo.init_std = std as f32;
+                        println!("ppo.init_std = {std} (action_std of {} at iteration {iteration})", log.display());
+                    }
+                    if open[1] {
+                        cfg.task.reward.cw0 = cw;
+                        println!("task.reward.cw0 = {cw} (cw of {} at iteration {iteration})", log.display());
+                    }
+                }
+                None => println!(
+                    "{}: no training log beside it with iteration {iteration}; ppo.init_std and task.reward.cw0 keep their values ({} and {})",
+                    file.display(),
+                    cfg.ppo.init_std,
+                    cfg.task.reward.cw0
+                ),
+            }
+        }
+        cfg.init = Some(file.display().to_string());
     }
     cfg.validate().map_err(|e| {
         let (key, msg) = e.split_once(": ").unwrap_or(("", &e));
@@ -216,6 +247,57 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         ));
     }
     Ok(cfg)
+}
+
+/// The training log beside a policy file, and whether it is there.
+fn run_log(policy: &Path) -> (PathBuf, bool) {
+    let log = policy.with_file_name("metrics.csv");
+    let there = log.is_file();
+    (log, there)
+}
+
+/// The action std and curriculum weight at `iteration` in the training log beside
+/// `policy` (`metrics.csv`); none without a log or without that iteration in it. A log that
+/// is there but cannot be read is an error naming it.
+fn policy_run_state(policy: &Path, iteration: usize) -> Result<Option<(f64, f64)>, String> {
+    let (log, there) = run_log(policy);
+    if !there {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| format!("{}: no column '{name}' in its header", log.display()))
+    };
+    let (it_col, std_col, cw_col) = (column("iteration")?, column("action_std")?, column("cw")?);
+    for (n, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.get(it_col).and_then(|f| f.parse::<usize>().ok()) != Some(iteration) {
+            continue;
+        }
+        let number = |col: usize, name: &str| {
+            fields
+                .get(col)
+                .and_then(|f| f.parse::<f64>().ok())
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .ok_or_else(|| {
+                    format!(
+                        "{}: line {}: '{name}' is not a positive number",
+                        log.display(),
+                        n + 2
+                    )
+                })
+        };
+        return Ok(Some((
+            number(std_col, "action_std")?,
+            number(cw_col, "cw")?,
+        )));
+    }
+    Ok(None)
 }
 
 /// Whether the dotted `key` names an entry of `table`.
@@ -984,6 +1066,46 @@ mod tests {
             toml::from_str(&std::fs::read_to_string(tuned.join("config.toml")).unwrap()).unwrap();
         let want = whole.join("policy.safetensors").display().to_string();
         assert_eq!(cfg.init, Some(want));
+        // Its std and curriculum weight are where the policy's run left them: here a log
+        // beside a copy of the policy, with numbers no default has.
+        let logged = base.join("logged");
+        std::fs::create_dir_all(&logged).unwrap();
+        std::fs::copy(
+            whole.join("policy.safetensors"),
+            logged.join("policy.safetensors"),
+        )
+        .unwrap();
+        let log = |rows: &str| {
+            let header = "iteration,samples,cw,lr,action_std";
+            std::fs::write(logged.join("metrics.csv"), format!("{header}\n{rows}")).unwrap();
+        };
+        let it = before.meta.iteration;
+        log(&format!(
+            "{},1,0.5,1e-3,0.9\n{it},2,0.77,1e-3,0.61\n",
+            it - 1
+        ));
+        let mut from = tiny(&base.join("unused"), 2, false);
+        from.init = Some(logged.clone());
+        let cfg = resolve(&from, None).unwrap();
+        assert_eq!((cfg.ppo.init_std, cfg.task.reward.cw0), (0.61, 0.77));
+        // What the inputs set stays.
+        from.set.push("ppo.init_std=0.5".into());
+        let cfg = resolve(&from, None).unwrap();
+        assert_eq!((cfg.ppo.init_std, cfg.task.reward.cw0), (0.5, 0.77));
+        from.set.pop();
+        // A log without the policy's iteration, or none, leaves the defaults; a broken one
+        // is named.
+        let defaults = TrainConfig::default();
+        let plain = (defaults.ppo.init_std, defaults.task.reward.cw0);
+        log(&format!("{},1,0.5,1e-3,0.9\n", it + 1));
+        let cfg = resolve(&from, None).unwrap();
+        assert_eq!((cfg.ppo.init_std, cfg.task.reward.cw0), plain);
+        log(&format!("{it},2,abc,1e-3,0.61\n"));
+        let e = resolve(&from, None).unwrap_err();
+        assert!(e.contains("metrics.csv: line 2: 'cw'"), "{e}");
+        std::fs::remove_file(logged.join("metrics.csv")).unwrap();
+        let cfg = resolve(&from, None).unwrap();
+        assert_eq!((cfg.ppo.init_std, cfg.task.reward.cw0), plain);
         // A policy of other layers is refused before anything is written, naming the file.
         let wide = base.join("init-wide");
         let mut other = tiny(&wide, 2, false);
