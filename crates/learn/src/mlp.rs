@@ -2,6 +2,8 @@
 //! flat `f32` vector, matrix products on the `gemm` crate. Scratch buffers live in an
 //! [`MlpCache`] sized once for the largest batch, so no minibatch allocates.
 
+use std::cell::Cell;
+
 use gemm::{gemm, Parallelism};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -101,6 +103,31 @@ impl Real for f64 {
     const ONE: f64 = 1.0;
 }
 
+thread_local! {
+    /// Set while this thread runs a pass beside another one (see [`serial`]).
+    static SERIAL: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with every product and element-wise pass of this module on the calling thread
+/// alone. Two networks' passes run side by side (`rayon::join`), one per core, keep both
+/// cores busier than each pass split over both: a 128-wide layer's products split poorly.
+/// The results are the same bits either way (no reduction is split between threads).
+pub fn serial<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.set(self.0);
+        }
+    }
+    let _restore = Restore(SERIAL.replace(true));
+    f()
+}
+
+/// Whether this module's work may split over the thread pool here.
+fn parallel() -> bool {
+    !SERIAL.get() && rayon::current_num_threads() > 1
+}
+
 /// `dst[m x n] (+)= lhs[m x k] * rhs[k x n]`, `dst` row-major, the operands with the given
 /// (row, column) strides (a transpose is a swap of the two). Panics if the strides address
 /// an element outside a slice.
@@ -134,9 +161,8 @@ pub fn matmul<T: Real>(
         k == 0 || last(k, n, rhs_rs, rhs_cs) < rhs.len(),
         "rhs too short"
     );
-    let threads = rayon::current_num_threads();
-    let par = if threads > 1 && m * n * k > 1 << 16 {
-        Parallelism::Rayon(threads)
+    let par = if parallel() && m * n * k > 1 << 16 {
+        Parallelism::Rayon(rayon::current_num_threads())
     } else {
         Parallelism::None
     };
@@ -287,7 +313,7 @@ impl Mlp {
                 }
             };
             // Element-wise, so the split over threads cannot change a bit.
-            if batch * o >= PAR_ELEMENTS {
+            if parallel() && batch * o >= PAR_ELEMENTS {
                 y.par_chunks_mut(ROWS_PER_TASK * o)
                     .for_each(|c| c.chunks_mut(o).for_each(rows));
             } else {
@@ -324,7 +350,7 @@ impl Mlp {
             if l != n - 1 {
                 let yl = &y[l][..batch * o];
                 let act = self.activation;
-                if batch * o >= PAR_ELEMENTS {
+                if parallel() && batch * o >= PAR_ELEMENTS {
                     let chunk = ROWS_PER_TASK * o;
                     dz.par_chunks_mut(chunk)
                         .zip(yl.par_chunks(chunk))
@@ -383,7 +409,7 @@ fn sum_rows(m: &[f32], cols: usize, acc: &mut [f32]) {
                 .for_each(|(a, v)| *a += v);
         }
     };
-    if m.len() >= PAR_ELEMENTS && cols > BLOCK {
+    if parallel() && m.len() >= PAR_ELEMENTS && cols > BLOCK {
         acc.par_chunks_mut(BLOCK).enumerate().for_each(block);
     } else {
         acc.chunks_mut(BLOCK).enumerate().for_each(block);

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
-use crate::mlp::{Activation, Mlp, MlpCache};
+use crate::mlp::{serial, Activation, Mlp, MlpCache};
 use crate::normalizer::Normalizer;
 use crate::policy::Policy;
 use crate::VecEnv;
@@ -197,6 +197,10 @@ struct Batch {
     d_mu: Vec<f32>,
     d_v: Vec<f32>,
     index: Vec<usize>,
+    /// Per action: the std now, at the rollout, and the log of their ratio.
+    std: Vec<f32>,
+    old_std: Vec<f32>,
+    log_std_ratio: Vec<f32>,
 }
 
 /// The agent: actor, critic, optimiser state, rollout storage.
@@ -344,6 +348,9 @@ impl Ppo {
             d_mu: vec![0.0; mb * n_act],
             d_v: vec![0.0; mb],
             index: (0..total).collect(),
+            std: vec![0.0; n_act],
+            old_std: vec![0.0; n_act],
+            log_std_ratio: vec![0.0; n_act],
         };
         Ppo {
             opt: [
@@ -577,12 +584,16 @@ impl Ppo {
                 let s = &self.storage;
                 gather_rows(&mut self.batch.obs, &s.obs, ids, n_obs);
                 gather_rows(&mut self.batch.critic_obs, &s.critic_obs, ids, n_critic);
-                self.actor.forward(&self.batch.obs, mb, &mut self.mb_actor);
-                self.critic
-                    .forward(&self.batch.critic_obs, mb, &mut self.mb_critic);
+                // The two networks side by side, one per core (see `mlp::serial`).
+                let (actor, critic) = (&self.actor, &self.critic);
+                let (ca, cc) = (&mut self.mb_actor, &mut self.mb_critic);
+                let (xa, xc) = (&self.batch.obs, &self.batch.critic_obs);
+                rayon::join(
+                    || serial(|| actor.forward(xa, mb, ca)),
+                    || serial(|| critic.forward(xc, mb, cc)),
+                );
                 let mu = self.actor.output(&self.mb_actor, mb);
                 let v = self.critic.output(&self.mb_critic, mb);
-                let std: Vec<f32> = self.log_std.iter().map(|l| l.exp()).collect();
                 let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
                 self.grads
                     .iter_mut()
@@ -590,12 +601,14 @@ impl Ppo {
                 let (clip, inv_b) = (self.cfg.clip, 1.0 / mb as f32);
                 let (mut surr_sum, mut vl_sum, mut kl_sum, mut clipped) =
                     (0.0f32, 0.0f32, 0.0f32, 0.0f32);
-                let old_std: Vec<f32> = self.rollout_log_std.iter().map(|l| l.exp()).collect();
-                let log_std_ratio: Vec<f32> = std
-                    .iter()
-                    .zip(&old_std)
-                    .map(|(s, o)| (s / o).ln())
-                    .collect();
+                for j in 0..na {
+                    let (now, then) = (self.log_std[j].exp(), self.rollout_log_std[j].exp());
+                    self.batch.std[j] = now;
+                    self.batch.old_std[j] = then;
+                    self.batch.log_std_ratio[j] = (now / then).ln();
+                }
+                let (std, old_std) = (&self.batch.std, &self.batch.old_std);
+                let log_std_ratio = &self.batch.log_std_ratio;
                 for (r, &i) in ids.iter().enumerate() {
                     // log pi(a|s) under the current parameters.
                     let mut quad = 0.0;
@@ -656,21 +669,13 @@ impl Ppo {
                 for g in self.grads[2].iter_mut() {
                     *g -= self.cfg.entropy_coef;
                 }
-                let d_mu = &self.batch.d_mu[..mb * na];
-                self.actor.backward(
-                    &self.batch.obs,
-                    mb,
-                    &mut self.mb_actor,
-                    d_mu,
-                    &mut self.grads[0],
-                );
-                let d_v = &self.batch.d_v[..mb];
-                self.critic.backward(
-                    &self.batch.critic_obs,
-                    mb,
-                    &mut self.mb_critic,
-                    d_v,
-                    &mut self.grads[1],
+                let (d_mu, d_v) = (&self.batch.d_mu[..mb * na], &self.batch.d_v[..mb]);
+                let (xa, xc) = (&self.batch.obs, &self.batch.critic_obs);
+                let (ca, cc) = (&mut self.mb_actor, &mut self.mb_critic);
+                let [ga, gc, _] = &mut self.grads;
+                rayon::join(
+                    || serial(|| actor.backward(xa, mb, ca, d_mu, ga)),
+                    || serial(|| critic.backward(xc, mb, cc, d_v, gc)),
                 );
                 // Gradient-norm clip, the policy (actor and log-std) and the critic apart: with
                 // returns in the hundreds the value loss's gradient would otherwise set the

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use uprise_learn::mlp::{matmul, Mlp};
+use uprise_learn::mlp::{matmul, serial, Mlp};
 use uprise_learn::ppo::Ppo;
 use uprise_robot::Robot;
 use uprise_sim::model::Options;
@@ -26,15 +26,14 @@ fn train_flops(net: &Mlp, batch: usize) -> f64 {
     f
 }
 
-/// GFLOP/s of the matrix products alone of a forward and backward pass of `net` on `batch`
-/// rows, through the same kernel the networks use.
-fn matmul_rate(net: &Mlp, batch: usize, reps: usize) -> f64 {
+/// The matrix products alone of a forward and backward pass of `net` on `batch` rows,
+/// `reps` times, through the same kernel the networks use.
+fn products(net: &Mlp, batch: usize, reps: usize) {
     let widest = *net.sizes.iter().max().expect("layers");
     let a = vec![0.5f32; batch * widest];
     let w = vec![0.25f32; widest * widest];
     let mut out = vec![0.0f32; batch * widest];
     let mut gw = vec![0.0f32; widest * widest];
-    let t0 = Instant::now();
     for _ in 0..reps {
         for l in 0..net.layers() {
             let (i, o) = (net.sizes[l], net.sizes[l + 1]);
@@ -46,7 +45,24 @@ fn matmul_rate(net: &Mlp, batch: usize, reps: usize) -> f64 {
             }
         }
     }
-    train_flops(net, batch) * reps as f64 / t0.elapsed().as_secs_f64() / 1e9
+}
+
+/// GFLOP/s of both networks' products on `batch` rows: one network after the other, each
+/// product split over the thread pool, or (`side_by_side`) the two at once, one per thread,
+/// as the update runs them.
+fn matmul_rate(actor: &Mlp, critic: &Mlp, batch: usize, reps: usize, side_by_side: bool) -> f64 {
+    let t0 = Instant::now();
+    if side_by_side {
+        rayon::join(
+            || serial(|| products(actor, batch, reps)),
+            || serial(|| products(critic, batch, reps)),
+        );
+    } else {
+        products(actor, batch, reps);
+        products(critic, batch, reps);
+    }
+    let flops = train_flops(actor, batch) + train_flops(critic, batch);
+    flops * reps as f64 / t0.elapsed().as_secs_f64() / 1e9
 }
 
 /// Runs the benchmark.
@@ -118,16 +134,11 @@ pub fn bench_train(
     let steps = (cfg.ppo.epochs * cfg.ppo.minibatches) as f64;
     let achieved = per_mb * steps * iterations as f64 / update / 1e9;
     let reps = 3;
-    let plain_a = matmul_rate(&ppo.actor, mb, reps);
-    let plain_c = matmul_rate(&ppo.critic, mb, reps);
-    let plain = {
-        // Time-weighted: the rate of both networks' products together.
-        let (fa, fc) = (train_flops(&ppo.actor, mb), train_flops(&ppo.critic, mb));
-        (fa + fc) / (fa / plain_a + fc / plain_c)
-    };
+    let split = matmul_rate(&ppo.actor, &ppo.critic, mb, reps, false);
+    let side = matmul_rate(&ppo.actor, &ppo.critic, mb, reps, true);
     println!(
-        "update: {achieved:.1} GFLOP/s on minibatches of {mb}; the same matrix products alone: {plain:.1} GFLOP/s; ratio {:.2}",
-        achieved / plain
+        "update: {achieved:.1} GFLOP/s on minibatches of {mb}; the same matrix products alone: {side:.1} GFLOP/s side by side (as the update runs them), {split:.1} split over the threads; ratio {:.2}",
+        achieved / side.max(split)
     );
     Ok(())
 }
