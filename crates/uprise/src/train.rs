@@ -14,9 +14,8 @@ use uprise_learn::policy::{Policy, PolicyMeta};
 use uprise_learn::ppo::{Ppo, PpoConfig};
 use uprise_robot::{Robot, WheelMode};
 use uprise_sim::model::Options;
-use uprise_sim::Plane;
 use uprise_task::reward::TERM_NAMES;
-use uprise_task::{RecoveryEnv, TaskConfig, World};
+use uprise_task::{RecoveryEnv, TaskConfig};
 
 /// Everything a run needs, saved as `config.toml` in the run folder.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -26,6 +25,12 @@ pub struct TrainConfig {
     pub robot: String,
     /// Wheels driven or fixed.
     pub wheels: WheelMode,
+    /// Ground to train on: flat (the paper's training), one of the five terrain kinds, or
+    /// mixed (the five side by side). Environment `k` falls onto tile `k % tiles`, and on
+    /// terrain the success criterion is the paper's terrain variant.
+    pub terrain: String,
+    /// That terrain's difficulty, in [0, 1].
+    pub terrain_difficulty: f64,
     /// Parallel environments.
     pub envs: usize,
     /// PPO iterations.
@@ -57,6 +62,8 @@ impl Default for TrainConfig {
         TrainConfig {
             robot: "go2w".into(),
             wheels: WheelMode::Active,
+            terrain: "flat".into(),
+            terrain_difficulty: 0.5,
             // About an hour on two cores (~6.8k samples/s end to end, 24.5k per iteration).
             envs: 1024,
             iterations: 1000,
@@ -107,6 +114,13 @@ pub struct TrainArgs {
     /// Seed.
     #[arg(long)]
     seed: Option<u64>,
+    /// Ground to train on: flat, boxes, rough, slopes, stairs, stairs-inv or mixed (the five
+    /// non-flat kinds); the key `terrain`.
+    #[arg(long)]
+    terrain: Option<String>,
+    /// Terrain difficulty in [0, 1]; the key `terrain_difficulty`.
+    #[arg(long)]
+    difficulty: Option<f64>,
     /// Run folder (default runs/ROBOT-SECONDS).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -165,8 +179,18 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     }
     // Which input a bad key came from: the last `--set` at or under it, else the file.
     let blame = |key: &str| -> String {
-        if key == "envs" && args.envs.is_some() {
-            return "--envs".into();
+        for (k, flag, given) in [
+            ("envs", "--envs", args.envs.is_some()),
+            ("terrain", "--terrain", args.terrain.is_some()),
+            (
+                "terrain_difficulty",
+                "--difficulty",
+                args.difficulty.is_some(),
+            ),
+        ] {
+            if key == k && given {
+                return flag.into();
+            }
         }
         let under = |k: &String| k == key || key.is_empty() || k.starts_with(&format!("{key}."));
         if let Some(k) = set_keys.iter().rev().find(|k| under(k)) {
@@ -203,6 +227,12 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     }
     if let Some(s) = args.seed {
         cfg.seed = s;
+    }
+    if let Some(t) = &args.terrain {
+        cfg.terrain = t.clone();
+    }
+    if let Some(d) = args.difficulty {
+        cfg.terrain_difficulty = d;
     }
     if let Some(p) = &args.init {
         let file = crate::eval::policy_file(p);
@@ -326,6 +356,18 @@ impl TrainConfig {
             "envs",
             "in 1..=1048576",
             self.envs,
+        )?;
+        require(
+            crate::eval::TERRAINS.contains(&self.terrain.as_str()),
+            "terrain",
+            &format!("one of {}", crate::eval::TERRAINS.join(", ")),
+            &self.terrain,
+        )?;
+        require(
+            (0.0..=1.0).contains(&self.terrain_difficulty),
+            "terrain_difficulty",
+            "in [0, 1]",
+            self.terrain_difficulty,
         )?;
         require(
             self.checkpoint_every >= 1,
@@ -509,7 +551,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
 
     // --- environment and agent (a resume reads its checkpoint and snapshot first) -----------
-    let world = Arc::new(World::Flat(Plane::flat()));
+    let world = Arc::new(crate::eval::build_world(
+        &cfg.terrain,
+        cfg.terrain_difficulty,
+        cfg.seed,
+    )?);
     let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
     let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
     let mut start = 0;
@@ -551,8 +597,12 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         .into());
     }
+    let ground = match cfg.terrain.as_str() {
+        "flat" => String::new(),
+        t => format!(", {t} terrain at difficulty {}", cfg.terrain_difficulty),
+    };
     println!(
-        "uprise train: {} ({:?} wheels), {} envs, {} iterations -> {}",
+        "uprise train: {} ({:?} wheels{ground}), {} envs, {} iterations -> {}",
         robot.name,
         cfg.wheels,
         cfg.envs,
@@ -846,6 +896,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use uprise_sim::Plane;
+    use uprise_task::World;
 
     fn args(set: &[&str]) -> TrainArgs {
         TrainArgs {
@@ -855,6 +907,8 @@ mod tests {
             envs: None,
             iterations: None,
             seed: None,
+            terrain: None,
+            difficulty: None,
             out: None,
             resume: None,
             init: None,
@@ -1121,6 +1175,55 @@ mod tests {
         both.init = Some(whole.clone());
         let e = run(both).unwrap_err().to_string();
         assert!(e.contains("--init starts a new run"), "{e}");
+        std::fs::remove_dir_all(&base).ok();
+    }
+
+    #[test]
+    fn a_run_on_terrain_trains_there_and_says_so() {
+        let base = std::env::temp_dir().join(format!("uprise-terrain-{}", std::process::id()));
+        std::fs::remove_dir_all(&base).ok();
+        let (flat, stairs) = (base.join("flat"), base.join("stairs"));
+        run(tiny(&flat, 2, false)).unwrap();
+        let mut a = tiny(&stairs, 2, false);
+        a.terrain = Some("stairs".into());
+        a.difficulty = Some(0.8);
+        run(a).unwrap();
+        let cfg: TrainConfig =
+            toml::from_str(&std::fs::read_to_string(stairs.join("config.toml")).unwrap()).unwrap();
+        assert_eq!(
+            (cfg.terrain.as_str(), cfg.terrain_difficulty),
+            ("stairs", 0.8)
+        );
+        // Same seed, other ground: the environments end elsewhere.
+        let state = |d: &Path| std::fs::read(d.join("env_state.bin")).unwrap();
+        assert!(
+            state(&flat) != state(&stairs),
+            "the stairs run's envs are on flat ground"
+        );
+        // A resume keeps its ground (the config's), bit for bit as if not stopped.
+        let whole = base.join("whole");
+        let mut a = tiny(&whole, 4, false);
+        a.terrain = Some("stairs".into());
+        a.difficulty = Some(0.8);
+        run(a).unwrap();
+        run(tiny(&stairs, 4, true)).unwrap();
+        assert!(
+            outcome(&stairs) == outcome(&whole),
+            "a resumed terrain run differs"
+        );
+        // Bad values name their flag or key.
+        let mut a = tiny(&base.join("bad"), 2, false);
+        a.terrain = Some("lava".into());
+        let e = resolve(&a, None).unwrap_err();
+        assert!(e.starts_with("--terrain: ") && e.contains("mixed"), "{e}");
+        a.terrain = None;
+        a.difficulty = Some(1.5);
+        let e = resolve(&a, None).unwrap_err();
+        assert!(e.starts_with("--difficulty: "), "{e}");
+        a.difficulty = None;
+        a.set.push("terrain=lava".into());
+        let e = resolve(&a, None).unwrap_err();
+        assert!(e.starts_with("--set terrain: "), "{e}");
         std::fs::remove_dir_all(&base).ok();
     }
 
