@@ -453,6 +453,46 @@ mod tests {
             .sum()
     }
 
+    /// One forward and backward pass of a training-sized network on a 2-thread pool, split
+    /// over the pool or (`alone`) on one thread: the output and the gradient's bits.
+    fn pass_bits(alone: bool) -> (Vec<u32>, Vec<u32>) {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            let net = Mlp::new(&[70, 128, 128, 16], Activation::Elu, 1.0, &mut rng);
+            let batch = 3000;
+            let x: Vec<f32> = (0..batch * 70)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let d: Vec<f32> = (0..batch * 16)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut cache = net.cache(batch);
+            let mut grad = vec![0.0; net.params.len()];
+            let mut pass = || {
+                assert_eq!(parallel(), !alone);
+                net.forward(&x, batch, &mut cache);
+                net.backward(&x, batch, &mut cache, &d, &mut grad);
+            };
+            if alone {
+                serial(pass)
+            } else {
+                pass()
+            }
+            assert!(parallel(), "serial left its flag set");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            (bits(net.output(&cache, batch)), bits(&grad))
+        })
+    }
+
+    #[test]
+    fn a_pass_on_one_thread_gives_the_bits_of_a_pass_split_over_two() {
+        assert!(pass_bits(true) == pass_bits(false));
+    }
+
     #[test]
     fn backward_matches_finite_differences() {
         for act in [Activation::Elu, Activation::Tanh, Activation::Relu] {
