@@ -432,15 +432,23 @@ impl Ppo {
         }
         let obs = normalized(&self.obs_norm, obs, n, &mut self.norm_obs);
         let critic_obs = normalized(&self.critic_norm, critic_obs, n, &mut self.norm_critic);
-        self.actor.forward(obs, n, &mut self.actor_cache);
-        self.critic.forward(critic_obs, n, &mut self.critic_cache);
+        // The two networks side by side, one per core (see `mlp::serial`).
+        let (actor, critic) = (&self.actor, &self.critic);
+        let (ca, cc) = (&mut self.actor_cache, &mut self.critic_cache);
+        rayon::join(
+            || serial(|| actor.forward(obs, n, ca)),
+            || serial(|| critic.forward(critic_obs, n, cc)),
+        );
         let mu = self.actor.output(&self.actor_cache, n);
         let v = self.critic.output(&self.critic_cache, n);
         if t == 0 {
             self.rollout_log_std.copy_from_slice(&self.log_std);
         }
         let s = &mut self.storage;
-        let std: Vec<f32> = self.log_std.iter().map(|l| l.exp()).collect();
+        for (sd, l) in self.batch.std.iter_mut().zip(&self.log_std) {
+            *sd = l.exp();
+        }
+        let std = &self.batch.std;
         let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
         for e in 0..n {
             let mut lp = 0.0;
