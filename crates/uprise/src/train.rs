@@ -244,9 +244,9 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
                 .map_err(|e| e.to_string())?
                 .meta
                 .iteration;
-            match policy_run_state(&file, iteration)? {
+            let log = file.with_file_name("metrics.csv");
+            match policy_run_state(&log, iteration)? {
                 Some((std, cw)) => {
-                    let (log, _) = run_log(&file);
                     if open[0] {
                         cfg.ppo.init_std = std as f32;
                         println!("ppo.init_std = {std} (action_std of {} at iteration {iteration})", log.display());
@@ -279,22 +279,14 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     Ok(cfg)
 }
 
-/// The training log beside a policy file, and whether it is there.
-fn run_log(policy: &Path) -> (PathBuf, bool) {
-    let log = policy.with_file_name("metrics.csv");
-    let there = log.is_file();
-    (log, there)
-}
-
-/// The action std and curriculum weight at `iteration` in the training log beside
-/// `policy` (`metrics.csv`); none without a log or without that iteration in it. A log that
-/// is there but cannot be read is an error naming it.
-fn policy_run_state(policy: &Path, iteration: usize) -> Result<Option<(f64, f64)>, String> {
-    let (log, there) = run_log(policy);
-    if !there {
+/// The action std and curriculum weight at `iteration` in a run's `metrics.csv`, `log`;
+/// none without the file or without that iteration in it. A log that is there but cannot be
+/// read is an error naming it.
+fn policy_run_state(log: &Path, iteration: usize) -> Result<Option<(f64, f64)>, String> {
+    if !log.is_file() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+    let text = std::fs::read_to_string(log).map_err(|e| format!("{}: {e}", log.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let column = |name: &str| {
