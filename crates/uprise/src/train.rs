@@ -287,39 +287,34 @@ fn policy_run_state(log: &Path, iteration: usize) -> Result<Option<(f64, f64)>, 
         return Ok(None);
     }
     let text = std::fs::read_to_string(log).map_err(|e| format!("{}: {e}", log.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let table = crate::eval::Table::parse(&text, log)?;
     let column = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
+        table
+            .col(name)
             .ok_or_else(|| format!("{}: no column '{name}' in its header", log.display()))
     };
     let (it_col, std_col, cw_col) = (column("iteration")?, column("action_std")?, column("cw")?);
-    for (n, line) in lines.enumerate() {
-        let fields: Vec<&str> = line.split(',').collect();
-        if fields.get(it_col).and_then(|f| f.parse::<usize>().ok()) != Some(iteration) {
-            continue;
-        }
-        let number = |col: usize, name: &str| {
-            fields
-                .get(col)
-                .and_then(|f| f.parse::<f64>().ok())
-                .filter(|v| v.is_finite() && *v > 0.0)
-                .ok_or_else(|| {
-                    format!(
-                        "{}: line {}: '{name}' is not a positive number",
-                        log.display(),
-                        n + 2
-                    )
-                })
-        };
-        return Ok(Some((
-            number(std_col, "action_std")?,
-            number(cw_col, "cw")?,
-        )));
-    }
-    Ok(None)
+    let at = |row: &[String]| row[it_col].parse::<usize>().ok() == Some(iteration);
+    let Some(i) = table.rows.iter().position(|row| at(row)) else {
+        return Ok(None);
+    };
+    let number = |col: usize, name: &str| {
+        table.rows[i][col]
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .ok_or_else(|| {
+                format!(
+                    "{}: line {}: '{name}' is not a positive number",
+                    log.display(),
+                    i + 2
+                )
+            })
+    };
+    Ok(Some((
+        number(std_col, "action_std")?,
+        number(cw_col, "cw")?,
+    )))
 }
 
 /// Whether the dotted `key` names an entry of `table`.
