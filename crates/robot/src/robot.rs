@@ -263,6 +263,18 @@ impl Robot {
                 )
                 .into());
             };
+            if let Some((lo, hi)) = model.dof[d].range {
+                if !(lo..=hi).contains(&q0) {
+                    return Err(err(
+                        &format!("default_pose.{jname}"),
+                        format!(
+                            "{q0} rad is outside the joint's limits [{lo}, {hi}] in {}",
+                            urdf_file.display()
+                        ),
+                    )
+                    .into());
+                }
+            }
             let l = &settings.legs;
             let (mut kp, mut kd, mut scale) = (l.kp, l.kd, l.action_scale);
             let mut saturation = l.saturation_effort.unwrap_or(f64::INFINITY);

@@ -222,6 +222,15 @@ impl RobotSettings {
         if let Some((k, v)) = self.default_pose.iter().find(|(_, v)| !v.is_finite()) {
             return Err(bad(&format!("default_pose.{k}"), "finite", *v));
         }
+        // The criterion asks for the base above `success_height`: at or above the standing
+        // height no episode at the default pose could pass.
+        if self.success_height >= self.standing_height {
+            return Err(bad(
+                "success_height",
+                &format!("below standing_height ({})", self.standing_height),
+                self.success_height,
+            ));
+        }
         Ok(())
     }
 
