@@ -139,6 +139,43 @@ struct EnvState {
     ret: f64,
     terms: [f64; NUM_TERMS],
     finished: Option<EpisodeResult>,
+    scratch: Scratch,
+}
+
+/// Per-step work space of one environment, sized to the robot once: no allocation per
+/// step, and no limit on a robot's joints, wheels or collision bodies. Every entry is
+/// written before it is read in a step, so it carries nothing between steps.
+#[derive(Clone)]
+struct Scratch {
+    /// One sensor reading, `[reading]`.
+    reading: Vec<f64>,
+    /// Noise std of each reading entry, `[reading]`.
+    noise_std: Vec<f64>,
+    /// Leg joints' deviation from default, speed, acceleration and torque, `[legs]` each.
+    dev: Vec<f64>,
+    vel: Vec<f64>,
+    acc: Vec<f64>,
+    tau: Vec<f64>,
+    /// Wheel speeds, `[wheels]`.
+    wheel: Vec<f64>,
+    /// Contact force on each collision-penalty body, `[bodies]`.
+    forces: Vec<DVec3>,
+}
+
+impl Scratch {
+    fn new(robot: &Robot, reading_len: usize) -> Scratch {
+        let nl = robot.leg_dofs.len();
+        Scratch {
+            reading: vec![0.0; reading_len],
+            noise_std: vec![0.0; reading_len],
+            dev: vec![0.0; nl],
+            vel: vec![0.0; nl],
+            acc: vec![0.0; nl],
+            tau: vec![0.0; nl],
+            wheel: vec![0.0; robot.wheel_dofs.len()],
+            forces: vec![DVec3::ZERO; robot.collision_bodies.len()],
+        }
+    }
 }
 
 /// A batch of recovery environments.
@@ -230,6 +267,7 @@ impl RecoveryEnv {
                     ret: 0.0,
                     terms: [0.0; NUM_TERMS],
                     finished: None,
+                    scratch: Scratch::new(&robot, reading_len),
                 }
             })
             .collect();
@@ -720,7 +758,6 @@ impl Ctx<'_> {
         }
         let substeps = cfg.episode.substeps;
         let every = ((cfg.observation.history_spacing_s / model.opt.dt).round() as usize).max(1);
-        let mut reading = [0.0f64; 64];
         let len = self.reading_len;
         for s in 0..substeps {
             step(model, &mut e.data, self.world);
@@ -728,34 +765,36 @@ impl Ctx<'_> {
                 // Newest reading first.
                 let total = e.readings.len();
                 e.readings.copy_within(0..total - len, len);
-                read_sensors(robot, cfg, &e.data, &mut reading[..len]);
-                e.readings[..len].copy_from_slice(&reading[..len]);
+                read_sensors(robot, cfg, &e.data, &mut e.scratch.reading);
+                e.readings[..len].copy_from_slice(&e.scratch.reading);
             }
         }
         e.step += 1;
         let t = e.step as f64 * cfg.episode.control_dt;
 
         // --- rewards ------------------------------------------------------------------------
-        let mut dev = [0.0f64; 32];
-        let mut vel = [0.0f64; 32];
-        let mut acc = [0.0f64; 32];
-        let mut tau = [0.0f64; 32];
-        let mut wheel = [0.0f64; 8];
+        let Scratch {
+            dev,
+            vel,
+            acc,
+            tau,
+            wheel,
+            forces,
+            ..
+        } = &mut e.scratch;
         for (k, &d) in robot.leg_dofs.iter().enumerate() {
             dev[k] = e.data.qpos[model.dof_qposadr(d)] - robot.default_leg_pos[k];
             vel[k] = e.data.qvel[d];
             acc[k] = (vel[k] - e.prev_leg_vel[k]) / cfg.episode.control_dt;
             tau[k] = e.data.qfrc_actuator[d];
         }
-        e.prev_leg_vel.copy_from_slice(&vel[..nl]);
+        e.prev_leg_vel.copy_from_slice(vel);
         for (k, &d) in robot.wheel_dofs.iter().enumerate() {
             wheel[k] = e.data.qvel[d];
         }
-        let mut forces = [DVec3::ZERO; 16];
-        for (k, &b) in robot.collision_bodies.iter().enumerate().take(16) {
+        for (k, &b) in robot.collision_bodies.iter().enumerate() {
             forces[k] = e.data.body_contact_force[b];
         }
-        let nb = robot.collision_bodies.len().min(16);
         let wheels_on_ground = !robot.wheel_dofs.is_empty()
             && robot
                 .wheel_dofs
@@ -764,19 +803,19 @@ impl Ctx<'_> {
         let (base_pos, base_rot) = base_pose(&e.data);
         let (ground_h, _) = self.world.height_normal(base_pos.x, base_pos.y);
         let inputs = RewardInputs {
-            leg_dev: &dev[..nl],
+            leg_dev: dev,
             base_height: base_pos.z - ground_h,
             target_height: robot.settings.standing_height,
             gravity_b: base_rot.transpose() * DVec3::new(0.0, 0.0, -1.0),
-            collision_forces: &forces[..nb],
+            collision_forces: forces,
             weight: model.total_mass() * model.gravity().length(),
             wheels_on_ground,
             leg_action: &e.action[..nl],
             prev_leg_action: &e.prev_action[..nl],
-            leg_vel: &vel[..nl],
-            leg_acc: &acc[..nl],
-            leg_torque: &tau[..nl],
-            wheel_vel: &wheel[..robot.wheel_dofs.len()],
+            leg_vel: vel,
+            leg_acc: acc,
+            leg_torque: tau,
+            wheel_vel: wheel,
         };
         let mut terms: RewardTerms = reward_terms(&cfg.reward, &inputs);
         if cfg.reward.dt_scaled {
@@ -823,7 +862,7 @@ impl Ctx<'_> {
         let nw = robot.wheel_dofs.len();
         let lin = if cfg.base_lin_vel { 3 } else { 0 };
         // Noise std of each reading entry (after scaling), zero on joint positions.
-        let mut std = [0.0f64; 64];
+        let std = &mut e.scratch.noise_std;
         let mut i = 0;
         for _ in 0..3 {
             std[i] = cfg.noise_ang_vel * cfg.scale_ang_vel;
@@ -837,7 +876,10 @@ impl Ctx<'_> {
             std[i] = cfg.noise_gravity;
             i += 1;
         }
-        i += nl;
+        for _ in 0..nl {
+            std[i] = 0.0;
+            i += 1;
+        }
         for _ in 0..nl {
             std[i] = cfg.noise_joint_vel * cfg.scale_joint_vel;
             i += 1;

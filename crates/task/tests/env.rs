@@ -438,3 +438,127 @@ fn a_restored_snapshot_continues_bit_for_bit() {
     assert!(e.to_string().contains("3 environments"), "{e}");
     assert_eq!(b.save_state(), before);
 }
+
+/// A URDF and settings file of a twelve-legged wheeled robot (each leg: hip roll, thigh and
+/// knee pitch, a wheel), written into `dir`: more leg joints, wheels and collision-penalty
+/// bodies than either built-in robot, in one file a user could have brought.
+fn twelve_legged(dir: &std::path::Path) -> std::path::PathBuf {
+    let inertial = |m: f64, z: f64| {
+        format!(
+            "<inertial><origin xyz=\"0 0 {z}\"/><mass value=\"{m}\"/><inertia ixx=\"0.002\" ixy=\"0\" ixz=\"0\" iyy=\"0.002\" iyz=\"0\" izz=\"0.001\"/></inertial>"
+        )
+    };
+    let mut urdf = String::from(
+        "<?xml version=\"1.0\"?>\n<robot name=\"centipede\">\n<link name=\"base\"><inertial><mass value=\"20\"/><inertia ixx=\"0.3\" ixy=\"0\" ixz=\"0\" iyy=\"2.4\" iyz=\"0\" izz=\"2.6\"/></inertial><collision><geometry><box size=\"1.2 0.3 0.1\"/></geometry></collision></link>\n",
+    );
+    let (mut legs, mut pose, mut wheels, mut bodies) = (vec![], String::new(), vec![], vec![]);
+    for k in 0..12 {
+        let (x, y) = (
+            -0.5 + (k / 2) as f64 * 0.2,
+            if k % 2 == 0 { 0.17 } else { -0.17 },
+        );
+        let l = format!("leg{k}");
+        let joint = |name: &str, kind: &str, parent: &str, child: &str, xyz: &str, axis: &str| {
+            let limit = if kind == "revolute" {
+                "<limit lower=\"-2.5\" upper=\"2.5\" effort=\"30\" velocity=\"20\"/>"
+            } else {
+                "<limit effort=\"10\" velocity=\"30\"/>"
+            };
+            format!("<joint name=\"{name}\" type=\"{kind}\"><parent link=\"{parent}\"/><child link=\"{child}\"/><origin xyz=\"{xyz}\"/><axis xyz=\"{axis}\"/>{limit}</joint>\n")
+        };
+        urdf += &joint(
+            &format!("{l}_hip"),
+            "revolute",
+            "base",
+            &format!("{l}_hip_link"),
+            &format!("{x} {y} 0"),
+            "1 0 0",
+        );
+        urdf += &format!(
+            "<link name=\"{l}_hip_link\">{}</link>\n",
+            inertial(0.3, 0.0)
+        );
+        urdf += &joint(
+            &format!("{l}_thigh"),
+            "revolute",
+            &format!("{l}_hip_link"),
+            &format!("{l}_thigh_link"),
+            "0 0 0",
+            "0 1 0",
+        );
+        urdf += &format!("<link name=\"{l}_thigh_link\">{}<collision><origin xyz=\"0 0 -0.08\"/><geometry><box size=\"0.03 0.03 0.16\"/></geometry></collision></link>\n", inertial(0.4, -0.08));
+        urdf += &joint(
+            &format!("{l}_knee"),
+            "revolute",
+            &format!("{l}_thigh_link"),
+            &format!("{l}_shank_link"),
+            "0 0 -0.16",
+            "0 1 0",
+        );
+        urdf += &format!("<link name=\"{l}_shank_link\">{}<collision><origin xyz=\"0 0 -0.08\"/><geometry><cylinder radius=\"0.012\" length=\"0.16\"/></geometry></collision></link>\n", inertial(0.2, -0.08));
+        urdf += &joint(
+            &format!("{l}_wheel"),
+            "continuous",
+            &format!("{l}_shank_link"),
+            &format!("{l}_wheel_link"),
+            "0 0 -0.16",
+            "0 1 0",
+        );
+        urdf += &format!("<link name=\"{l}_wheel_link\">{}<collision><origin rpy=\"1.5707963 0 0\"/><geometry><cylinder radius=\"0.05\" length=\"0.03\"/></geometry></collision></link>\n", inertial(0.2, 0.0));
+        pose += &format!("{l}_hip = 0.0\n{l}_thigh = 0.6\n{l}_knee = -1.2\n");
+        legs.push(l.clone());
+        wheels.push(format!("\"{l}_wheel\""));
+        bodies.push(format!("\"{l}_thigh_link\", \"{l}_shank_link\""));
+    }
+    urdf += "</robot>\n";
+    std::fs::write(dir.join("centipede.urdf"), urdf).unwrap();
+    let settings = format!(
+        "urdf = \"centipede.urdf\"\nbase = \"base\"\nstanding_height = 0.33\nsuccess_height = 0.2\nwheel_joints = [{}]\ncollision_bodies = [\"base\", {}]\n[default_pose]\n{pose}[legs]\nkp = 40.0\nkd = 1.0\naction_scale = 0.5\narmature = 0.01\ndamping = 0.1\nfrictionloss = 0.1\n[wheels]\nkd = 0.5\naction_scale = 0.5\narmature = 0.01\ndamping = 0.1\nfrictionloss = 0.1\n",
+        wheels.join(", "),
+        bodies.join(", ")
+    );
+    let path = dir.join("centipede.toml");
+    std::fs::write(&path, settings).unwrap();
+    path
+}
+
+/// The environment's per-step work space is sized to the robot: a robot with 36 leg joints,
+/// 12 wheels and 25 penalised bodies (past the fixed 32, 8 and 16 entries it once had, and
+/// a 93-entry reading past 64, where it panicked) steps with finite observations and
+/// rewards.
+#[test]
+fn a_robot_larger_than_the_built_in_ones_steps() {
+    let dir = std::env::temp_dir().join(format!("uprise-centipede-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = twelve_legged(&dir);
+    let robot = Robot::load(
+        path.to_str().unwrap(),
+        WheelMode::Active,
+        Options::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        (
+            robot.leg_dofs.len(),
+            robot.wheel_dofs.len(),
+            robot.collision_bodies.len()
+        ),
+        (36, 12, 25)
+    );
+    let mut cfg = TaskConfig::default();
+    cfg.episode.drop_s = 0.5;
+    cfg.episode.drop_max_s = 0.5;
+    let mut env = RecoveryEnv::new(cfg, Arc::new(robot), flat(), 2, 3);
+    assert_eq!(env.num_actions, 48);
+    env.reset();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for _ in 0..10 {
+        let actions: Vec<f32> = (0..2 * env.num_actions)
+            .map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0))
+            .collect();
+        env.step(&actions);
+        assert!(env.obs.iter().chain(&env.critic_obs).all(|x| x.is_finite()));
+        assert!(env.rewards.iter().all(|r| r.is_finite()));
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
