@@ -513,8 +513,20 @@ fn settings_errors_name_the_file_and_key() {
         e.contains("collision_bodies") && e.contains("FL_shin"),
         "{e}"
     );
-    // The shipped files parse.
-    for name in ["go2w", "kyon"] {
+    // A default pose outside the URDF's limits (Go2-W's calf: -2.72..-0.84 rad), and a
+    // success height no standing robot reaches.
+    let e = settings_error(|t| t.replace("FL_calf_joint = -1.5", "FL_calf_joint = -0.5"));
+    assert!(
+        e.contains("default_pose.FL_calf_joint: -0.5 rad is outside the joint's limits"),
+        "{e}"
+    );
+    let e = settings_error(|t| t.replace("success_height = 0.30", "success_height = 0.41"));
+    assert!(
+        e.contains("success_height: must be below standing_height (0.4076)"),
+        "{e}"
+    );
+    // The shipped files parse, the example robot with them.
+    for name in ["go2w", "kyon", "examples/wheeled_biped"] {
         let path =
             Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../assets/robots/{name}.toml"));
         RobotSettings::load(&path).unwrap();

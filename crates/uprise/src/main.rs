@@ -8,6 +8,7 @@ mod pca;
 mod play;
 mod render;
 mod report;
+mod robot_cmd;
 mod terrain_cmd;
 mod tfevents;
 mod train;
@@ -63,6 +64,8 @@ enum Command {
     Play(Box<play::PlayArgs>),
     /// Export a policy for a robot: ONNX with the joint order, scales and gains as metadata.
     Export(export::ExportArgs),
+    /// Check a robot (built-in or your URDF's settings file): joints, shapes, sizes, stance.
+    Robot(robot_cmd::RobotArgs),
     /// Generate a terrain tile and write a shaded image of it.
     Terrain(terrain_cmd::TerrainArgs),
     /// Measure throughput.
@@ -79,6 +82,7 @@ fn main() {
         Command::Eval(args) => eval::run(*args).map(|_| ()),
         Command::Report(args) => report::run(args).map(|_| ()),
         Command::Bench { what } => bench::run(what),
+        Command::Robot(args) => robot_cmd::run(args),
         Command::Terrain(args) => terrain_cmd::run(args),
         Command::Export(args) => export::run(args),
         Command::Play(args) => play::run(*args),

@@ -231,3 +231,128 @@ fn version_names_the_commit() {
         "commit {commit:?}"
     );
 }
+
+/// A robot of the user's own, as docs/robots.md walks through it: the example two-wheeled
+/// biped (two legs of two joints, not the four legs of the built-in robots) is checked by
+/// `uprise robot`, trained, evaluated, watched and exported by path alone.
+#[test]
+fn your_own_robot_goes_from_settings_file_to_exported_policy() {
+    let dir = scratch("own-robot");
+    let settings = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets/robots/examples/wheeled_biped.toml")
+        .canonicalize()
+        .unwrap();
+    let robot = settings.to_str().unwrap();
+    let o = uprise(&["robot", robot, "--stand-s", "0.5"]);
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        text.contains(
+            "wheeled_biped: 9.800 kg in 7 bodies, 12 dofs (6 base, 4 leg joints, 2 wheels)"
+        ) && text.contains("actor 44 observations, critic 76, 6 actions")
+            && text.contains("L_wheel                cylinder r 0.080 l 0.040"),
+        "{text}"
+    );
+    // Its standing height agrees with forward kinematics; a wrong one is pointed out.
+    assert!(!text.contains("note: standing_height"), "{text}");
+    std::fs::copy(
+        settings.with_extension("urdf"),
+        dir.join("wheeled_biped.urdf"),
+    )
+    .unwrap();
+    let wrong = dir.join("tall.toml");
+    let edited = std::fs::read_to_string(&settings)
+        .unwrap()
+        .replace("standing_height = 0.410", "standing_height = 0.45");
+    std::fs::write(&wrong, edited).unwrap();
+    let o = uprise(&["robot", wrong.to_str().unwrap(), "--stand-s", "0.1"]);
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        text.contains("note: standing_height 0.4500 m is 4.0 cm from forward kinematics' 0.4101 m"),
+        "{text}"
+    );
+    let o = uprise(&["robot", dir.join("none.toml").to_str().unwrap()]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("none.toml: no such robot settings file"),
+        "{}",
+        stderr(&o)
+    );
+
+    let run = dir.join("run");
+    let mut train = vec!["train", "--robot", robot, "--iterations", "2", "--out"];
+    train.push(run.to_str().unwrap());
+    for kv in [
+        "envs=4",
+        "checkpoint_every=2",
+        "eval_every=2",
+        "eval_episodes=2",
+        "ppo.num_steps=8",
+        "ppo.minibatches=2",
+        "ppo.actor_hidden=[16]",
+        "ppo.critic_hidden=[16]",
+        "task.episode.episode_s=0.3",
+        "task.episode.drop_s=0.4",
+    ] {
+        train.extend(["--set", kv]);
+    }
+    let o = uprise(&train);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let policy = run.join("policy.safetensors");
+    assert!(policy.exists());
+
+    let results = dir.join("results");
+    let o = uprise(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--episodes",
+        "4",
+        "--batch",
+        "4",
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let metrics = std::fs::read_to_string(results.join("metrics.json")).unwrap();
+    // Its legs are found as the base's two child limbs; its joints are measured.
+    assert!(
+        metrics.contains("\"robot\": \"wheeled_biped\"")
+            && metrics.contains("\"legs\": [\n    \"L\",\n    \"R\"\n  ]")
+            && metrics.contains("L_knee_joint"),
+        "{metrics}"
+    );
+
+    let play = dir.join("play");
+    let o = uprise(&[
+        "play",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--width",
+        "128",
+        "--height",
+        "96",
+        "--out",
+        play.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(play.join("episode-000.gif").exists());
+
+    let onnx = dir.join("policy.onnx");
+    let o = uprise(&[
+        "export",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--out",
+        onnx.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let model = std::fs::read(&onnx).unwrap();
+    // The joint order travels in the metadata: the biped's, not a built-in robot's.
+    let meta = String::from_utf8_lossy(&model);
+    assert!(
+        meta.contains("L_wheel_joint") && !meta.contains("FL_foot_joint"),
+        "the export's metadata does not name the biped's joints"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
