@@ -583,6 +583,9 @@ pub fn render_trajectory(
             "not recovered"
         }
     );
+    // Text at scale 2 where it fits (the title across the strip, each caption under its
+    // tile), else at 1: a 320-pixel-wide play's captions ran into their neighbours.
+    let fit = |width_at_1: usize, room: usize| if width_at_1 * scale <= room { scale } else { 1 };
     render::draw_text(
         &mut strip.rgb,
         sw,
@@ -590,9 +593,34 @@ pub fn render_trajectory(
         gap,
         8,
         &title,
-        scale,
+        fit(render::text_width(&title, 1), sw - 2 * gap),
         [235, 235, 235],
     );
+    let captions: Vec<(String, String)> = keys
+        .iter()
+        .enumerate()
+        .map(|(k, key)| {
+            (
+                format!("{} {}", k + 1, key.stage),
+                format!("t = {}", time_label(traj.frames[key.frame].time)),
+            )
+        })
+        .collect();
+    let widest = keys
+        .iter()
+        .zip(&captions)
+        .map(|(key, (name, t))| {
+            let t_line = render::text_width(t, 1)
+                + if key.reached {
+                    0
+                } else {
+                    12 + render::text_width("not reached", 1)
+                };
+            render::text_width(name, 1).max(t_line)
+        })
+        .max()
+        .unwrap_or(0);
+    let cs = fit(widest, tw);
     for (k, key) in keys.iter().enumerate() {
         let (col, row) = (k % 3, k / 3);
         let x0 = gap + col * (tw + gap);
@@ -602,30 +630,29 @@ pub fn render_trajectory(
             let dst = 3 * ((y0 + y) * sw + x0);
             strip.rgb[dst..dst + 3 * tw].copy_from_slice(&img.rgb[3 * y * tw..3 * (y + 1) * tw]);
         }
-        let name = format!("{} {}", k + 1, key.stage);
+        let (name, t) = &captions[k];
         render::draw_text(
             &mut strip.rgb,
             sw,
             sh,
             x0,
             y0 + th + 5,
-            &name,
-            scale,
+            name,
+            cs,
             [235, 235, 235],
         );
-        let t = format!("t = {}", time_label(traj.frames[key.frame].time));
         render::draw_text(
             &mut strip.rgb,
             sw,
             sh,
             x0,
             y0 + th + 22,
-            &t,
-            scale,
+            t,
+            cs,
             [235, 235, 235],
         );
         if !key.reached {
-            let x = x0 + render::text_width(&t, scale) + 12 * scale;
+            let x = x0 + render::text_width(t, cs) + 12 * cs;
             let grey = [150, 150, 150];
             render::draw_text(
                 &mut strip.rgb,
@@ -634,7 +661,7 @@ pub fn render_trajectory(
                 x,
                 y0 + th + 22,
                 "not reached",
-                scale,
+                cs,
                 grey,
             );
         }
