@@ -128,9 +128,9 @@ pub struct TrainArgs {
     #[arg(long)]
     resume: Option<PathBuf>,
     /// Start a new run's actor from a trained policy (a file, or a folder holding
-    /// policy.safetensors): a fine-tune on other settings, e.g. another motor model. The
-    /// action std and curriculum weight start where the policy's run had them (its
-    /// metrics.csv), unless set.
+    /// policy.safetensors): a fine-tune on other settings, e.g. another motor model. Task
+    /// settings, robot and wheels are the policy's, and the action std and curriculum weight
+    /// start where its run had them (its metrics.csv), unless set.
     #[arg(long)]
     init: Option<PathBuf>,
 }
@@ -156,10 +156,35 @@ fn set_key(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String
     Ok(())
 }
 
-/// The resolved configuration: defaults, then the file, then `--set`, then the flags.
+/// The resolved configuration: defaults (for `--init`, the task, robot and wheels the
+/// policy was trained with), then the file, then `--set`, then the flags.
 fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig, String> {
+    let init = match (&resumed, &args.init) {
+        (None, Some(p)) => {
+            let file = crate::eval::policy_file(p);
+            let policy = Policy::load(&file).map_err(|e| e.to_string())?;
+            Some((file, policy.meta))
+        }
+        _ => None,
+    };
     let base = resumed.unwrap_or_default();
     let mut table: toml::Table = toml::Table::try_from(&base).map_err(|e| e.to_string())?;
+    if let Some((file, meta)) = &init {
+        // A fine-tune changes what its inputs say and keeps the rest of what the actor
+        // learned on (a baseline policy stays a baseline, a KYON policy KYON).
+        let value = |v: Result<toml::Value, toml::ser::Error>| {
+            v.map_err(|e| format!("{}: {e}", file.display()))
+        };
+        table.insert("task".into(), value(toml::Value::try_from(&meta.task))?);
+        table.insert("robot".into(), toml::Value::String(meta.robot.clone()));
+        table.insert("wheels".into(), value(toml::Value::try_from(meta.wheels))?);
+        println!(
+            "task, robot ({}) and wheels ({:?}) as {} was trained with, unless set",
+            meta.robot,
+            meta.wheels,
+            file.display()
+        );
+    }
     let mut file_keys = toml::Table::new();
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -234,16 +259,12 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     if let Some(d) = args.difficulty {
         cfg.terrain_difficulty = d;
     }
-    if let Some(p) = &args.init {
-        let file = crate::eval::policy_file(p);
+    if let Some((file, meta)) = &init {
         // A fine-tune goes on from where the policy's own run left its exploration and its
         // curriculum, unless the inputs say otherwise.
         let open = ["ppo.init_std", "task.reward.cw0"].map(|k| blame(k) == "defaults");
         if open.iter().any(|&o| o) {
-            let iteration = Policy::load(&file)
-                .map_err(|e| e.to_string())?
-                .meta
-                .iteration;
+            let iteration = meta.iteration;
             let log = file.with_file_name("metrics.csv");
             match policy_run_state(&log, iteration)? {
                 Some((std, cw)) => {
@@ -1147,6 +1168,28 @@ mod tests {
         std::fs::remove_file(logged.join("metrics.csv")).unwrap();
         let cfg = resolve(&from, None).unwrap();
         assert_eq!((cfg.ppo.init_std, cfg.task.reward.cw0), plain);
+        // It trains on the task, robot and wheels the policy learned on, unless set: here a
+        // fixed-wheel baseline (ED off) policy stays one.
+        let mut baseline = before.clone();
+        baseline.meta.task.reward.episode_factor = false;
+        baseline.meta.wheels = WheelMode::Fixed;
+        baseline.meta.task.episode.episode_s = 0.4;
+        let dir = base.join("baseline");
+        std::fs::create_dir_all(&dir).unwrap();
+        baseline.save(&dir.join("policy.safetensors")).unwrap();
+        let mut from = tiny(&base.join("unused"), 2, false);
+        from.init = Some(dir.clone());
+        let cfg = resolve(&from, None).unwrap();
+        assert!(!cfg.task.reward.episode_factor);
+        assert_eq!(cfg.wheels, WheelMode::Fixed);
+        assert_eq!(cfg.robot, before.meta.robot);
+        // What the inputs set wins (tiny's `--set task.episode.episode_s=0.3` among them).
+        assert_eq!(cfg.task.episode.episode_s, 0.3);
+        from.set.push("task.reward.episode_factor=true".into());
+        from.set.push("wheels=\"active\"".into());
+        let cfg = resolve(&from, None).unwrap();
+        assert!(cfg.task.reward.episode_factor);
+        assert_eq!(cfg.wheels, WheelMode::Active);
         // A policy of other layers is refused before anything is written, naming the file.
         let wide = base.join("init-wide");
         let mut other = tiny(&wide, 2, false);
