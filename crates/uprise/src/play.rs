@@ -819,6 +819,7 @@ fn write_outputs(
     save_traj: bool,
 ) -> Result<Rendered, Box<dyn std::error::Error>> {
     let r = render_trajectory(traj, robot, world, args.width, args.height)?;
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let gif_path = out.join(format!("{stem}.gif"));
     std::fs::write(&gif_path, &r.gif).map_err(|e| format!("{}: {e}", gif_path.display()))?;
     let png_path = out.join(format!("{stem}-filmstrip.png"));
@@ -866,7 +867,10 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
                 .into(),
         );
     }
-    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    // The folder is made when the first episode's files are written: bad input leaves none.
+    if args.out.exists() && !args.out.is_dir() {
+        return Err(format!("{}: not a folder", args.out.display()).into());
+    }
     if let Some(file) = &args.replay {
         return replay(file, &args);
     }

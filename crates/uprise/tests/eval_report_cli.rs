@@ -98,6 +98,23 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
         assert!(e.contains("error:") && e.contains(want), "{all:?}: {e}");
         assert!(!out.exists(), "{all:?} left {out_s}");
     }
+    // `play` likewise makes its folder only when it has an episode to write.
+    let gone = dir.join("gone.traj");
+    let play_cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["--policy", none.to_str().unwrap()], "none.safetensors"),
+        (vec!["--policy", cut.to_str().unwrap()], "cut.safetensors"),
+        (vec!["--policy", p, "--robot", "kyon"], "observations"),
+        (vec!["--terrain", "lava"], "unknown terrain 'lava'"),
+        (vec!["--replay", gone.to_str().unwrap()], "gone.traj"),
+    ];
+    for (args, want) in play_cases {
+        let mut all = vec!["play", "--width", "64", "--height", "48", "--out", out_s];
+        all.extend(args.iter().copied());
+        let o = uprise(&all);
+        let e = stderr(&o);
+        assert!(!o.status.success() && e.contains(want), "{all:?}: {e}");
+        assert!(!out.exists(), "{all:?} left {out_s}");
+    }
     let o = uprise(&["report", dir.join("nope").to_str().unwrap(), "--out", out_s]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("nope"), "{}", stderr(&o));
