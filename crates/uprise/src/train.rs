@@ -898,6 +898,16 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             dir.join("policy_best.safetensors").display()
         );
     }
+    // What a person runs next, with this run's paths.
+    let policy = dir.join(if best.is_some() {
+        "policy_best.safetensors"
+    } else {
+        "policy.safetensors"
+    });
+    let (p, d) = (policy.display(), dir.display());
+    println!("next: uprise play --policy {p} --episodes 4 --out {d}/play");
+    println!("      uprise eval --policy {p} --episodes 2048 --out {d}/eval");
+    println!("      uprise report {d}/eval {d} --out {d}/report");
     Ok(())
 }
 

@@ -108,7 +108,7 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
         (vec!["--replay", gone.to_str().unwrap()], "gone.traj"),
     ];
     for (args, want) in play_cases {
-        let mut all = vec!["play", "--width", "64", "--height", "48", "--out", out_s];
+        let mut all = vec!["play", "--width", "64", "--height", "64", "--out", out_s];
         all.extend(args.iter().copied());
         let o = uprise(&all);
         let e = stderr(&o);
