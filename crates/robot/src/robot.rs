@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use glam::{DQuat, DVec3};
 use uprise_sim::kinematics::fwd_position;
 use uprise_sim::model::{set_free_pose, Actuator, Model, Options};
-use uprise_sim::Data;
+use uprise_sim::{step, Data, Plane};
 
 use crate::settings::{glob_match, RobotSettings, SettingsError};
 use crate::urdf::{parse_urdf, LoadOptions, UrdfError};
@@ -342,6 +342,20 @@ impl Robot {
         data.qpos[2] = 0.0;
         fwd_position(&self.model, &mut data);
         -lowest_point(&self.model, &data)
+    }
+
+    /// The robot set down at its standing pose 5 mm above flat ground, its PD targets at the
+    /// default pose and its wheels held still, simulated for `seconds`, with no policy.
+    pub fn hold_default_pose(&self, seconds: f64) -> Data {
+        let mut data = Data::new(&self.model);
+        data.qpos.copy_from_slice(&self.standing_qpos());
+        data.qpos[2] += 0.005;
+        data.ctrl.copy_from_slice(&self.default_ctrl());
+        let ground = Plane::flat();
+        while data.time < seconds {
+            step(&self.model, &mut data, &ground);
+        }
+        data
     }
 
     /// Control targets that hold the default pose with wheels still.

@@ -63,27 +63,12 @@ fn wheel_fixed_variant_drops_the_wheel_dofs_only() {
     }
 }
 
-/// `robot` at its standing pose 5 mm above flat ground, PD targets at the default pose,
-/// stepped until `settle` seconds.
-fn settled_standing(robot: &Robot, settle: f64) -> Data {
-    let model = &robot.model;
-    let mut data = Data::new(model);
-    data.qpos.copy_from_slice(&robot.standing_qpos());
-    data.qpos[2] += 0.005;
-    data.ctrl.copy_from_slice(&robot.default_ctrl());
-    let ground = Plane::flat();
-    while data.time < settle {
-        step(model, &mut data, &ground);
-    }
-    data
-}
-
 /// Base height at the end, and horizontal drift from 1 s (once the legs have taken the
 /// weight, which shifts the base a little) to the end, holding the default pose under PD.
 fn stand(robot: &Robot, seconds: f64) -> (f64, f64) {
     let model = &robot.model;
     let ground = Plane::flat();
-    let mut data = settled_standing(robot, 1.0);
+    let mut data = robot.hold_default_pose(1.0);
     let start = DVec3::from_slice(&data.qpos[..3]);
     while data.time < seconds {
         step(model, &mut data, &ground);
@@ -125,7 +110,7 @@ fn resting_robots_converge_in_a_few_sweeps() {
     for robot in [load("go2w"), load("kyon")] {
         let model = &robot.model;
         let ground = Plane::flat();
-        let mut data = settled_standing(&robot, 3.0);
+        let mut data = robot.hold_default_pose(3.0);
         let (mut sweeps, mut rows, n) = (0, 0, 200);
         for _ in 0..n {
             step(model, &mut data, &ground);

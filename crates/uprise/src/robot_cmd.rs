@@ -8,7 +8,7 @@ use clap::Args;
 use glam::{DQuat, DVec3};
 use uprise_robot::{Robot, WheelMode};
 use uprise_sim::model::free_pose;
-use uprise_sim::{step, Data, Plane, Shape};
+use uprise_sim::{Plane, Shape};
 use uprise_task::success::recovered;
 use uprise_task::{RecoveryEnv, TaskConfig, World};
 
@@ -231,19 +231,10 @@ struct Stand {
     recovered: bool,
 }
 
-/// The robot placed at its standing pose 5 mm above flat ground, PD targets at the default
-/// pose and wheels held still, simulated for `seconds`.
+/// How the robot ends after [`Robot::hold_default_pose`] for `seconds`.
 fn hold_default_pose(robot: &Robot, seconds: f64) -> Stand {
     let m = &robot.model;
-    let mut data = Data::new(m);
-    data.qpos.copy_from_slice(&robot.standing_qpos());
-    data.qpos[2] += 0.005;
-    data.ctrl.copy_from_slice(&robot.default_ctrl());
-    let ground = Plane::flat();
-    let start = DVec3::from_slice(&data.qpos[..3]);
-    while data.time < seconds {
-        step(m, &mut data, &ground);
-    }
+    let data = robot.hold_default_pose(seconds);
     let (pos, quat): (DVec3, DQuat) = free_pose(&data.qpos);
     let up = quat * DVec3::Z;
     let dev: Vec<f64> = robot
@@ -267,7 +258,8 @@ fn hold_default_pose(robot: &Robot, seconds: f64) -> Stand {
     Stand {
         height: pos.z,
         tilt: up.z.clamp(-1.0, 1.0).acos(),
-        drift: (pos - start).truncate().length(),
+        // It starts above the origin.
+        drift: pos.truncate().length(),
         recovered: ok,
     }
 }
