@@ -344,12 +344,13 @@ impl Robot {
         -lowest_point(&self.model, &data)
     }
 
-    /// The robot set down at its standing pose 5 mm above flat ground, its PD targets at the
+    /// The robot set down upright at its default pose 5 mm above flat ground (by forward
+    /// kinematics, whatever the settings' standing height says), its PD targets at the
     /// default pose and its wheels held still, simulated for `seconds`, with no policy.
     pub fn hold_default_pose(&self, seconds: f64) -> Data {
         let mut data = Data::new(&self.model);
         data.qpos.copy_from_slice(&self.standing_qpos());
-        data.qpos[2] += 0.005;
+        data.qpos[2] = self.standing_height_from_kinematics() + 0.005;
         data.ctrl.copy_from_slice(&self.default_ctrl());
         let ground = Plane::flat();
         while data.time < seconds {

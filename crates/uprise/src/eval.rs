@@ -24,6 +24,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+use crate::trajectory::wheel_name;
 use clap::Args;
 use glam::{DMat3, DVec3};
 use rand::{Rng, SeedableRng};
@@ -1134,13 +1135,6 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
         by_terrain,
         by_orientation,
         pushes,
-    }
-}
-
-fn wheel_name(w: WheelMode) -> &'static str {
-    match w {
-        WheelMode::Active => "active",
-        WheelMode::Fixed => "fixed",
     }
 }
 

@@ -39,12 +39,37 @@ pub fn run(args: RobotArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("--stand-s must be in (0, 60] s (got {})", args.stand_s).into());
     }
     let robot = Robot::load(&args.robot, wheels, Default::default())?;
-    print!("{}", describe(&robot, args.stand_s));
+    // Welded wheels' shapes join the link they hang from: where that link is penalised,
+    // standing on the locked wheels counts as a body collision.
+    let mut notes = Vec::new();
+    if wheels == WheelMode::Fixed {
+        let active = Robot::load(&args.robot, WheelMode::Active, Default::default())?;
+        let m = &active.model;
+        let mut into: Vec<&str> = active
+            .wheel_dofs
+            .iter()
+            .map(|&d| m.body_name[m.body_parent[m.dof_body[d]]].as_str())
+            .filter(|name| {
+                robot
+                    .collision_bodies
+                    .iter()
+                    .any(|&b| robot.model.body_name[b] == *name)
+            })
+            .collect();
+        into.dedup();
+        if !into.is_empty() {
+            notes.push(format!(
+                "the welded wheels' shapes join {}, which the body-collision penalty counts: standing on the locked wheels is penalised",
+                into.join(", ")
+            ));
+        }
+    }
+    print!("{}", describe(&robot, args.stand_s, notes));
     Ok(())
 }
 
-/// The summary `uprise robot` prints.
-pub fn describe(robot: &Robot, stand_s: f64) -> String {
+/// The summary `uprise robot` prints, with `notes` found by the caller among its checks.
+pub fn describe(robot: &Robot, stand_s: f64, notes: Vec<String>) -> String {
     let m = &robot.model;
     let s = &robot.settings;
     let mut out = String::new();
@@ -158,7 +183,7 @@ pub fn describe(robot: &Robot, stand_s: f64) -> String {
         s.success_height,
         100.0 * s.success_height / s.standing_height
     );
-    let stand = hold_default_pose(robot, stand_s);
+    let stand = stand_check(robot, stand_s);
     let _ = writeln!(
         w,
         "held at the default pose by its PD gains for {stand_s} s on flat ground, no policy: base at {:.3} m, tilted {:.1} deg, moved {:.3} m; the success criterion {}",
@@ -168,7 +193,7 @@ pub fn describe(robot: &Robot, stand_s: f64) -> String {
         if stand.recovered { "holds" } else { "fails" }
     );
 
-    let mut warnings = Vec::new();
+    let mut warnings = notes;
     if (fk - s.standing_height).abs() > HEIGHT_TOLERANCE {
         warnings.push(format!(
             "standing_height {:.4} m is {:.1} cm from forward kinematics' {fk:.4} m: the base-height reward aims at the settings' figure",
@@ -232,7 +257,7 @@ struct Stand {
 }
 
 /// How the robot ends after [`Robot::hold_default_pose`] for `seconds`.
-fn hold_default_pose(robot: &Robot, seconds: f64) -> Stand {
+fn stand_check(robot: &Robot, seconds: f64) -> Stand {
     let m = &robot.model;
     let data = robot.hold_default_pose(seconds);
     let (pos, quat): (DVec3, DQuat) = free_pose(&data.qpos);

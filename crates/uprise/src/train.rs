@@ -179,9 +179,9 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         table.insert("robot".into(), toml::Value::String(meta.robot.clone()));
         table.insert("wheels".into(), value(toml::Value::try_from(meta.wheels))?);
         println!(
-            "task, robot ({}) and wheels ({:?}) as {} was trained with, unless set",
+            "task, robot ({}) and wheels ({}) as {} was trained with, unless set",
             meta.robot,
-            meta.wheels,
+            crate::trajectory::wheel_name(meta.wheels),
             file.display()
         );
     }
@@ -202,8 +202,9 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         set_key(&mut table, k.trim(), v.trim())?;
         set_keys.push(k.trim().to_string());
     }
-    // Which input a bad key came from: the last `--set` at or under it, else the file.
-    let blame = |key: &str| -> String {
+    // Which input gave a key: a flag, the last `--set` at or under it, or the file; none
+    // where the key keeps its default (or, with `--init`, the policy's value).
+    let given = |key: &str| -> Option<String> {
         for (k, flag, given) in [
             ("envs", "--envs", args.envs.is_some()),
             ("terrain", "--terrain", args.terrain.is_some()),
@@ -214,17 +215,32 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
             ),
         ] {
             if key == k && given {
-                return flag.into();
+                return Some(flag.into());
             }
         }
         let under = |k: &String| k == key || key.is_empty() || k.starts_with(&format!("{key}."));
         if let Some(k) = set_keys.iter().rev().find(|k| under(k)) {
-            return format!("--set {k}");
+            return Some(format!("--set {k}"));
         }
         match &args.config {
-            Some(path) if key.is_empty() || lookup(&file_keys, key) => path.display().to_string(),
-            _ => "defaults".to_string(),
+            Some(path) if key.is_empty() || lookup(&file_keys, key) => {
+                Some(path.display().to_string())
+            }
+            _ => None,
         }
+    };
+    // Where a bad key came from, for its error.
+    let blame = |key: &str| -> String {
+        given(key).unwrap_or_else(|| match &init {
+            Some((file, _))
+                if ["task", "robot", "wheels"]
+                    .iter()
+                    .any(|k| key == *k || key.starts_with(&format!("{k}."))) =>
+            {
+                format!("{} (the policy's)", file.display())
+            }
+            _ => "defaults".to_string(),
+        })
     };
     // "SOURCE: KEY: MESSAGE", the key left out where the source already names it.
     let say = |key: &str, msg: &str| -> String {
@@ -262,7 +278,7 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     if let Some((file, meta)) = &init {
         // A fine-tune goes on from where the policy's own run left its exploration and its
         // curriculum, unless the inputs say otherwise.
-        let open = ["ppo.init_std", "task.reward.cw0"].map(|k| blame(k) == "defaults");
+        let open = ["ppo.init_std", "task.reward.cw0"].map(|k| given(k).is_none());
         if open.iter().any(|&o| o) {
             let iteration = meta.iteration;
             let log = file.with_file_name("metrics.csv");
@@ -583,6 +599,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         let mut trained_with = cfg.clone();
         trained_with.task = policy.meta.task.clone();
         trained_with.robot = policy.meta.robot.clone();
+        trained_with.wheels = policy.meta.wheels;
         for (k, old, new) in changed_keys(&trained_with, &cfg) {
             println!("  {k}: {old} (the policy's) -> {new}");
         }
@@ -904,9 +921,18 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     } else {
         "policy.safetensors"
     });
+    // On the ground it trained on: a terrain run's best was picked by the terrain criterion.
+    let ground = if cfg.terrain == "flat" {
+        String::new()
+    } else {
+        format!(
+            " --terrain {} --difficulty {}",
+            cfg.terrain, cfg.terrain_difficulty
+        )
+    };
     let (p, d) = (policy.display(), dir.display());
-    println!("next: uprise play --policy {p} --episodes 4 --out {d}/play");
-    println!("      uprise eval --policy {p} --episodes 2048 --out {d}/eval");
+    println!("next: uprise play --policy {p}{ground} --episodes 4 --out {d}/play");
+    println!("      uprise eval --policy {p}{ground} --episodes 2048 --out {d}/eval");
     println!("      uprise report {d}/eval {d} --out {d}/report");
     Ok(())
 }
@@ -1165,8 +1191,8 @@ mod tests {
         let cfg = resolve(&from, None).unwrap();
         assert_eq!((cfg.ppo.init_std, cfg.task.reward.cw0), (0.5, 0.77));
         from.set.pop();
-        // A log without the policy's iteration, or none, leaves the defaults; a broken one
-        // is named.
+        // A log without the policy's iteration, or none, leaves them as they were (here the
+        // defaults, which the policy's run had); a broken one is named.
         let defaults = TrainConfig::default();
         let plain = (defaults.ppo.init_std, defaults.task.reward.cw0);
         log(&format!("{},1,0.5,1e-3,0.9\n", it + 1));
@@ -1183,6 +1209,7 @@ mod tests {
         let mut baseline = before.clone();
         baseline.meta.task.reward.episode_factor = false;
         baseline.meta.wheels = WheelMode::Fixed;
+        baseline.meta.robot = "kyon".into();
         baseline.meta.task.episode.episode_s = 0.4;
         let dir = base.join("baseline");
         std::fs::create_dir_all(&dir).unwrap();
@@ -1192,14 +1219,27 @@ mod tests {
         let cfg = resolve(&from, None).unwrap();
         assert!(!cfg.task.reward.episode_factor);
         assert_eq!(cfg.wheels, WheelMode::Fixed);
-        assert_eq!(cfg.robot, before.meta.robot);
-        // What the inputs set wins (tiny's `--set task.episode.episode_s=0.3` among them).
+        assert_eq!(cfg.robot, "kyon");
+        // A bad value among the policy's is blamed on it.
+        from.set.push("task.episode.drop_s=100".into());
+        let e = resolve(&from, None).unwrap_err();
+        assert!(
+            e.contains("baseline/policy.safetensors (the policy's): task.episode.drop_max_s"),
+            "{e}"
+        );
+        from.set.pop();
+        // What the inputs set wins: tiny's `--set task.episode.episode_s=0.3`, a config
+        // file, `--set` and `--robot`.
         assert_eq!(cfg.task.episode.episode_s, 0.3);
-        from.set.push("task.reward.episode_factor=true".into());
+        let file = dir.join("tune.toml");
+        std::fs::write(&file, "[task.reward]\nepisode_factor = true\n").unwrap();
+        from.config = Some(file);
         from.set.push("wheels=\"active\"".into());
+        from.robot = Some("go2w".into());
         let cfg = resolve(&from, None).unwrap();
         assert!(cfg.task.reward.episode_factor);
         assert_eq!(cfg.wheels, WheelMode::Active);
+        assert_eq!(cfg.robot, "go2w");
         // A policy of other layers is refused before anything is written, naming the file.
         let wide = base.join("init-wide");
         let mut other = tiny(&wide, 2, false);
