@@ -86,6 +86,10 @@ pub struct Robot {
     pub base_body: usize,
     /// Bodies counted by the body-collision penalty.
     pub collision_bodies: Vec<usize>,
+    /// Geoms of welded wheels (the wheel-fixed variant): their shapes join the link they
+    /// hang from, and the body-collision penalty leaves them out, as it leaves out driven
+    /// wheels. Empty with driven wheels.
+    pub welded_wheel_geoms: Vec<usize>,
 }
 
 impl Robot {
@@ -145,6 +149,7 @@ impl Robot {
             vec![]
         };
         // Check the wheel names first, so a typo is reported against the settings file.
+        let mut wheel_links = Vec::new();
         let free = parse_urdf(
             urdf,
             urdf_file,
@@ -170,6 +175,7 @@ impl Robot {
                 .into());
             }
             let b = free.dof_body[d];
+            wheel_links.push(free.body_name[b].clone());
             if !free.geoms.iter().any(|g| g.body == b) {
                 return Err(err(
                     "wheel_joints",
@@ -304,7 +310,15 @@ impl Robot {
             })?;
             collision_bodies.push(id);
         }
+        let welded_wheel_geoms = if wheels == WheelMode::Fixed {
+            (0..model.geoms.len())
+                .filter(|&g| wheel_links.contains(&model.geom_link[g]))
+                .collect()
+        } else {
+            Vec::new()
+        };
         Ok(Robot {
+            welded_wheel_geoms,
             name: name.to_string(),
             base_body: 0,
             settings,

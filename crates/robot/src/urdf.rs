@@ -290,6 +290,7 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
     // --- depth-first build, merging fixed joints ----------------------------------------------
     let mut bodies: Vec<BodySpec> = Vec::new();
     let mut geoms: Vec<Geom> = Vec::new();
+    let mut geom_link: Vec<String> = Vec::new();
     // (link, body it belongs to, link frame pose in that body's frame)
     let mut stack: Vec<(usize, usize, DVec3, DMat3)> = Vec::new();
     let root_joint = if opts.floating {
@@ -322,6 +323,7 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
             bodies[body].inertia += i.to_parent(&x);
         }
         link_geoms(&cx, &links[li], body, pos, rot, &mut geoms)?;
+        geom_link.resize(geoms.len(), links[li].name.clone());
         for &ji in children[li].iter().rev() {
             let j = &joints[ji];
             let what = format!("joint '{}'", j.name);
@@ -406,7 +408,9 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
         }
     }
     // Bodies were created depth-first, so parents precede children.
-    Ok(Model::new(bodies, geoms, opts.opt))
+    let mut model = Model::new(bodies, geoms, opts.opt);
+    model.geom_link = geom_link;
+    Ok(model)
 }
 
 /// The link's `<inertial>` in the link frame; `None` for a massless link allowed to be so.

@@ -376,6 +376,10 @@ pub struct Model {
     pub dof_actuator: Vec<Actuator>,
     /// Collision geoms.
     pub geoms: Vec<Geom>,
+    /// Name of the link each geom was written under, `[ngeom]`: a fixed or welded link's
+    /// geoms move with the body it merged into but keep their link's name (a locked wheel
+    /// on a shank). Empty strings for a model built without names.
+    pub geom_link: Vec<String>,
     /// Numerical settings.
     pub opt: Options,
 }
@@ -409,6 +413,7 @@ impl Model {
             body_lastdof: Vec::with_capacity(n),
             dof: Vec::new(),
             dof_actuator: Vec::new(),
+            geom_link: vec![String::new(); geoms.len()],
             geoms,
             opt,
         };

@@ -713,6 +713,22 @@ fn read_sensors(robot: &Robot, cfg: &TaskConfig, data: &Data, out: &mut [f64]) {
     }
 }
 
+/// The contact force on each of the robot's collision-penalty bodies without its welded
+/// wheels' contacts: the sum `body_contact_force` makes, over the other geoms.
+fn welded_free_forces(robot: &Robot, data: &Data, forces: &mut [DVec3]) {
+    forces.iter_mut().for_each(|f| *f = DVec3::ZERO);
+    let dt = robot.model.opt.dt;
+    for c in &data.contacts {
+        if robot.welded_wheel_geoms.contains(&c.geom) {
+            continue;
+        }
+        if let Some(k) = robot.collision_bodies.iter().position(|&b| b == c.body) {
+            let l = c.impulse;
+            forces[k] += (c.normal * l[0] + c.t1 * l[1] + c.t2 * l[2]) / dt;
+        }
+    }
+}
+
 /// Base position and orientation from `qpos` (body poses in `Data` date from the start of
 /// the last physics step).
 fn base_pose(data: &Data) -> (DVec3, glam::DMat3) {
@@ -792,8 +808,13 @@ impl Ctx<'_> {
         for (k, &d) in robot.wheel_dofs.iter().enumerate() {
             wheel[k] = e.data.qvel[d];
         }
-        for (k, &b) in robot.collision_bodies.iter().enumerate() {
-            forces[k] = e.data.body_contact_force[b];
+        if robot.welded_wheel_geoms.is_empty() {
+            for (k, &b) in robot.collision_bodies.iter().enumerate() {
+                forces[k] = e.data.body_contact_force[b];
+            }
+        } else {
+            // A welded wheel's contacts are on the link it hangs from, and not a collision.
+            welded_free_forces(robot, &e.data, forces);
         }
         let wheels_on_ground = !robot.wheel_dofs.is_empty()
             && robot
@@ -940,8 +961,16 @@ impl Ctx<'_> {
             critic[c] = *a;
             c += 1;
         }
-        for &b in &robot.collision_bodies {
-            let f = data.body_contact_force[b];
+        // The forces the body-collision penalty sees (welded wheels' contacts left out).
+        let forces = &mut e.scratch.forces;
+        if robot.welded_wheel_geoms.is_empty() {
+            for (f, &b) in forces.iter_mut().zip(&robot.collision_bodies) {
+                *f = data.body_contact_force[b];
+            }
+        } else {
+            welded_free_forces(robot, data, forces);
+        }
+        for &f in forces.iter() {
             for x in f.to_array() {
                 critic[c] = (x * cfg.scale_contact_force) as f32;
                 c += 1;

@@ -562,3 +562,44 @@ fn a_robot_larger_than_the_built_in_ones_steps() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// With the wheels welded (the paper's pure-legged mode) a wheel's shape rides on the link it
+/// hangs from, KYON's penalised ankle; standing on the locked wheels is not a body
+/// collision, as standing on driven wheels is not.
+#[test]
+fn standing_on_welded_wheels_is_not_a_body_collision() {
+    let robot = Arc::new(Robot::load("kyon", WheelMode::Fixed, Options::default()).unwrap());
+    assert_eq!(robot.welded_wheel_geoms.len(), 4);
+    let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), flat(), 1, 2);
+    env.training = false;
+    env.reset();
+    let d = env.data_mut(0);
+    d.qpos.copy_from_slice(&robot.standing_qpos());
+    d.qpos[2] += 0.002;
+    d.qvel.iter_mut().for_each(|v| *v = 0.0);
+    d.contacts.clear();
+    d.contacts_prev.clear();
+    env.sync_readings(0);
+    let zero = vec![0.0f32; env.num_actions];
+    for _ in 0..25 {
+        env.step(&zero);
+    }
+    let collision = uprise_task::reward::TERM_NAMES
+        .iter()
+        .position(|&t| t == "collision")
+        .unwrap();
+    // The ankles carry the robot (through their welded wheels) ...
+    let ankles: f64 = robot
+        .collision_bodies
+        .iter()
+        .filter(|&&b| robot.model.body_name[b].starts_with("ankle_yaw_link"))
+        .map(|&b| env.data(0).body_contact_force[b].z)
+        .sum();
+    let weight = robot.model.total_mass() * 9.81;
+    assert!(
+        ankles > 0.9 * weight,
+        "{ankles} N of {weight} N on the ankles"
+    );
+    // ... and the penalty sees none of it.
+    assert_eq!(env.term_means[collision], 0.0);
+}

@@ -39,37 +39,12 @@ pub fn run(args: RobotArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("--stand-s must be in (0, 60] s (got {})", args.stand_s).into());
     }
     let robot = Robot::load(&args.robot, wheels, Default::default())?;
-    // Welded wheels' shapes join the link they hang from: where that link is penalised,
-    // standing on the locked wheels counts as a body collision.
-    let mut notes = Vec::new();
-    if wheels == WheelMode::Fixed {
-        let active = Robot::load(&args.robot, WheelMode::Active, Default::default())?;
-        let m = &active.model;
-        let mut into: Vec<&str> = active
-            .wheel_dofs
-            .iter()
-            .map(|&d| m.body_name[m.body_parent[m.dof_body[d]]].as_str())
-            .filter(|name| {
-                robot
-                    .collision_bodies
-                    .iter()
-                    .any(|&b| robot.model.body_name[b] == *name)
-            })
-            .collect();
-        into.dedup();
-        if !into.is_empty() {
-            notes.push(format!(
-                "the welded wheels' shapes join {}, which the body-collision penalty counts: standing on the locked wheels is penalised",
-                into.join(", ")
-            ));
-        }
-    }
-    print!("{}", describe(&robot, args.stand_s, notes));
+    print!("{}", describe(&robot, args.stand_s));
     Ok(())
 }
 
-/// The summary `uprise robot` prints, with `notes` found by the caller among its checks.
-pub fn describe(robot: &Robot, stand_s: f64, notes: Vec<String>) -> String {
+/// The summary `uprise robot` prints.
+pub fn describe(robot: &Robot, stand_s: f64) -> String {
     let m = &robot.model;
     let s = &robot.settings;
     let mut out = String::new();
@@ -135,11 +110,17 @@ pub fn describe(robot: &Robot, stand_s: f64, notes: Vec<String>) -> String {
     }
     let _ = writeln!(w, "\ncollision shapes:");
     for b in 0..m.nbody() {
-        let shapes: Vec<String> = m
-            .geoms
-            .iter()
-            .filter(|g| g.body == b)
-            .map(|g| shape_name(&g.shape))
+        // A welded wheel's shapes join the link it hangs from; the penalty leaves them out.
+        let shapes: Vec<String> = (0..m.geoms.len())
+            .filter(|&g| m.geoms[g].body == b)
+            .map(|g| {
+                let welded = if robot.welded_wheel_geoms.contains(&g) {
+                    " (welded wheel)"
+                } else {
+                    ""
+                };
+                format!("{}{welded}", shape_name(&m.geoms[g].shape))
+            })
             .collect();
         let penalised = if robot.collision_bodies.contains(&b) {
             " (body-collision penalty)"
@@ -193,7 +174,7 @@ pub fn describe(robot: &Robot, stand_s: f64, notes: Vec<String>) -> String {
         if stand.recovered { "holds" } else { "fails" }
     );
 
-    let mut warnings = notes;
+    let mut warnings = Vec::new();
     if (fk - s.standing_height).abs() > HEIGHT_TOLERANCE {
         warnings.push(format!(
             "standing_height {:.4} m is {:.1} cm from forward kinematics' {fk:.4} m: the base-height reward aims at the settings' figure",
