@@ -86,10 +86,10 @@ pub struct Robot {
     pub base_body: usize,
     /// Bodies counted by the body-collision penalty.
     pub collision_bodies: Vec<usize>,
-    /// Geoms of welded wheels (the wheel-fixed variant): their shapes join the link they
-    /// hang from, and the body-collision penalty leaves them out, as it leaves out driven
-    /// wheels. Empty with driven wheels.
-    pub welded_wheel_geoms: Vec<usize>,
+    /// The geoms of each welded wheel, in `wheel_joints` order (the wheel-fixed variant):
+    /// their shapes join the link they hang from, yet they are still the robot's wheels, to
+    /// the support-state reward and to the body-collision penalty. Empty with driven wheels.
+    pub welded_wheels: Vec<Vec<usize>>,
 }
 
 impl Robot {
@@ -310,15 +310,20 @@ impl Robot {
             })?;
             collision_bodies.push(id);
         }
-        let welded_wheel_geoms = if wheels == WheelMode::Fixed {
-            (0..model.geoms.len())
-                .filter(|&g| wheel_links.contains(&model.geom_link[g]))
+        let welded_wheels = if wheels == WheelMode::Fixed {
+            wheel_links
+                .iter()
+                .map(|l| {
+                    (0..model.geoms.len())
+                        .filter(|&g| model.geom_link[g] == *l)
+                        .collect()
+                })
                 .collect()
         } else {
             Vec::new()
         };
         Ok(Robot {
-            welded_wheel_geoms,
+            welded_wheels,
             name: name.to_string(),
             base_body: 0,
             settings,
@@ -371,6 +376,11 @@ impl Robot {
             step(&self.model, &mut data, &ground);
         }
         data
+    }
+
+    /// Whether geom `g` is a welded wheel's.
+    pub fn is_welded_wheel_geom(&self, g: usize) -> bool {
+        self.welded_wheels.iter().any(|w| w.contains(&g))
     }
 
     /// Control targets that hold the default pose with wheels still.

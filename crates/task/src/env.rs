@@ -719,7 +719,7 @@ fn welded_free_forces(robot: &Robot, data: &Data, forces: &mut [DVec3]) {
     forces.iter_mut().for_each(|f| *f = DVec3::ZERO);
     let dt = robot.model.opt.dt;
     for c in &data.contacts {
-        if robot.welded_wheel_geoms.contains(&c.geom) {
+        if robot.is_welded_wheel_geom(c.geom) {
             continue;
         }
         if let Some(k) = robot.collision_bodies.iter().position(|&b| b == c.body) {
@@ -808,7 +808,7 @@ impl Ctx<'_> {
         for (k, &d) in robot.wheel_dofs.iter().enumerate() {
             wheel[k] = e.data.qvel[d];
         }
-        if robot.welded_wheel_geoms.is_empty() {
+        if robot.welded_wheels.is_empty() {
             for (k, &b) in robot.collision_bodies.iter().enumerate() {
                 forces[k] = e.data.body_contact_force[b];
             }
@@ -816,11 +816,21 @@ impl Ctx<'_> {
             // A welded wheel's contacts are on the link it hangs from, and not a collision.
             welded_free_forces(robot, &e.data, forces);
         }
-        let wheels_on_ground = !robot.wheel_dofs.is_empty()
-            && robot
-                .wheel_dofs
-                .iter()
-                .all(|&d| e.data.body_contact_force[model.dof_body[d]].length() > 1e-6);
+        let wheels_on_ground = if robot.welded_wheels.is_empty() {
+            !robot.wheel_dofs.is_empty()
+                && robot
+                    .wheel_dofs
+                    .iter()
+                    .all(|&d| e.data.body_contact_force[model.dof_body[d]].length() > 1e-6)
+        } else {
+            // A welded wheel touches where one of its geoms' contacts carries a force.
+            robot.welded_wheels.iter().all(|geoms| {
+                e.data
+                    .contacts
+                    .iter()
+                    .any(|c| geoms.contains(&c.geom) && c.impulse.iter().any(|&l| l != 0.0))
+            })
+        };
         let (base_pos, base_rot) = base_pose(&e.data);
         let (ground_h, _) = self.world.height_normal(base_pos.x, base_pos.y);
         let inputs = RewardInputs {
@@ -963,7 +973,7 @@ impl Ctx<'_> {
         }
         // The forces the body-collision penalty sees (welded wheels' contacts left out).
         let forces = &mut e.scratch.forces;
-        if robot.welded_wheel_geoms.is_empty() {
+        if robot.welded_wheels.is_empty() {
             for (f, &b) in forces.iter_mut().zip(&robot.collision_bodies) {
                 *f = data.body_contact_force[b];
             }

@@ -564,12 +564,12 @@ fn a_robot_larger_than_the_built_in_ones_steps() {
 }
 
 /// With the wheels welded (the paper's pure-legged mode) a wheel's shape rides on the link it
-/// hangs from, KYON's penalised ankle; standing on the locked wheels is not a body
-/// collision, as standing on driven wheels is not.
+/// hangs from, KYON's penalised ankle. Standing on the locked wheels is not a body
+/// collision and is a support state, as standing on driven wheels is.
 #[test]
-fn standing_on_welded_wheels_is_not_a_body_collision() {
+fn standing_on_welded_wheels_is_a_support_state_not_a_body_collision() {
     let robot = Arc::new(Robot::load("kyon", WheelMode::Fixed, Options::default()).unwrap());
-    assert_eq!(robot.welded_wheel_geoms.len(), 4);
+    assert_eq!(robot.welded_wheels.len(), 4);
     let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), flat(), 1, 2);
     env.training = false;
     env.reset();
@@ -600,6 +600,12 @@ fn standing_on_welded_wheels_is_not_a_body_collision() {
         ankles > 0.9 * weight,
         "{ankles} N of {weight} N on the ankles"
     );
-    // ... and the penalty sees none of it.
+    // ... the penalty sees none of it, and the support-state reward (every wheel on the
+    // ground) is paid as it is on driven wheels.
     assert_eq!(env.term_means[collision], 0.0);
+    let support = uprise_task::reward::TERM_NAMES
+        .iter()
+        .position(|&t| t == "support_state")
+        .unwrap();
+    assert!(env.term_means[support] > 0.0, "{:?}", env.term_means);
 }

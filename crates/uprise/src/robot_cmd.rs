@@ -114,7 +114,7 @@ pub fn describe(robot: &Robot, stand_s: f64) -> String {
         let shapes: Vec<String> = (0..m.geoms.len())
             .filter(|&g| m.geoms[g].body == b)
             .map(|g| {
-                let welded = if robot.welded_wheel_geoms.contains(&g) {
+                let welded = if robot.is_welded_wheel_geom(g) {
                     " (welded wheel)"
                 } else {
                     ""
