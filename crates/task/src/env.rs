@@ -713,9 +713,17 @@ fn read_sensors(robot: &Robot, cfg: &TaskConfig, data: &Data, out: &mut [f64]) {
     }
 }
 
-/// The contact force on each of the robot's collision-penalty bodies without its welded
-/// wheels' contacts: the sum `body_contact_force` makes, over the other geoms.
-fn welded_free_forces(robot: &Robot, data: &Data, forces: &mut [DVec3]) {
+/// The contact force on each of the robot's collision-penalty bodies, `[bodies]`, without
+/// its welded wheels' contacts (a welded wheel rides on the link it hangs from, and
+/// touching the ground with it is not a collision): with no welded wheels the bodies'
+/// `body_contact_force`, else that sum over the other geoms.
+fn collision_forces(robot: &Robot, data: &Data, forces: &mut [DVec3]) {
+    if robot.welded_wheels.is_empty() {
+        for (f, &b) in forces.iter_mut().zip(&robot.collision_bodies) {
+            *f = data.body_contact_force[b];
+        }
+        return;
+    }
     forces.iter_mut().for_each(|f| *f = DVec3::ZERO);
     let dt = robot.model.opt.dt;
     for c in &data.contacts {
@@ -808,14 +816,7 @@ impl Ctx<'_> {
         for (k, &d) in robot.wheel_dofs.iter().enumerate() {
             wheel[k] = e.data.qvel[d];
         }
-        if robot.welded_wheels.is_empty() {
-            for (k, &b) in robot.collision_bodies.iter().enumerate() {
-                forces[k] = e.data.body_contact_force[b];
-            }
-        } else {
-            // A welded wheel's contacts are on the link it hangs from, and not a collision.
-            welded_free_forces(robot, &e.data, forces);
-        }
+        collision_forces(robot, &e.data, forces);
         let wheels_on_ground = if robot.welded_wheels.is_empty() {
             !robot.wheel_dofs.is_empty()
                 && robot
@@ -971,15 +972,9 @@ impl Ctx<'_> {
             critic[c] = *a;
             c += 1;
         }
-        // The forces the body-collision penalty sees (welded wheels' contacts left out).
+        // The forces the body-collision penalty sees.
         let forces = &mut e.scratch.forces;
-        if robot.welded_wheels.is_empty() {
-            for (f, &b) in forces.iter_mut().zip(&robot.collision_bodies) {
-                *f = data.body_contact_force[b];
-            }
-        } else {
-            welded_free_forces(robot, data, forces);
-        }
+        collision_forces(robot, data, forces);
         for &f in forces.iter() {
             for x in f.to_array() {
                 critic[c] = (x * cfg.scale_contact_force) as f32;
