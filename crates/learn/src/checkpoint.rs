@@ -1,6 +1,6 @@
 //! Checkpoints: every tensor of the agent (network weights, log-std, Adam moments) in one
 //! safetensors file, with the scalars (iteration, learning rate, Adam step counts, the layer
-//! sizes) in its metadata. Written atomically: a temporary file renamed into place, so a kill
+//! sizes, and whatever the caller adds, such as the run's config) in its metadata. Written atomically: a temporary file renamed into place, so a kill
 //! at any moment leaves the previous checkpoint intact.
 
 use std::collections::HashMap;
@@ -252,6 +252,15 @@ pub(crate) fn meta_field<'a>(
     meta.get(k)
         .map(|s| s.as_str())
         .ok_or_else(|| err(path, format!("metadata '{k}' is missing")))
+}
+
+/// The metadata of the checkpoint at `path`, read from its header alone (the tensors are
+/// checked by [`load`]).
+pub fn metadata(path: &Path) -> Result<HashMap<String, String>, CheckpointError> {
+    let data = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
+    let (_, meta) = SafeTensors::read_metadata(&data)
+        .map_err(|e| err(path, format!("not a valid safetensors file ({e})")))?;
+    Ok(meta.metadata().clone().unwrap_or_default())
 }
 
 /// Writes `ppo` at `iteration` to `path` atomically; `extra` goes into the metadata.

@@ -497,6 +497,115 @@ fn read_env_state(path: &Path) -> Result<(usize, Vec<u8>), String> {
     Ok((it, bytes[8..].to_vec()))
 }
 
+/// Leaf values of a TOML table by dotted key.
+fn leaves(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, toml::Value>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => leaves(&key, sub, out),
+            v => {
+                out.insert(key, v.clone());
+            }
+        }
+    }
+}
+
+/// Sets dotted `key` to `value` in `t`, making the tables on the way.
+fn put(t: &mut toml::Table, key: &str, value: toml::Value) {
+    match key.split_once('.') {
+        Some((head, rest)) => {
+            let sub = t
+                .entry(head)
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            if let toml::Value::Table(sub) = sub {
+                put(sub, rest, value);
+            }
+        }
+        None => {
+            t.insert(key.to_string(), value);
+        }
+    }
+}
+
+/// The config a run in `dir` was trained with: its `config.toml`, with the keys it lacks (a
+/// truncated file) taken from the copy its checkpoint carries, not from the defaults. The
+/// file is written at the start of every invocation, so where the two differ (settings
+/// changed by a resume that stopped before its first checkpoint, or a hand edit) the file
+/// wins, and the differences are printed. A checkpoint from before checkpoints carried the
+/// config leaves the file as the only record, its missing keys at their defaults.
+fn resumed_config(dir: &Path) -> Result<TrainConfig, String> {
+    let path = dir.join("config.toml");
+    let ckpt = dir.join("checkpoint.safetensors");
+    let file = std::fs::read_to_string(&path)
+        .map_err(|e| format!("{}: {e}", path.display()))
+        .and_then(|text| {
+            toml::from_str::<toml::Table>(&text)
+                .map_err(|e| format!("{}: {}", path.display(), e.message()))
+        });
+    let saved = checkpoint::metadata(&ckpt)
+        .map_err(|e| e.to_string())?
+        .get("config")
+        .map(|text| {
+            toml::from_str::<toml::Table>(text)
+                .map_err(|e| format!("{}: metadata 'config': {}", ckpt.display(), e.message()))
+        })
+        .transpose()?;
+    let parse = |t: toml::Table, from: &Path| {
+        TrainConfig::deserialize(t).map_err(|e| format!("{}: {}", from.display(), e.message()))
+    };
+    let Some(saved) = saved else {
+        return parse(file?, &path);
+    };
+    let file = match file {
+        Ok(t) => t,
+        Err(e) => {
+            println!("{e}; the run goes on with the config its checkpoint carries");
+            return parse(saved, &ckpt);
+        }
+    };
+    let (mut in_file, mut in_ckpt) = (BTreeMap::new(), BTreeMap::new());
+    leaves("", &file, &mut in_file);
+    leaves("", &saved, &mut in_ckpt);
+    for (k, v) in &in_file {
+        match in_ckpt.get(k) {
+            // The budget grows with every resume.
+            _ if k == "iterations" => {}
+            Some(was) if was != v => println!(
+                "{}: {k} = {v}, where {} has {was}; the file's value is used",
+                path.display(),
+                ckpt.display()
+            ),
+            _ => {}
+        }
+    }
+    let missing: Vec<&String> = in_ckpt
+        .keys()
+        .filter(|k| !in_file.contains_key(*k))
+        .collect();
+    if !missing.is_empty() {
+        println!(
+            "{}: {} keys missing ({}); taken from the config in {}",
+            path.display(),
+            missing.len(),
+            missing
+                .iter()
+                .map(|k| k.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            ckpt.display()
+        );
+    }
+    let mut merged = file;
+    for k in missing {
+        put(&mut merged, k, in_ckpt[k].clone());
+    }
+    parse(merged, &path)
+}
+
 fn hms(s: f64) -> String {
     let s = s.max(0.0) as u64;
     format!("{}h{:02}m{:02}s", s / 3600, (s / 60) % 60, s % 60)
@@ -506,15 +615,7 @@ fn hms(s: f64) -> String {
 pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     // --- configuration and run folder ------------------------------------------------------
     let resumed_cfg = match &args.resume {
-        Some(dir) => {
-            let path = dir.join("config.toml");
-            let text =
-                std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-            Some(
-                toml::from_str::<TrainConfig>(&text)
-                    .map_err(|e| format!("{}: {}", path.display(), e.message()))?,
-            )
-        }
+        Some(dir) => Some(resumed_config(dir)?),
         None => None,
     };
     if let (Some(r), Some(_)) = (&args.resume, &args.init) {
@@ -677,7 +778,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             println!("  {k}: {old} -> {new}");
         }
     }
-    crate::write_atomic(&dir.join("config.toml"), toml::to_string(&cfg)?.as_bytes())?;
+    let config_text = toml::to_string(&cfg)?;
+    crate::write_atomic(&dir.join("config.toml"), config_text.as_bytes())?;
     // One line per commit the run was trained with: a resume on another commit adds one.
     let commit_path = dir.join("git_commit.txt");
     let mut commits = if args.resume.is_some() {
@@ -705,6 +807,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             ("num_critic_obs", num_critic_obs.to_string()),
             ("num_actions", num_actions.to_string()),
             ("iteration_done", it.to_string()),
+            // The resolved config, so a resume does not rest on config.toml alone.
+            ("config", config_text.clone()),
         ];
         if let Some((b, i)) = best {
             m.push(("best_eval", b.to_string()));
@@ -1255,6 +1359,33 @@ mod tests {
         both.init = Some(whole.clone());
         let e = run(both).unwrap_err().to_string();
         assert!(e.contains("--init starts a new run"), "{e}");
+
+        // A config.toml cut short is made whole from the config the checkpoint carries, not
+        // from the defaults (tiny's 8 steps per rollout, 2 minibatches, 16-unit layers); one
+        // that is not TOML at all is replaced by it.
+        let path = whole.join("config.toml");
+        let full = std::fs::read_to_string(&path).unwrap();
+        let want: TrainConfig = toml::from_str(&full).unwrap();
+        std::fs::write(&path, &full[..full.find("[ppo]").unwrap()]).unwrap();
+        run(tiny(&whole, 5, true)).unwrap();
+        let now =
+            || -> TrainConfig { toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap() };
+        assert_eq!(
+            now(),
+            TrainConfig {
+                iterations: 5,
+                ..want.clone()
+            }
+        );
+        std::fs::write(&path, "envs = ").unwrap();
+        run(tiny(&whole, 6, true)).unwrap();
+        assert_eq!(
+            now(),
+            TrainConfig {
+                iterations: 6,
+                ..want
+            }
+        );
         std::fs::remove_dir_all(&base).ok();
     }
 
