@@ -531,13 +531,14 @@ fn put(t: &mut toml::Table, key: &str, value: toml::Value) {
     }
 }
 
-/// The config a run in `dir` was trained with: its `config.toml`, with the keys it lacks (a
-/// truncated file) taken from the copy its checkpoint carries, not from the defaults. The
-/// file is written at the start of every invocation, so where the two differ (settings
-/// changed by a resume that stopped before its first checkpoint, or a hand edit) the file
-/// wins, and the differences are printed. A checkpoint from before checkpoints carried the
-/// config leaves the file as the only record, its missing keys at their defaults.
-fn resumed_config(dir: &Path) -> Result<TrainConfig, String> {
+/// The configs of the run in `dir`: the one to go on from, its `config.toml` with the keys
+/// it lacks (a truncated file) taken from the copy its checkpoint carries rather than from
+/// the defaults; and the one the checkpoint was trained with. The file is written at the
+/// start of every invocation, so where the two differ (settings changed by a resume that
+/// stopped before its first checkpoint, or a hand edit) the file's values are used, and the
+/// resume reports them as changes. A checkpoint from before checkpoints carried the config
+/// leaves the file as the only record, its missing keys at their defaults.
+fn resumed_config(dir: &Path) -> Result<(TrainConfig, TrainConfig), String> {
     let path = dir.join("config.toml");
     let ckpt = dir.join("checkpoint.safetensors");
     let file = std::fs::read_to_string(&path)
@@ -558,30 +559,20 @@ fn resumed_config(dir: &Path) -> Result<TrainConfig, String> {
         TrainConfig::deserialize(t).map_err(|e| format!("{}: {}", from.display(), e.message()))
     };
     let Some(saved) = saved else {
-        return parse(file?, &path);
+        let cfg = parse(file?, &path)?;
+        return Ok((cfg.clone(), cfg));
     };
+    let trained = parse(saved.clone(), &ckpt)?;
     let file = match file {
         Ok(t) => t,
         Err(e) => {
             println!("{e}; the run goes on with the config its checkpoint carries");
-            return parse(saved, &ckpt);
+            return Ok((trained.clone(), trained));
         }
     };
     let (mut in_file, mut in_ckpt) = (BTreeMap::new(), BTreeMap::new());
     leaves("", &file, &mut in_file);
     leaves("", &saved, &mut in_ckpt);
-    for (k, v) in &in_file {
-        match in_ckpt.get(k) {
-            // The budget grows with every resume.
-            _ if k == "iterations" => {}
-            Some(was) if was != v => println!(
-                "{}: {k} = {v}, where {} has {was}; the file's value is used",
-                path.display(),
-                ckpt.display()
-            ),
-            _ => {}
-        }
-    }
     let missing: Vec<&String> = in_ckpt
         .keys()
         .filter(|k| !in_file.contains_key(*k))
@@ -603,7 +594,7 @@ fn resumed_config(dir: &Path) -> Result<TrainConfig, String> {
     for k in missing {
         put(&mut merged, k, in_ckpt[k].clone());
     }
-    parse(merged, &path)
+    Ok((parse(merged, &path)?, trained))
 }
 
 fn hms(s: f64) -> String {
@@ -614,9 +605,12 @@ fn hms(s: f64) -> String {
 /// Runs `uprise train`.
 pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     // --- configuration and run folder ------------------------------------------------------
-    let resumed_cfg = match &args.resume {
-        Some(dir) => Some(resumed_config(dir)?),
-        None => None,
+    let (resumed_cfg, trained_cfg) = match &args.resume {
+        Some(dir) => {
+            let (cfg, trained) = resumed_config(dir)?;
+            (Some(cfg), Some(trained))
+        }
+        None => (None, None),
     };
     if let (Some(r), Some(_)) = (&args.resume, &args.init) {
         return Err(format!(
@@ -636,9 +630,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let cfg = resolve(&args, resumed_cfg.clone())?;
-    // A resume may change settings (a fine-tune); the changes are printed and the config the
-    // run was trained with so far is kept beside the new one.
-    let changed = resumed_cfg
+    // A resume may change settings (a fine-tune, by flags, `--set` or an edited
+    // config.toml); the changes are printed and the config the checkpoint was trained with
+    // is kept beside the new one.
+    let changed = trained_cfg
         .as_ref()
         .map(|before| changed_keys(before, &cfg))
         .unwrap_or_default();
@@ -765,11 +760,9 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     // Only now, with every input read, does the run folder change.
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    if !changed.is_empty() {
+    if let (false, Some(trained)) = (changed.is_empty(), &trained_cfg) {
         let kept = dir.join(format!("config-to-{start}.toml"));
-        let before = std::fs::read(dir.join("config.toml"))
-            .map_err(|e| format!("{}: {e}", dir.join("config.toml").display()))?;
-        crate::write_atomic(&kept, &before)?;
+        crate::write_atomic(&kept, toml::to_string(trained)?.as_bytes())?;
         println!(
             "settings changed on resume (the config of iterations 1-{start} is kept as {}):",
             kept.display()
@@ -1379,13 +1372,20 @@ mod tests {
         );
         std::fs::write(&path, "envs = ").unwrap();
         run(tiny(&whole, 6, true)).unwrap();
-        assert_eq!(
-            now(),
-            TrainConfig {
-                iterations: 6,
-                ..want
-            }
-        );
+        let at = |iterations: usize, seed: u64| TrainConfig {
+            iterations,
+            seed,
+            ..want.clone()
+        };
+        assert_eq!(now(), at(6, 1));
+        // A hand edit is a change of settings, as a `--set` is: it is used, and the config
+        // the checkpoint was trained with is kept.
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, text.replace("seed = 1\n", "seed = 3\n")).unwrap();
+        run(tiny(&whole, 7, true)).unwrap();
+        assert_eq!(now(), at(7, 3));
+        let kept = std::fs::read_to_string(whole.join("config-to-6.toml")).unwrap();
+        assert_eq!(toml::from_str::<TrainConfig>(&kept).unwrap(), at(6, 1));
         std::fs::remove_dir_all(&base).ok();
     }
 
