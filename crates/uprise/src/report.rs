@@ -1545,7 +1545,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 .unzip();
             let eval_note = match em.iter().cloned().reduce(f64::max) {
                 Some(best) => {
-                    let at = et[em.iter().position(|x| *x == best).unwrap_or(0)];
+                    // The last of equal bests, as the trainer's `policy_best` keeps it.
+                    let at = et[em.iter().rposition(|x| *x == best).unwrap_or(0)];
                     format!(
                         ", deterministic policy last {}%, best {}% (iteration {at})",
                         num(*em.last().unwrap_or(&f64::NAN), 1),
@@ -1697,7 +1698,7 @@ mod tests {
         std::fs::create_dir_all(&run).unwrap();
         std::fs::write(
             run.join("metrics.csv"),
-            "iteration,success_rate,mean_reward\n1,0.0,1.5\n2,0.1,2.0\n3,0.25,2.5\n",
+            "iteration,success_rate,mean_reward,eval_success\n1,0.0,1.5,0.5\n2,0.1,2.0,0.5\n3,0.25,2.5,0.25\n",
         )
         .unwrap();
         let mut inputs = folders.clone();
@@ -1705,6 +1706,8 @@ mod tests {
         let out = dir.join("report");
         run_report(&inputs, &out);
         let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        // The run's best is the iteration policy_best holds: the last of equal bests.
+        assert!(md.contains("best 50.0% (iteration 2)"), "{md}");
         let figures: Vec<String> = md
             .lines()
             .filter_map(|l| {
