@@ -1,7 +1,8 @@
 //! Checkpoints: every tensor of the agent (network weights, log-std, Adam moments) in one
 //! safetensors file, with the scalars (iteration, learning rate, Adam step counts, the layer
-//! sizes, and whatever the caller adds, such as the run's config) in its metadata. Written atomically: a temporary file renamed into place, so a kill
-//! at any moment leaves the previous checkpoint intact.
+//! sizes, and what the caller adds, such as the run's config) in its metadata. Written
+//! atomically: a temporary file renamed into place, so a kill at any moment leaves the
+//! previous checkpoint intact.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

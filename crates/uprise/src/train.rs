@@ -1359,24 +1359,18 @@ mod tests {
         let path = whole.join("config.toml");
         let full = std::fs::read_to_string(&path).unwrap();
         let want: TrainConfig = toml::from_str(&full).unwrap();
-        std::fs::write(&path, &full[..full.find("[ppo]").unwrap()]).unwrap();
-        run(tiny(&whole, 5, true)).unwrap();
-        let now =
-            || -> TrainConfig { toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap() };
-        assert_eq!(
-            now(),
-            TrainConfig {
-                iterations: 5,
-                ..want.clone()
-            }
-        );
-        std::fs::write(&path, "envs = ").unwrap();
-        run(tiny(&whole, 6, true)).unwrap();
         let at = |iterations: usize, seed: u64| TrainConfig {
             iterations,
             seed,
             ..want.clone()
         };
+        let now =
+            || -> TrainConfig { toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap() };
+        std::fs::write(&path, &full[..full.find("[ppo]").unwrap()]).unwrap();
+        run(tiny(&whole, 5, true)).unwrap();
+        assert_eq!(now(), at(5, 1));
+        std::fs::write(&path, "envs = ").unwrap();
+        run(tiny(&whole, 6, true)).unwrap();
         assert_eq!(now(), at(6, 1));
         // A hand edit is a change of settings, as a `--set` is: it is used, and the config
         // the checkpoint was trained with is kept.
