@@ -1380,6 +1380,33 @@ mod tests {
         assert_eq!(now(), at(7, 3));
         let kept = std::fs::read_to_string(whole.join("config-to-6.toml")).unwrap();
         assert_eq!(toml::from_str::<TrainConfig>(&kept).unwrap(), at(6, 1));
+        // A checkpoint from before checkpoints carried the config resumes from the file
+        // alone: whole, as it was; cut short, with the defaults' layer sizes, which the
+        // checkpoint's tensors refuse.
+        let ckpt = whole.join("checkpoint.safetensors");
+        let cfg = now();
+        let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default()).unwrap());
+        let world = Arc::new(World::Flat(Plane::flat()));
+        let env = RecoveryEnv::new(cfg.task.clone(), robot, world, 1, 0);
+        let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, 0);
+        let (it, meta) = checkpoint::load(&mut ppo, &ckpt).unwrap();
+        let extra: Vec<(&str, String)> = meta
+            .iter()
+            .filter(|(k, _)| k.as_str() != "config")
+            .map(|(k, v)| (k.as_str(), v.clone()))
+            .collect();
+        checkpoint::save(&ppo, it, &extra, &ckpt).unwrap();
+        assert!(!checkpoint::metadata(&ckpt).unwrap().contains_key("config"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, &text[..text.find("[ppo]").unwrap()]).unwrap();
+        let e = run(tiny(&whole, 8, true)).unwrap_err().to_string();
+        assert!(
+            e.contains("checkpoint.safetensors") && e.contains("has shape"),
+            "{e}"
+        );
+        std::fs::write(&path, &text).unwrap();
+        run(tiny(&whole, 8, true)).unwrap();
+        assert_eq!(now(), at(8, 3));
         std::fs::remove_dir_all(&base).ok();
     }
 
