@@ -424,32 +424,23 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 /// The keys (dotted) whose values differ between two configs, with both values; the run
 /// length is left out (a resume that only goes further changes nothing else).
 fn changed_keys(before: &TrainConfig, after: &TrainConfig) -> Vec<(String, String, String)> {
-    fn flatten(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, String>) {
-        for (k, v) in t {
-            let key = if prefix.is_empty() {
-                k.clone()
-            } else {
-                format!("{prefix}.{k}")
-            };
-            let text = match v {
-                toml::Value::Table(sub) => {
-                    flatten(&key, sub, out);
-                    continue;
-                }
-                // An f32 setting reads as its f32 (0.001, not 0.0010000000474974513).
-                toml::Value::Float(x) if (*x as f32) as f64 == *x => (*x as f32).to_string(),
-                v => v.to_string(),
-            };
-            out.insert(key, text);
-        }
-    }
     let flat = |c: &TrainConfig| {
-        let mut out = BTreeMap::new();
+        let mut values = BTreeMap::new();
         if let Ok(t) = toml::Table::try_from(c) {
-            flatten("", &t, &mut out);
+            leaves("", &t, &mut values);
         }
-        out.remove("iterations");
-        out
+        values.remove("iterations");
+        values
+            .into_iter()
+            .map(|(k, v)| {
+                let text = match v {
+                    // An f32 setting reads as its f32 (0.001, not 0.0010000000474974513).
+                    toml::Value::Float(x) if (x as f32) as f64 == x => (x as f32).to_string(),
+                    v => v.to_string(),
+                };
+                (k, text)
+            })
+            .collect::<BTreeMap<String, String>>()
     };
     let (a, b) = (flat(before), flat(after));
     let keys: BTreeSet<&String> = a.keys().chain(b.keys()).collect();
