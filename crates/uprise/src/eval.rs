@@ -106,9 +106,8 @@ pub struct EvalArgs {
     pub push_interval: f64,
 }
 
-#[cfg(test)]
 impl EvalArgs {
-    /// The defaults with `policy` set (for tests).
+    /// `uprise eval`'s defaults with `policy` set.
     pub fn for_policy(policy: &Path) -> EvalArgs {
         EvalArgs {
             policy: Some(policy.to_path_buf()),

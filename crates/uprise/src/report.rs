@@ -13,6 +13,10 @@
 //!
 //! The folder is written beside the target and renamed into place (an earlier report there is
 //! replaced), so a failure leaves nothing half-written.
+//!
+//! `--eval POLICY` (repeatable) makes the results folders first, the paper's way: falls on flat
+//! ground, on the five terrains, and with pushes after the recovery. So one command gives the
+//! whole section for a set of policies (e.g. ED, baseline and fixed wheels).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -30,11 +34,189 @@ use crate::pca::Pca;
 #[derive(Args, Clone, Debug)]
 pub struct ReportArgs {
     /// Results folders of `uprise eval` (and run folders of `uprise train`, for their curves).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "eval")]
     pub inputs: Vec<PathBuf>,
     /// Report folder (report.md and the PNGs); an earlier report there is replaced.
     #[arg(long)]
     pub out: PathBuf,
+    /// Evaluate this policy first (a file, or a folder holding policy.safetensors; repeat
+    /// for more): on flat ground, on the five terrains and with pushes, as the paper does.
+    /// Its results folders and its run folder (for the curve) join the inputs.
+    #[arg(long = "eval", value_name = "POLICY")]
+    pub eval: Vec<PathBuf>,
+    /// Where `--eval` writes its results folders (NAME-flat, NAME-mixed, NAME-pushes). One
+    /// already there from the same policy, iteration and settings is reused.
+    #[arg(long, default_value = "results")]
+    pub results: PathBuf,
+    /// `--eval`: random falls on flat ground.
+    #[arg(long, default_value_t = 2048)]
+    pub episodes: usize,
+    /// `--eval`: falls on the five terrains (difficulty 0.5, the terrain criterion); 0 skips.
+    #[arg(long, default_value_t = 500)]
+    pub terrain_episodes: usize,
+    /// `--eval`: episodes of three 1 m/s pushes, 2 s apart, after the recovery; 0 skips.
+    #[arg(long, default_value_t = 256)]
+    pub push_episodes: usize,
+}
+
+// ------------------------------------------------------------------------------------------
+// `--eval`: the evaluations a report is made of
+// ------------------------------------------------------------------------------------------
+
+/// A policy file's name for its results folders: its folder's name for
+/// `DIR/policy.safetensors`, with `-best` or `-N` for the trainer's `policy_best` and
+/// `policy_N`, else the file's stem.
+fn policy_name(file: &Path) -> String {
+    let dir = file
+        .parent()
+        .map(|d| {
+            if d.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                d
+            }
+        })
+        .and_then(|d| d.canonicalize().ok())
+        .and_then(|d| d.file_name().map(|n| n.to_string_lossy().to_string()))
+        .unwrap_or_else(|| "policy".into());
+    let stem = file
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    match stem.strip_prefix("policy") {
+        Some("") => dir,
+        Some(rest) if rest.starts_with('_') => format!("{dir}-{}", &rest[1..]),
+        _ => stem,
+    }
+}
+
+/// The evaluations of one policy file: `(folder suffix, eval arguments)`.
+fn evaluations(file: &Path, args: &ReportArgs) -> Vec<(&'static str, crate::eval::EvalArgs)> {
+    let base = crate::eval::EvalArgs::for_policy(file);
+    let mut list = vec![(
+        "flat",
+        crate::eval::EvalArgs {
+            episodes: args.episodes,
+            ..base.clone()
+        },
+    )];
+    if args.terrain_episodes > 0 {
+        list.push((
+            "mixed",
+            crate::eval::EvalArgs {
+                episodes: args.terrain_episodes,
+                terrain: "mixed".into(),
+                ..base.clone()
+            },
+        ));
+    }
+    if args.push_episodes > 0 {
+        list.push((
+            "pushes",
+            crate::eval::EvalArgs {
+                episodes: args.push_episodes,
+                pushes: 3,
+                push_speed: 1.0,
+                push_interval: 2.0,
+                ..base
+            },
+        ));
+    }
+    list
+}
+
+/// Whether the results folder `dir` holds what `eval` would make of `e` now: the same policy
+/// file at the same iteration, falls, terrain and pushes. `Err` says what differs.
+fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, iteration: usize) -> Result<(), String> {
+    let path = dir.join("metrics.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let m: crate::eval::Metrics =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let policy = e.policy.as_deref().unwrap_or(Path::new(""));
+    let pushes = m.pushes.as_ref().map(|p| p.spec);
+    let want_pushes = (e.pushes > 0).then_some(crate::eval::PushSpec {
+        count: e.pushes,
+        speed: e.push_speed,
+        spin: e.push_spin,
+        interval_s: e.push_interval,
+    });
+    let terrain = |t: &str, d: f64| format!("{t} at difficulty {d}");
+    let differs = [
+        ("policy", m.policy.clone(), policy.display().to_string()),
+        (
+            "iteration",
+            m.policy_iteration.to_string(),
+            iteration.to_string(),
+        ),
+        ("episodes", m.episodes.to_string(), e.episodes.to_string()),
+        (
+            "terrain",
+            terrain(&m.terrain, m.difficulty),
+            terrain(&e.terrain, e.difficulty),
+        ),
+        ("seed", m.seed.to_string(), e.seed.to_string()),
+        ("pushes", format!("{pushes:?}"), format!("{want_pushes:?}")),
+        (
+            "stochastic",
+            m.stochastic.to_string(),
+            e.stochastic.to_string(),
+        ),
+    ];
+    match differs.iter().find(|(_, there, asked)| there != asked) {
+        None => Ok(()),
+        Some((what, there, asked)) => Err(format!(
+            "{} holds other results ({what} {there}, not {asked}): remove it, or give another --results",
+            dir.display()
+        )),
+    }
+}
+
+/// Runs `--eval`'s evaluations (reusing folders that hold the same ones) and returns the
+/// folders to add to the report's inputs. Every policy is loaded and every folder checked
+/// before the first evaluation runs.
+fn evaluate_policies(args: &ReportArgs) -> Result<Vec<PathBuf>, Box<dyn std::error::Error>> {
+    let mut plan = Vec::new();
+    let mut names: Vec<String> = Vec::new();
+    for policy in &args.eval {
+        let file = crate::eval::policy_file(policy);
+        let loaded = crate::eval::load_policy(&file)?;
+        let name = policy_name(&file);
+        if names.contains(&name) {
+            return Err(format!(
+                "--eval {}: another --eval has the results name '{name}' (give the policies from folders of different names)",
+                policy.display()
+            )
+            .into());
+        }
+        names.push(name.clone());
+        let run = file.parent().filter(|d| d.join("metrics.csv").exists());
+        let mut todo = Vec::new();
+        for (suffix, mut e) in evaluations(&file, args) {
+            let out = args.results.join(format!("{name}-{suffix}"));
+            let reuse = out.exists();
+            if reuse {
+                same_evaluation(&out, &e, loaded.meta.iteration)?;
+            }
+            e.out = Some(out.clone());
+            todo.push((out, reuse, e));
+        }
+        plan.push((todo, run.map(Path::to_path_buf)));
+    }
+    let mut folders = Vec::new();
+    for (todo, run) in plan {
+        for (out, reuse, e) in todo {
+            if reuse {
+                println!("{}: the same evaluation is there; reused", out.display());
+            } else {
+                std::fs::create_dir_all(&args.results)
+                    .map_err(|e| format!("--results {}: {e}", args.results.display()))?;
+                crate::eval::run(e)?;
+            }
+            folders.push(out);
+        }
+        folders.extend(run);
+    }
+    Ok(folders)
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1592,7 +1774,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
 
 /// Runs `uprise report`; returns the report folder.
 pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
-    let (inputs, runs) = load_inputs(&args.inputs)?;
+    // The given folders are read first, so a bad one fails before any evaluation runs.
+    load_inputs(&args.inputs)?;
     let out = args.out.clone();
     if out.exists() && !out.join("report.md").exists() {
         return Err(format!(
@@ -1619,6 +1802,11 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
             .into());
         }
     }
+    let mut paths = args.inputs.clone();
+    if !args.eval.is_empty() {
+        paths.extend(evaluate_policies(&args)?);
+    }
+    let (inputs, runs) = load_inputs(&paths)?;
     let staging = crate::eval::Staging::new_replacing(&out)?;
     let t0 = std::time::Instant::now();
     let report = build(staging.path(), &inputs, &runs)?;
@@ -1797,30 +1985,107 @@ mod tests {
             !md2.contains("terrain.png"),
             "replaced by the smaller report"
         );
-        let e = super::run(ReportArgs {
-            inputs: vec![dir.join("nope")],
-            out: out.clone(),
-        })
-        .unwrap_err()
-        .to_string();
+        let e = super::run(report_args(&[dir.join("nope")], &out))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("nope"), "{e}");
         assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), md2);
-        let e = super::run(ReportArgs {
-            inputs: vec![dir.join("ed")],
-            out: dir.join("ed"),
-        })
-        .unwrap_err()
-        .to_string();
+        let e = super::run(report_args(&[dir.join("ed")], &dir.join("ed")))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not a report folder"), "{e}");
         assert!(!has_temp_folder(&dir));
         std::fs::remove_dir_all(&dir).ok();
     }
 
-    fn run_report(inputs: &[PathBuf], out: &Path) {
-        super::run(ReportArgs {
+    /// `uprise report INPUTS --out OUT` with the other flags at their defaults.
+    fn report_args(inputs: &[PathBuf], out: &Path) -> ReportArgs {
+        ReportArgs {
             inputs: inputs.to_vec(),
             out: out.to_path_buf(),
-        })
+            eval: Vec::new(),
+            results: PathBuf::from("results"),
+            episodes: 2048,
+            terrain_episodes: 500,
+            push_episodes: 256,
+        }
+    }
+
+    fn run_report(inputs: &[PathBuf], out: &Path) {
+        super::run(report_args(inputs, out)).unwrap();
+    }
+
+    /// `report --eval` runs a policy's three evaluations into `--results`, adds its run
+    /// folder, reuses what is already there from the same evaluation, and refuses (before
+    /// computing or writing anything) a folder of other results or a policy that is not one.
+    #[test]
+    fn report_eval_evaluates_reuses_and_refuses() {
+        let dir = scratch("report-eval");
+        let run = dir.join("my-run");
+        std::fs::create_dir_all(&run).unwrap();
+        tiny_policy(
+            &run.join("policy.safetensors"),
+            "go2w",
+            WheelMode::Active,
+            true,
+            4,
+        );
+        std::fs::write(
+            run.join("metrics.csv"),
+            "iteration,success_rate,mean_reward,eval_success\n1,0.0,1.5,0.5\n",
+        )
         .unwrap();
+        let results = dir.join("results");
+        let out = dir.join("report");
+        let args = |episodes: usize, policies: &[PathBuf]| ReportArgs {
+            eval: policies.to_vec(),
+            results: results.clone(),
+            episodes,
+            terrain_episodes: 4,
+            push_episodes: 2,
+            ..report_args(&[], &out)
+        };
+        super::run(args(6, std::slice::from_ref(&run))).unwrap();
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        let folders = ["my-run-flat", "my-run-mixed", "my-run-pushes"];
+        for (f, episodes) in folders.iter().zip([6, 4, 2]) {
+            let m: crate::eval::Metrics = serde_json::from_str(
+                &std::fs::read_to_string(results.join(f).join("metrics.json")).unwrap(),
+            )
+            .unwrap();
+            assert_eq!(m.episodes, episodes, "{f}");
+            assert!(
+                md.contains(&format!("`{}`", results.join(f).display())),
+                "{f}: {md}"
+            );
+        }
+        assert!(md.contains("training_my-run.png"), "the run's curve: {md}");
+        // Run again: the same evaluations are reused, not re-run (run.txt keeps its wall time).
+        let run_txt = |f: &str| std::fs::read(results.join(f).join("run.txt")).unwrap();
+        let before: Vec<_> = folders.iter().map(|f| run_txt(f)).collect();
+        super::run(args(6, std::slice::from_ref(&run))).unwrap();
+        let after: Vec<_> = folders.iter().map(|f| run_txt(f)).collect();
+        assert_eq!(before, after);
+        // Other episodes: refused, naming the folder; nothing is touched.
+        let e = super::run(args(7, std::slice::from_ref(&run)))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("my-run-flat") && e.contains("episodes 6, not 7"),
+            "{e}"
+        );
+        // A policy that does not load fails before the good one's evaluations run.
+        let fresh = dir.join("fresh");
+        let e = super::run(ReportArgs {
+            results: fresh.clone(),
+            ..args(6, &[run.clone(), dir.join("nope")])
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("nope"), "{e}");
+        assert!(!fresh.exists());
+        assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), md);
+        assert!(!has_temp_folder(&dir) && !has_temp_folder(&results));
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
