@@ -129,6 +129,12 @@ fn evaluations(file: &Path, args: &ReportArgs) -> Vec<(&'static str, crate::eval
 /// file at the same iteration, falls, terrain and pushes. `Err` says what differs.
 fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, iteration: usize) -> Result<(), String> {
     let path = dir.join("metrics.json");
+    if !path.is_file() {
+        return Err(format!(
+            "{} exists and is not a results folder of `uprise eval`: remove it, or give another --results",
+            dir.display()
+        ));
+    }
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let m: crate::eval::Metrics =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -2074,6 +2080,15 @@ mod tests {
             e.contains("my-run-flat") && e.contains("episodes 6, not 7"),
             "{e}"
         );
+        // A folder of that name that is not a results folder: refused too.
+        std::fs::create_dir_all(dir.join("other").join("my-run-flat")).unwrap();
+        let e = super::run(ReportArgs {
+            results: dir.join("other"),
+            ..args(6, std::slice::from_ref(&run))
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("is not a results folder"), "{e}");
         // A policy that does not load fails before the good one's evaluations run.
         let fresh = dir.join("fresh");
         let e = super::run(ReportArgs {
