@@ -125,9 +125,53 @@ fn evaluations(file: &Path, args: &ReportArgs) -> Vec<(&'static str, crate::eval
     list
 }
 
-/// Whether the results folder `dir` holds what `eval` would make of `e` now: the same policy
-/// file at the same iteration, falls, terrain and pushes. `Err` says what differs.
-fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, iteration: usize) -> Result<(), String> {
+/// What an evaluation of a policy records in `metrics.json` that a folder to be reused must
+/// match: the policy file at its iteration, the robot it loads (name, motors, wheels) and the
+/// episode length of its task.
+struct Evaluated {
+    file: PathBuf,
+    iteration: usize,
+    robot: String,
+    motors: &'static str,
+    wheels: &'static str,
+    episode_steps: usize,
+}
+
+impl Evaluated {
+    /// Loads the policy and its robot as `eval` will, so that a policy which cannot be
+    /// evaluated fails before any evaluation runs.
+    fn of(policy: &Path) -> Result<Evaluated, String> {
+        let file = crate::eval::policy_file(policy);
+        let loaded = crate::eval::load_policy(&file)?;
+        let robot = crate::eval::policy_robot(&loaded, &file, None, loaded.meta.wheels)
+            .map_err(|e| {
+                format!(
+                    "--eval {}: {e} (`report --eval` takes the policy's own robot; for another, run `uprise eval --robot` and give its results folder)",
+                    policy.display()
+                )
+            })?;
+        Ok(Evaluated {
+            iteration: loaded.meta.iteration,
+            robot: robot.name.clone(),
+            motors: crate::eval::motor_name(&robot.model),
+            wheels: crate::trajectory::wheel_name(loaded.meta.wheels),
+            episode_steps: loaded.meta.task.episode_steps(),
+            file,
+        })
+    }
+}
+
+/// The same file, however the two paths are written.
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    }
+}
+
+/// Whether the results folder `dir` holds what `eval` would make of `e` now (see
+/// [`Evaluated`]; and the falls, batch, terrain, seed and pushes). `Err` says what differs.
+fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, now: &Evaluated) -> Result<(), String> {
     let path = dir.join("metrics.json");
     if !path.is_file() {
         return Err(format!(
@@ -138,7 +182,6 @@ fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, iteration: usize) -> R
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let m: crate::eval::Metrics =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    let policy = e.policy.as_deref().unwrap_or(Path::new(""));
     let pushes = m.pushes.as_ref().map(|p| p.spec);
     let want_pushes = (e.pushes > 0).then_some(crate::eval::PushSpec {
         count: e.pushes,
@@ -146,15 +189,34 @@ fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, iteration: usize) -> R
         spin: e.push_spin,
         interval_s: e.push_interval,
     });
+    let policy = if same_file(Path::new(&m.policy), &now.file) {
+        now.file.display().to_string()
+    } else {
+        m.policy.clone()
+    };
     let terrain = |t: &str, d: f64| format!("{t} at difficulty {d}");
     let differs = [
-        ("policy", m.policy.clone(), policy.display().to_string()),
+        ("policy", policy, now.file.display().to_string()),
         (
             "iteration",
             m.policy_iteration.to_string(),
-            iteration.to_string(),
+            now.iteration.to_string(),
+        ),
+        ("robot", m.robot.clone(), now.robot.clone()),
+        ("motors", m.motors.clone(), now.motors.to_string()),
+        ("wheels", m.wheels.clone(), now.wheels.to_string()),
+        (
+            "episode steps",
+            m.recovery_steps.to_string(),
+            now.episode_steps.to_string(),
         ),
         ("episodes", m.episodes.to_string(), e.episodes.to_string()),
+        // A batch is at most the episodes (`eval` records what it ran).
+        (
+            "batch",
+            m.batch.to_string(),
+            e.batch.min(e.episodes).to_string(),
+        ),
         (
             "terrain",
             terrain(&m.terrain, m.difficulty),
@@ -178,15 +240,24 @@ fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, iteration: usize) -> R
 }
 
 /// Runs `--eval`'s evaluations (reusing folders that hold the same ones) and returns the
-/// folders to add to the report's inputs. Every policy is loaded and every folder checked
-/// before the first evaluation runs.
+/// folders to add to the report's inputs. Every policy and its robot are loaded and every
+/// folder checked before the first evaluation runs.
 fn evaluate_policies(args: &ReportArgs) -> Result<Vec<PathBuf>, Box<dyn std::error::Error>> {
+    // The report replaces its --out folder whole: results written inside it would go too.
+    let abs = |p: &Path| std::path::absolute(p).map_err(|e| format!("{}: {e}", p.display()));
+    if abs(&args.results)?.starts_with(abs(&args.out)?) {
+        return Err(format!(
+            "--results {} is inside --out {}, which the report replaces: give folders apart",
+            args.results.display(),
+            args.out.display()
+        )
+        .into());
+    }
     let mut plan = Vec::new();
     let mut names: Vec<String> = Vec::new();
     for policy in &args.eval {
-        let file = crate::eval::policy_file(policy);
-        let loaded = crate::eval::load_policy(&file)?;
-        let name = policy_name(&file);
+        let now = Evaluated::of(policy)?;
+        let name = policy_name(&now.file);
         if names.contains(&name) {
             return Err(format!(
                 "--eval {}: another --eval has the results name '{name}' (give the policies from folders of different names)",
@@ -195,13 +266,13 @@ fn evaluate_policies(args: &ReportArgs) -> Result<Vec<PathBuf>, Box<dyn std::err
             .into());
         }
         names.push(name.clone());
-        let run = file.parent().filter(|d| d.join("metrics.csv").exists());
+        let run = now.file.parent().filter(|d| d.join("metrics.csv").exists());
         let mut todo = Vec::new();
-        for (suffix, mut e) in evaluations(&file, args) {
+        for (suffix, mut e) in evaluations(&now.file, args) {
             let out = args.results.join(format!("{name}-{suffix}"));
             let reuse = out.exists();
             if reuse {
-                same_evaluation(&out, &e, loaded.meta.iteration)?;
+                same_evaluation(&out, &e, &now)?;
             }
             e.out = Some(out.clone());
             todo.push((out, reuse, e));
@@ -223,6 +294,18 @@ fn evaluate_policies(args: &ReportArgs) -> Result<Vec<PathBuf>, Box<dyn std::err
         folders.extend(run);
     }
     Ok(folders)
+}
+
+/// `paths` less the folders given twice (a run folder of two `--eval` policies, or a
+/// folder both given and made by `--eval`).
+fn distinct_folders(paths: Vec<PathBuf>) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = Vec::new();
+    for p in paths {
+        if !out.iter().any(|q| same_file(q, &p)) {
+            out.push(p);
+        }
+    }
+    out
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1812,7 +1895,7 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     if !args.eval.is_empty() {
         paths.extend(evaluate_policies(&args)?);
     }
-    let (inputs, runs) = load_inputs(&paths)?;
+    let (inputs, runs) = load_inputs(&distinct_folders(paths))?;
     let staging = crate::eval::Staging::new_replacing(&out)?;
     let t0 = std::time::Instant::now();
     let report = build(staging.path(), &inputs, &runs)?;
@@ -2089,6 +2172,34 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("is not a results folder"), "{e}");
+        // Results inside the report's folder, which the report replaces: refused.
+        let e = super::run(ReportArgs {
+            results: out.join("results"),
+            ..args(6, std::slice::from_ref(&run))
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("inside --out"), "{e}");
+        // Two policies of one run: their own results, the run's curve once.
+        std::fs::copy(
+            run.join("policy.safetensors"),
+            run.join("policy_50.safetensors"),
+        )
+        .unwrap();
+        let both = [run.clone(), run.join("policy_50.safetensors")];
+        let two = dir.join("two");
+        super::run(ReportArgs {
+            out: two.clone(),
+            ..args(6, &both)
+        })
+        .unwrap();
+        assert!(results.join("my-run-50-flat").join("metrics.json").exists());
+        let pngs: Vec<String> = std::fs::read_dir(&two)
+            .unwrap()
+            .map(|f| f.unwrap().file_name().to_string_lossy().to_string())
+            .filter(|f| f.starts_with("training_"))
+            .collect();
+        assert_eq!(pngs, ["training_my-run.png"]);
         // A policy that does not load fails before the good one's evaluations run.
         let fresh = dir.join("fresh");
         let e = super::run(ReportArgs {
