@@ -48,7 +48,7 @@ pub struct ReportArgs {
     /// already there from the same policy, iteration and settings is reused.
     #[arg(long, default_value = "results")]
     pub results: PathBuf,
-    /// `--eval`: random falls on flat ground.
+    /// `--eval`: random falls on flat ground; 0 skips.
     #[arg(long, default_value_t = 2048)]
     pub episodes: usize,
     /// `--eval`: falls on the five terrains (difficulty 0.5, the terrain criterion); 0 skips.
@@ -90,39 +90,31 @@ fn policy_name(file: &Path) -> String {
     }
 }
 
-/// The evaluations of one policy file: `(folder suffix, eval arguments)`.
+/// The evaluations of one policy file: `(folder suffix, eval arguments)`, those of 0
+/// episodes left out.
 fn evaluations(file: &Path, args: &ReportArgs) -> Vec<(&'static str, crate::eval::EvalArgs)> {
-    let base = crate::eval::EvalArgs::for_policy(file);
-    let mut list = vec![(
-        "flat",
-        crate::eval::EvalArgs {
-            episodes: args.episodes,
-            ..base.clone()
-        },
-    )];
-    if args.terrain_episodes > 0 {
-        list.push((
-            "mixed",
-            crate::eval::EvalArgs {
-                episodes: args.terrain_episodes,
-                terrain: "mixed".into(),
-                ..base.clone()
-            },
-        ));
-    }
-    if args.push_episodes > 0 {
-        list.push((
-            "pushes",
-            crate::eval::EvalArgs {
-                episodes: args.push_episodes,
-                pushes: 3,
-                push_speed: 1.0,
-                push_interval: 2.0,
-                ..base
-            },
-        ));
-    }
-    list
+    use crate::eval::EvalArgs;
+    let base = EvalArgs::for_policy(file);
+    let flat = EvalArgs {
+        episodes: args.episodes,
+        ..base.clone()
+    };
+    let mixed = EvalArgs {
+        episodes: args.terrain_episodes,
+        terrain: "mixed".into(),
+        ..base.clone()
+    };
+    let pushes = EvalArgs {
+        episodes: args.push_episodes,
+        pushes: 3,
+        push_speed: 1.0,
+        push_interval: 2.0,
+        ..base
+    };
+    [("flat", flat), ("mixed", mixed), ("pushes", pushes)]
+        .into_iter()
+        .filter(|(_, e)| e.episodes > 0)
+        .collect()
 }
 
 /// What an evaluation of a policy records in `metrics.json` that a folder to be reused must
