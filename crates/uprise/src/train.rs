@@ -1022,6 +1022,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     println!("next: uprise play --policy {p}{ground} --episodes 4 --out {d}/play");
     println!("      uprise eval --policy {p}{ground} --episodes 2048 --out {d}/eval");
     println!("      uprise report {d}/eval {d} --out {d}/report");
+    if cfg.terrain == "flat" {
+        // The paper's evaluations (flat, the five terrains, pushes) and the report at once.
+        println!("  or: uprise report --eval {p} --out {d}/report");
+    }
     Ok(())
 }
 
