@@ -58,7 +58,7 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a policy on N random falls: a results folder (metrics, episodes, traces).
     Eval(Box<eval::EvalArgs>),
-    /// Turn results folders into report.md with the paper's tables and PNG figures.
+    /// Turn results folders (or policies, evaluated first with --eval) into report.md with the paper's tables and PNG figures.
     Report(report::ReportArgs),
     /// Watch recoveries: GIF, filmstrip and trajectory per episode (or --replay one).
     Play(Box<play::PlayArgs>),
