@@ -1855,8 +1855,11 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
 
 /// Runs `uprise report`; returns the report folder.
 pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
-    // The given folders are read first, so a bad one fails before any evaluation runs.
-    load_inputs(&args.inputs)?;
+    // With --eval, the given folders are read first, so a bad one fails before any
+    // evaluation runs (without it they are read once, below).
+    if !args.eval.is_empty() {
+        load_inputs(&args.inputs)?;
+    }
     let out = args.out.clone();
     if out.exists() && !out.join("report.md").exists() {
         return Err(format!(
@@ -2155,22 +2158,21 @@ mod tests {
             e.contains("my-run-flat") && e.contains("episodes 6, not 7"),
             "{e}"
         );
+        // The refusal of the same evaluation into another --results folder.
+        let refusal = |results: PathBuf| {
+            super::run(ReportArgs {
+                results,
+                ..args(6, std::slice::from_ref(&run))
+            })
+            .unwrap_err()
+            .to_string()
+        };
         // A folder of that name that is not a results folder: refused too.
         std::fs::create_dir_all(dir.join("other").join("my-run-flat")).unwrap();
-        let e = super::run(ReportArgs {
-            results: dir.join("other"),
-            ..args(6, std::slice::from_ref(&run))
-        })
-        .unwrap_err()
-        .to_string();
+        let e = refusal(dir.join("other"));
         assert!(e.contains("is not a results folder"), "{e}");
         // Results inside the report's folder, which the report replaces: refused.
-        let e = super::run(ReportArgs {
-            results: out.join("results"),
-            ..args(6, std::slice::from_ref(&run))
-        })
-        .unwrap_err()
-        .to_string();
+        let e = refusal(out.join("results"));
         assert!(e.contains("inside --out"), "{e}");
         // Two policies of one run: their own results, the run's curve once.
         std::fs::copy(
