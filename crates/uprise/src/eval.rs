@@ -906,6 +906,10 @@ pub struct Metrics {
     pub policy: String,
     /// Its training iteration.
     pub policy_iteration: usize,
+    /// The seed it was trained with (`seed` in the `config.toml` beside the policy file;
+    /// none without one): the report pairs policies of the same seed.
+    #[serde(default)]
+    pub training_seed: Option<u64>,
     /// `ED` (episode factor on) or `baseline`.
     pub label: String,
     /// Robot name.
@@ -980,8 +984,19 @@ pub struct RunInfo {
     pub policy: String,
     /// Its iteration.
     pub iteration: usize,
+    /// Its training seed ([`training_seed`]).
+    pub training_seed: Option<u64>,
     /// `ED` or `baseline`.
     pub label: String,
+}
+
+/// The seed the policy in `policy` was trained with: `seed` in the run's `config.toml`
+/// beside it (`train` writes one into every run folder). None when there is no such file or
+/// it gives no seed; a policy file carries its task settings but not its seed.
+pub fn training_seed(policy: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
+    let config: toml::Table = text.parse().ok()?;
+    config.get("seed")?.as_integer()?.try_into().ok()
 }
 
 /// Summarises `ev`.
@@ -1098,6 +1113,7 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
         format: RESULTS_FORMAT.into(),
         policy: info.policy.clone(),
         policy_iteration: info.iteration,
+        training_seed: info.training_seed,
         label: info.label.clone(),
         robot: robot.name.clone(),
         wheels: wheel_name(robot.wheels).into(),
@@ -1790,6 +1806,7 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     let info = RunInfo {
         policy: policy_path.display().to_string(),
         iteration: policy.meta.iteration,
+        training_seed: training_seed(&policy_path),
         label: label.into(),
     };
     let metrics = summarize(&spec, &info, &ev);

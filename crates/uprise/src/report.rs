@@ -757,6 +757,8 @@ struct Input {
     tag: String,
     /// Human-readable: robot, label, wheels, terrain.
     desc: String,
+    /// The policy's training seed (see [`crate::eval::training_seed`]).
+    seed: Option<u64>,
     res: Results,
 }
 
@@ -805,15 +807,38 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
             if res.metrics.motors == "dc" {
                 res.metrics.robot.push_str("-dc");
             }
+            // Results made before metrics.json recorded the seed: the policy's folder, if
+            // the path it names (relative to where `eval` ran) is still there.
+            let seed = res
+                .metrics
+                .training_seed
+                .or_else(|| crate::eval::training_seed(Path::new(&res.metrics.policy)));
             let m = &res.metrics;
             let mut desc = format!("{} {} {}", m.robot, m.label, m.wheels);
             if m.terrain != "flat" {
                 desc.push_str(&format!(" {}", m.terrain));
             }
-            if inputs.iter().any(|i| i.desc == desc) {
-                desc.push_str(&format!(" ({name})"));
+            // Two of one kind: told apart by seed when theirs differ (two runs), else by
+            // folder (one policy's other evaluation, as with pushes).
+            let taken = |d: &str| inputs.iter().any(|i| i.desc == d);
+            if taken(&desc) {
+                let other_seeds = inputs
+                    .iter()
+                    .filter(|i| i.desc == desc)
+                    .all(|i| i.seed != seed);
+                desc = match seed {
+                    Some(s) if other_seeds && !taken(&format!("{desc} seed {s}")) => {
+                        format!("{desc} seed {s}")
+                    }
+                    _ => format!("{desc} ({name})"),
+                };
             }
-            inputs.push(Input { tag, desc, res });
+            inputs.push(Input {
+                tag,
+                desc,
+                seed,
+                res,
+            });
         } else if p.join("metrics.csv").exists() {
             let path = p.join("metrics.csv");
             let text =
@@ -832,6 +857,82 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
         }
     }
     Ok((inputs, runs))
+}
+
+/// The flat-ground inputs of one robot, strategy and wheel mode without pushes, in the
+/// order given.
+fn of_kind<'a>(flat: &[&'a Input], robot: &str, label: &str, wheels: &str) -> Vec<&'a Input> {
+    flat.iter()
+        .copied()
+        .filter(|i| {
+            let m = &i.res.metrics;
+            let pushed = m.pushes.as_ref().is_some_and(|p| p.spec.count > 0);
+            m.robot == robot && m.label == label && m.wheels == wheels && !pushed
+        })
+        .collect()
+}
+
+/// Pairs `a` with `b` by training seed, each at most once, in `a`'s order; the rest are
+/// listed alone (`a`'s, then `b`'s). One of each with no seed in common still pair (a
+/// comparison of two runs, as the report made before it knew seeds).
+fn pair_by_seed<'a>(
+    a: &[&'a Input],
+    b: &[&'a Input],
+) -> Vec<(Option<&'a Input>, Option<&'a Input>)> {
+    if let ([x], [y]) = (a, b) {
+        return vec![(Some(*x), Some(*y))];
+    }
+    let mut used = vec![false; b.len()];
+    let mut out: Vec<(Option<&Input>, Option<&Input>)> = Vec::new();
+    let mut alone = Vec::new();
+    for x in a {
+        let m = (0..b.len()).find(|&k| !used[k] && x.seed.is_some() && b[k].seed == x.seed);
+        match m {
+            Some(k) => {
+                used[k] = true;
+                out.push((Some(*x), Some(b[k])));
+            }
+            None => alone.push((Some(*x), None)),
+        }
+    }
+    out.extend(alone);
+    out.extend(
+        (0..b.len())
+            .filter(|&k| !used[k])
+            .map(|k| (None, Some(b[k]))),
+    );
+    out
+}
+
+/// The names of a pair's results, with their training seed: once when they share it.
+fn pair_names(pair: &[Option<&Input>]) -> String {
+    let sides: Vec<&Input> = pair.iter().flatten().copied().collect();
+    let names = |with_seed: bool| {
+        sides
+            .iter()
+            .map(|i| match i.seed {
+                Some(s) if with_seed => format!("{} (seed {s})", i.desc),
+                _ => i.desc.clone(),
+            })
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    match sides[0].seed {
+        Some(s) if sides.iter().all(|i| i.seed == Some(s)) => {
+            format!("{} (seed {s})", names(false))
+        }
+        _ => names(true),
+    }
+}
+
+/// A training seed for a table cell.
+fn seed_cell(seed: Option<u64>) -> String {
+    seed.map_or("-".into(), |s| s.to_string())
+}
+
+/// A training seed in prose.
+fn seed_name(seed: Option<u64>) -> String {
+    seed.map_or("seed unknown".into(), |s| format!("seed {s}"))
 }
 
 // ------------------------------------------------------------------------------------------
@@ -937,18 +1038,19 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         "Every number under \"ours\" was measured by `uprise eval` on the folders below; every number under \"paper\" is quoted from the paper (shared/reference/paper-learning-to-recover.tex), with its table or figure. The paper's numbers come from Isaac Sim with its own robots' training; ours from this repository's simulator and policies, so the comparison is of outcomes, not a reproduction check. Intervals are Wilson 95% score intervals.\n"
     );
     let _ = writeln!(w.md, "## Inputs\n");
-    let _ = writeln!(w.md, "| name | folder | robot | strategy | wheels | terrain | episodes | policy (iteration) | episode (s) | pushes |");
-    let _ = writeln!(w.md, "|---|---|---|---|---|---|---:|---|---:|---:|");
+    let _ = writeln!(w.md, "| name | folder | robot | strategy | wheels | training seed | terrain | episodes | policy (iteration) | episode (s) | pushes |");
+    let _ = writeln!(w.md, "|---|---|---|---|---|---:|---|---:|---|---:|---:|");
     for i in inputs {
         let m = &i.res.metrics;
         let _ = writeln!(
             w.md,
-            "| {} | `{}` | {} | {} | {} | {}{} | {} | `{}` ({}) | {:.2} | {} |",
+            "| {} | `{}` | {} | {} | {} | {} | {}{} | {} | `{}` ({}) | {:.2} | {} |",
             i.desc,
             i.res.dir.display(),
             m.robot,
             m.label,
             m.wheels,
+            seed_cell(i.seed),
             m.terrain,
             if m.terrain != "flat" {
                 format!(" (difficulty {})", m.difficulty)
@@ -1026,22 +1128,39 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         }
     }
     for r in &robots {
-        let get = |label: &str| {
-            flat.iter().find(|i| {
-                &i.res.metrics.robot == r
-                    && i.res.metrics.label == label
-                    && i.res.metrics.wheels == "active"
-            })
-        };
-        if let (Some(ed), Some(base)) = (get("ED"), get("baseline")) {
-            let d = 100.0 * (ed.res.metrics.success_rate - base.res.metrics.success_rate);
-            let paper = match paper_robot(r) {
-                Some("kyon") => "+2.7",
-                Some("go2w") => "+3.7",
-                _ => "-",
-            };
-            let _ = writeln!(w.md, "\n{}: ED minus baseline, ours {d:+.1} percentage points, paper {paper} (Sec. IV-B, IV-C).", robot_title(r));
+        let of = |label: &str| of_kind(&flat, r, label, "active");
+        let pairs: Vec<(&Input, &Input)> = pair_by_seed(&of("ED"), &of("baseline"))
+            .into_iter()
+            .filter_map(|(ed, base)| ed.zip(base))
+            .collect();
+        if pairs.is_empty() {
+            continue;
         }
+        let paper = match paper_robot(r) {
+            Some("kyon") => "+2.7",
+            Some("go2w") => "+3.7",
+            _ => "-",
+        };
+        let diffs: Vec<f64> = pairs
+            .iter()
+            .map(|(ed, base)| 100.0 * (ed.res.metrics.success_rate - base.res.metrics.success_rate))
+            .collect();
+        let ours = if let [d] = diffs[..] {
+            format!("{d:+.1} percentage points")
+        } else {
+            let each: Vec<String> = pairs
+                .iter()
+                .zip(&diffs)
+                .map(|((ed, _), d)| format!("{d:+.1} ({})", seed_name(ed.seed)))
+                .collect();
+            let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+            format!("{} percentage points, mean {mean:+.1}", each.join(", "))
+        };
+        let _ = writeln!(
+            w.md,
+            "\n{}: ED minus baseline, ours {ours}, paper {paper} (Sec. IV-B, IV-C).",
+            robot_title(r)
+        );
     }
     if !flat.is_empty() {
         let cats: Vec<String> = flat.iter().map(|i| i.desc.clone()).collect();
@@ -1095,42 +1214,67 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     // --- 2. torque, wheels active vs fixed ---------------------------------------------------
     let _ = writeln!(w.md, "\n## 2. Mean joint torque, wheels active vs fixed (Table \"Comparison of Average Joint Torque\"; Figs. \"torque\", \"torqueunitree\")\n");
     let _ = writeln!(w.md, "Mean over episodes of each episode's mean |torque| over the leg joints and control steps (legs only; sampled at the control rate).\n");
-    let _ = writeln!(w.md, "| robot | strategy | ours: active (N m) | ours: fixed (N m) | ours: reduction % | paper: active | paper: fixed | paper: reduction % |");
-    let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(w.md, "Results of the same training seed are paired (without pushes); with several pairs, the last row gives the means.\n");
+    let _ = writeln!(w.md, "| robot | strategy | results (training seed) | ours: active (N m) | ours: fixed (N m) | ours: reduction % | paper: active | paper: fixed | paper: reduction % |");
+    let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let reduction = |a: f64, f: f64| (f > 0.0).then(|| 100.0 * (f - a) / f);
     for r in &robots {
         for label in ["ED", "baseline"] {
-            let get = |wh: &str| {
-                flat.iter().find(|i| {
-                    &i.res.metrics.robot == r
-                        && i.res.metrics.label == label
-                        && i.res.metrics.wheels == wh
-                })
-            };
-            let (a, f) = (get("active"), get("fixed"));
-            if a.is_none() && f.is_none() {
-                continue;
-            }
-            let ta = a.map(|i| i.res.metrics.mean_abs_torque);
-            let tf = f.map(|i| i.res.metrics.mean_abs_torque);
-            let red = match (ta, tf) {
-                (Some(a), Some(f)) if f > 0.0 => num(100.0 * (f - a) / f, 2),
-                _ => "- (needs both)".into(),
-            };
+            let pairs = pair_by_seed(
+                &of_kind(&flat, r, label, "active"),
+                &of_kind(&flat, r, label, "fixed"),
+            );
             let p = PAPER_TORQUE
                 .iter()
                 .find(|p| Some(p.0) == paper_robot(r) && label == "ED");
-            let _ = writeln!(
-                w.md,
-                "| {} | {} | {} | {} | {} | {} | {} | {} |",
-                robot_title(r),
-                label,
-                opt_num(ta, 3),
-                opt_num(tf, 3),
-                red,
+            let paper = [
                 p.map(|p| num(p.1, 3)).unwrap_or("-".into()),
                 p.map(|p| num(p.2, 3)).unwrap_or("-".into()),
                 p.map(|p| num(p.3, 2)).unwrap_or("-".into()),
-            );
+            ]
+            .join(" | ");
+            let torque = |i: Option<&Input>| i.map(|i| i.res.metrics.mean_abs_torque);
+            let mut complete = Vec::new();
+            for (a, f) in &pairs {
+                let (ta, tf) = (torque(*a), torque(*f));
+                let red = match (ta, tf) {
+                    (Some(a), Some(f)) => reduction(a, f),
+                    _ => None,
+                };
+                if let (Some(a), Some(f), Some(red)) = (ta, tf, red) {
+                    complete.push((a, f, red));
+                }
+                let seeds = pair_names(&[*a, *f]);
+                let _ = writeln!(
+                    w.md,
+                    "| {} | {label} | {seeds} | {} | {} | {} | {paper} |",
+                    robot_title(r),
+                    opt_num(ta, 3),
+                    opt_num(tf, 3),
+                    red.map(|x| num(x, 2)).unwrap_or("- (needs both)".into()),
+                );
+            }
+            if complete.len() > 1 {
+                let n = complete.len() as f64;
+                let ma = complete.iter().map(|c| c.0).sum::<f64>() / n;
+                let mf = complete.iter().map(|c| c.1).sum::<f64>() / n;
+                let (lo, hi) = complete
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| {
+                        (lo.min(c.2), hi.max(c.2))
+                    });
+                let _ = writeln!(
+                    w.md,
+                    "| {} | {label} | mean of {} pairs | {} | {} | {} (pairs {}..{}) | {paper} |",
+                    robot_title(r),
+                    complete.len(),
+                    num(ma, 3),
+                    num(mf, 3),
+                    reduction(ma, mf).map(|x| num(x, 2)).unwrap_or("-".into()),
+                    num(lo, 2),
+                    num(hi, 2),
+                );
+            }
         }
     }
     for (robot, active, fixed, reduction, _) in PAPER_TORQUE {
@@ -1140,7 +1284,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         if !covered {
             let _ = writeln!(
                 w.md,
-                "| {} | ED | (not evaluated) | - | - | {active:.3} | {fixed:.3} | {reduction:.2} |",
+                "| {} | ED | - | (not evaluated) | - | - | {active:.3} | {fixed:.3} | {reduction:.2} |",
                 robot_title(robot)
             );
         }
@@ -1964,6 +2108,8 @@ mod tests {
                     .into(),
                 )
             }),
+            // Without pushes, for the torque table.
+            eval(&ed, "ed-flat", &|_| {}),
         ];
         // A run folder: its training curve.
         let run = dir.join("run");
@@ -2057,11 +2203,13 @@ mod tests {
             md.contains(&format!("{:.3}", ed_metrics.mean_abs_torque)),
             "our torque in the table"
         );
-        // Both wheel modes given: the reduction is computed.
-        assert!(
-            !md.contains("| Go2-W | ED | - |"),
-            "ED active torque present"
-        );
+        // Both wheel modes given: the reduction is computed (no seeds known: one of each
+        // pairs, as before seeds were read).
+        let ed_row = md
+            .lines()
+            .find(|l| l.starts_with("| Go2-W | ED | go2w ED active (ed-flat) / go2w ED fixed | "))
+            .expect("Go2-W's ED torque row");
+        assert!(!ed_row.contains("needs both"), "{ed_row}");
         // A second report replaces the first; a bad input leaves the old one untouched.
         run_report(&folders[..2], &out);
         let md2 = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -2079,6 +2227,116 @@ mod tests {
             .to_string();
         assert!(e.contains("not a report folder"), "{e}");
         assert!(!has_temp_folder(&dir));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Policies of several seeds: the torque table pairs driven and fixed wheels by training
+    /// seed (read from each run's `config.toml`) and gives the pairs' means; ED against the
+    /// baseline is given per seed.
+    #[test]
+    fn several_seeds_pair_by_seed() {
+        let dir = scratch("report-seeds");
+        // (folder, wheels, ED, training seed); the baseline of seed 3 has no fixed partner.
+        let runs = [
+            ("ed-s1", WheelMode::Active, true, 1),
+            ("ed-fixed-s3", WheelMode::Fixed, true, 3),
+            ("ed-s3", WheelMode::Active, true, 3),
+            ("ed-fixed-s1", WheelMode::Fixed, true, 1),
+            ("base-s3", WheelMode::Active, false, 3),
+            ("base-s1", WheelMode::Active, false, 1),
+        ];
+        let mut folders = Vec::new();
+        let mut metrics = std::collections::HashMap::new();
+        for (k, (name, wheels, ed, seed)) in runs.into_iter().enumerate() {
+            let run = dir.join("runs").join(name);
+            std::fs::create_dir_all(&run).unwrap();
+            let policy = run.join("policy.safetensors");
+            tiny_policy(&policy, "go2w", wheels, ed, 10 + k as u64);
+            std::fs::write(
+                run.join("config.toml"),
+                format!("seed = {seed}\nrobot = \"go2w\"\n"),
+            )
+            .unwrap();
+            let mut a = EvalArgs::for_policy(&policy);
+            a.episodes = 6;
+            a.batch = 6;
+            a.out = Some(dir.join(name));
+            let out = crate::eval::run(a).unwrap();
+            let m = crate::eval::Results::load(&out).unwrap().metrics;
+            assert_eq!(m.training_seed, Some(seed), "{name}");
+            metrics.insert(name, m);
+            folders.push(out);
+        }
+        let out = dir.join("report");
+        run_report(&folders, &out);
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        // The second of a kind is told apart by its seed.
+        let descs: std::collections::HashMap<&str, &str> = [
+            ("ed-s1", "go2w ED active"),
+            ("ed-s3", "go2w ED active seed 3"),
+            ("ed-fixed-s3", "go2w ED fixed"),
+            ("ed-fixed-s1", "go2w ED fixed seed 1"),
+            ("base-s3", "go2w baseline active"),
+            ("base-s1", "go2w baseline active seed 1"),
+        ]
+        .into();
+        let t = |name: &str| num(metrics[name].mean_abs_torque, 3);
+        let red = |a: &str, f: &str| {
+            let (a, f) = (metrics[a].mean_abs_torque, metrics[f].mean_abs_torque);
+            100.0 * (f - a) / f
+        };
+        for (seed, a, f) in [(1, "ed-s1", "ed-fixed-s1"), (3, "ed-s3", "ed-fixed-s3")] {
+            let row = format!(
+                "| Go2-W | ED | {} / {} (seed {seed}) | {} | {} | {} |",
+                descs[a],
+                descs[f],
+                t(a),
+                t(f),
+                num(red(a, f), 2)
+            );
+            assert!(md.contains(&row), "{row} not in\n{md}");
+        }
+        let mean =
+            |a: &str, b: &str| (metrics[a].mean_abs_torque + metrics[b].mean_abs_torque) / 2.0;
+        let (ma, mf) = (mean("ed-s1", "ed-s3"), mean("ed-fixed-s1", "ed-fixed-s3"));
+        let (r1, r3) = (red("ed-s1", "ed-fixed-s1"), red("ed-s3", "ed-fixed-s3"));
+        let row = format!(
+            "| Go2-W | ED | mean of 2 pairs | {} | {} | {} (pairs {}..{}) |",
+            num(ma, 3),
+            num(mf, 3),
+            num(100.0 * (mf - ma) / mf, 2),
+            num(r1.min(r3), 2),
+            num(r1.max(r3), 2)
+        );
+        assert!(md.contains(&row), "{row} not in\n{md}");
+        // Baselines with driven wheels only: listed per seed, nothing to pair with.
+        for (name, seed) in [("base-s3", 3), ("base-s1", 1)] {
+            let row = format!(
+                "| Go2-W | baseline | {} (seed {seed}) | {} | - |",
+                descs[name],
+                t(name)
+            );
+            assert!(md.contains(&row), "{row} not in\n{md}");
+        }
+        assert!(!md.contains("| Go2-W | baseline | mean of"));
+        // ED against the baseline, seed by seed.
+        let diff =
+            |ed: &str, base: &str| 100.0 * (metrics[ed].success_rate - metrics[base].success_rate);
+        let (d1, d3) = (diff("ed-s1", "base-s1"), diff("ed-s3", "base-s3"));
+        let line = format!(
+            "Go2-W: ED minus baseline, ours {d1:+.1} (seed 1), {d3:+.1} (seed 3) percentage points, mean {:+.1}",
+            (d1 + d3) / 2.0
+        );
+        assert!(md.contains(&line), "{line} not in\n{md}");
+        // One policy's second evaluation is told apart by its folder.
+        let mut a = EvalArgs::for_policy(&dir.join("runs/ed-s1/policy.safetensors"));
+        a.episodes = 6;
+        a.batch = 6;
+        a.out = Some(dir.join("ed-s1-again"));
+        folders.push(crate::eval::run(a).unwrap());
+        run_report(&folders, &out);
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(md.contains("| go2w ED active (ed-s1-again) | "), "{md}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
