@@ -198,6 +198,18 @@ pub(crate) fn read_tensors(
                 ),
             ));
         }
+        // A diverged run's NaN, or a corrupted file, would train or act on garbage.
+        let finite = match dtype {
+            Dtype::F32 => f32s(t.data()).iter().all(|v| v.is_finite()),
+            Dtype::F64 => f64s(t.data()).iter().all(|v| v.is_finite()),
+            _ => true,
+        };
+        if !finite {
+            return Err(err(
+                path,
+                format!("tensor '{name}' holds NaN or infinite values"),
+            ));
+        }
         values.insert(name.clone(), t.data().to_vec());
     }
     Ok((values, meta))
@@ -326,6 +338,12 @@ pub fn load(
             nm.mean = f64s(&values[&format!("{name}.mean")]);
             nm.var = f64s(&values[&format!("{name}.var")]);
             nm.count = f64s(&values[&format!("{name}.count")])[0];
+            if nm.var.iter().any(|&v| v < 0.0) || nm.count < 0.0 {
+                return Err(err(
+                    path,
+                    format!("tensor '{name}.var' or '{name}.count' is negative"),
+                ));
+            }
         }
     }
     let field = |k: &str| meta_field(&meta, path, k);
@@ -334,7 +352,9 @@ pub fn load(
         .map_err(|_| err(path, "metadata 'iteration' is not a number"))?;
     staged.lr = field("lr")?
         .parse()
-        .map_err(|_| err(path, "metadata 'lr' is not a number"))?;
+        .ok()
+        .filter(|lr: &f32| lr.is_finite() && *lr > 0.0)
+        .ok_or_else(|| err(path, "metadata 'lr' is not a positive number"))?;
     let steps: Vec<u64> = field("adam_steps")?
         .split(',')
         .filter_map(|s| s.parse().ok())

@@ -229,6 +229,12 @@ impl Policy {
                 "the observation normaliser holds NaN or infinite values",
             ));
         }
+        if policy.obs_inv_std.iter().any(|&v| v <= 0.0) {
+            return Err(err(
+                path,
+                "tensor 'obs.inv_std' holds values <= 0 (it is 1 / std)",
+            ));
+        }
         Ok(policy)
     }
 }

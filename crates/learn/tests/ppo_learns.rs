@@ -293,6 +293,26 @@ fn checkpoints_round_trip_and_bad_files_name_the_problem() {
         e.contains("wide.safetensors") && e.contains("actor.0.weight") && e.contains("shape"),
         "{e}"
     );
+    // Non-finite weights (a diverged run, a corrupted file) and a bad learning rate are
+    // refused, naming the tensor or the field, and change nothing.
+    let mut nan = ppo.clone();
+    nan.critic.params[3] = f32::NAN;
+    let nan_path = dir.join("nan.safetensors");
+    save(&nan, 1, &[], &nan_path).unwrap();
+    let e = load(&mut fresh, &nan_path).unwrap_err().to_string();
+    assert!(
+        e.contains("nan.safetensors") && e.contains("tensor 'critic.0.weight' holds NaN"),
+        "{e}"
+    );
+    let mut bad_lr = ppo.clone();
+    bad_lr.lr = -1.0;
+    save(&bad_lr, 1, &[], &nan_path).unwrap();
+    let e = load(&mut fresh, &nan_path).unwrap_err().to_string();
+    assert!(e.contains("metadata 'lr' is not a positive number"), "{e}");
+    assert_eq!(
+        fresh.actor.params, before,
+        "a failed load changed the agent"
+    );
     // Missing file.
     let e = load(&mut fresh, &dir.join("nope.safetensors"))
         .unwrap_err()

@@ -93,13 +93,11 @@ pub struct Robot {
 }
 
 impl Robot {
-    /// A built-in robot by name, or a settings file by path.
-    pub fn load(name_or_path: &str, wheels: WheelMode, opt: Options) -> Result<Robot, RobotError> {
-        if let Some((name, settings, urdf)) = BUILTIN.iter().find(|b| b.0 == name_or_path) {
-            let label = PathBuf::from(format!("assets/robots/{name}.toml"));
-            let settings = RobotSettings::parse(settings, &label)?;
-            let urdf_label = PathBuf::from(format!("assets/robots/{}", settings.urdf));
-            return Robot::build(name, settings, &label, urdf, &urdf_label, wheels, opt);
+    /// Checks that `name_or_path` names a built-in robot or a settings file that is there,
+    /// without loading it: `Some` with the built-in's index, `None` for a file.
+    pub fn find(name_or_path: &str) -> Result<Option<usize>, RobotError> {
+        if let Some(k) = BUILTIN.iter().position(|b| b.0 == name_or_path) {
+            return Ok(Some(k));
         }
         let path = Path::new(name_or_path);
         let looks_like_path = name_or_path.contains(['/', '\\'])
@@ -114,6 +112,19 @@ impl Robot {
         if path.extension().is_some_and(|e| e == "urdf") {
             return Err(RobotError::UrdfGiven(path.to_path_buf()));
         }
+        Ok(None)
+    }
+
+    /// A built-in robot by name, or a settings file by path.
+    pub fn load(name_or_path: &str, wheels: WheelMode, opt: Options) -> Result<Robot, RobotError> {
+        if let Some(k) = Robot::find(name_or_path)? {
+            let (name, settings, urdf) = BUILTIN[k];
+            let label = PathBuf::from(format!("assets/robots/{name}.toml"));
+            let settings = RobotSettings::parse(settings, &label)?;
+            let urdf_label = PathBuf::from(format!("assets/robots/{}", settings.urdf));
+            return Robot::build(name, settings, &label, urdf, &urdf_label, wheels, opt);
+        }
+        let path = Path::new(name_or_path);
         let settings = RobotSettings::load(path)?;
         let urdf_path = path.parent().unwrap_or(Path::new(".")).join(&settings.urdf);
         let urdf = std::fs::read_to_string(&urdf_path).map_err(|e| SettingsError {

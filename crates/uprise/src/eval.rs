@@ -166,6 +166,11 @@ pub fn policy_robot(
                 policy.meta.robot
             )
         }
+        (None, uprise_robot::RobotError::Unknown(..)) => format!(
+            "{}: metadata 'robot': {e}; pass --robot to evaluate it on another",
+            policy_path.display()
+        ),
+        (Some(_), uprise_robot::RobotError::Unknown(..)) => format!("--robot: {e}"),
         _ => e.to_string(),
     })
 }

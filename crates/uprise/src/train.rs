@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use uprise_learn::checkpoint;
 use uprise_learn::policy::{Policy, PolicyMeta};
 use uprise_learn::ppo::{Ppo, PpoConfig};
-use uprise_robot::{Robot, WheelMode};
+use uprise_robot::{Robot, RobotError, WheelMode};
 use uprise_sim::model::Options;
 use uprise_task::reward::TERM_NAMES;
 use uprise_task::{RecoveryEnv, TaskConfig};
@@ -207,6 +207,8 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     let given = |key: &str| -> Option<String> {
         for (k, flag, given) in [
             ("envs", "--envs", args.envs.is_some()),
+            ("iterations", "--iterations", args.iterations.is_some()),
+            ("robot", "--robot", args.robot.is_some()),
             ("terrain", "--terrain", args.terrain.is_some()),
             (
                 "terrain_difficulty",
@@ -229,17 +231,27 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
             _ => None,
         }
     };
-    // Where a bad key came from, for its error.
+    // Where a bad key came from, for its error. A key no input gave holds the resumed run's
+    // value, the policy's, or its default; a check across keys can name such a key for a
+    // value another input set, so the inputs are named with the defaults.
+    let inputs: Vec<String> = args
+        .config
+        .iter()
+        .map(|p| p.display().to_string())
+        .chain(args.set.iter().map(|s| format!("--set {s}")))
+        .collect();
     let blame = |key: &str| -> String {
-        given(key).unwrap_or_else(|| match &init {
-            Some((file, _))
+        given(key).unwrap_or_else(|| match (&init, &args.resume) {
+            (Some((file, _)), _)
                 if ["task", "robot", "wheels"]
                     .iter()
                     .any(|k| key == *k || key.starts_with(&format!("{k}."))) =>
             {
                 format!("{} (the policy's)", file.display())
             }
-            _ => "defaults".to_string(),
+            (_, Some(dir)) => dir.join("config.toml").display().to_string(),
+            _ if inputs.is_empty() => "defaults".to_string(),
+            _ => format!("{} with the defaults", inputs.join(", ")),
         })
     };
     // "SOURCE: KEY: MESSAGE", the key left out where the source already names it.
@@ -307,10 +319,22 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         let (key, msg) = e.split_once(": ").unwrap_or(("", &e));
         say(key, msg)
     })?;
+    // Inputs named by path or name, checked here where their source is known.
+    if let Err(e @ (RobotError::Unknown(..) | RobotError::Missing(..))) = Robot::find(&cfg.robot) {
+        return Err(say("robot", &e.to_string()));
+    }
+    if let (None, None, Some(p)) = (&args.resume, &init, &cfg.init) {
+        if !Path::new(p).is_file() {
+            return Err(say("init", &format!("{p}: no such policy file")));
+        }
+    }
     if !(cfg.envs * cfg.ppo.num_steps).is_multiple_of(cfg.ppo.minibatches) {
-        return Err(format!(
-            "envs x ppo.num_steps ({} x {}) must be a positive multiple of ppo.minibatches ({})",
-            cfg.envs, cfg.ppo.num_steps, cfg.ppo.minibatches
+        return Err(say(
+            "ppo.minibatches",
+            &format!(
+                "envs x ppo.num_steps ({} x {}) must be a positive multiple of it ({})",
+                cfg.envs, cfg.ppo.num_steps, cfg.ppo.minibatches
+            ),
         ));
     }
     Ok(cfg)
@@ -393,6 +417,7 @@ impl TrainConfig {
             "in [0, 1]",
             self.terrain_difficulty,
         )?;
+        require(self.iterations >= 1, "iterations", ">= 1", self.iterations)?;
         require(
             self.checkpoint_every >= 1,
             "checkpoint_every",
@@ -588,6 +613,84 @@ fn resumed_config(dir: &Path) -> Result<(TrainConfig, TrainConfig), String> {
     Ok((parse(merged, &path)?, trained))
 }
 
+/// Locks the run folder `dir` for this process (`train.lock`, which the system unlocks
+/// when the process ends, however it ends): two `train`s on one folder would both write its
+/// checkpoint and log.
+fn lock_run(dir: &Path) -> Result<std::fs::File, String> {
+    let path = dir.join("train.lock");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(format!(
+            "{}: another `uprise train` is writing this run; wait for it to end, or choose another --out",
+            dir.display()
+        )),
+        Err(std::fs::TryLockError::Error(e)) => Err(format!("{}: {e}", path.display())),
+    }
+}
+
+/// The header of `metrics.csv`.
+fn log_header() -> String {
+    let mut header = String::from(
+        "iteration,samples,wall_s,samples_per_s,mean_reward,episodes,success_rate,eval_success,mean_return,cw,lr,kl,entropy,value_loss,surrogate,action_std,clip_fraction",
+    );
+    for t in TERM_NAMES {
+        header.push_str(&format!(",term_{t}"));
+    }
+    header
+}
+
+/// A resumed run's log cut to the rows of iterations up to its checkpoint's, `start` (the
+/// rest are about to be redone), and the wall clock of the last kept row. A last line cut
+/// short (a kill while it was written) is dropped; any other row that is not a whole row
+/// of this header is an error naming the line, before anything is written: appending to
+/// it would leave a log no report or `--init` can read.
+fn resumed_log(path: &Path, start: usize) -> Result<(String, f64), String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let header = log_header();
+    let mut lines = text.lines();
+    if lines.next() != Some(header.as_str()) {
+        return Err(format!(
+            "{}: line 1 is not this version's header ({} columns from 'iteration'); move the file aside to resume without it",
+            path.display(),
+            header.split(',').count()
+        ));
+    }
+    let cells = header.split(',').count();
+    let rows: Vec<&str> = lines.collect();
+    let torn = |k: usize| k + 1 == rows.len() && !text.ends_with('\n');
+    let mut kept = vec![header.as_str()];
+    let mut wall = 0.0;
+    for (k, row) in rows.iter().enumerate() {
+        let parts: Vec<&str> = row.split(',').collect();
+        let iteration = parts[0].parse::<usize>().ok();
+        let whole = parts.len() == cells
+            && iteration.is_some()
+            && parts[1..].iter().all(|x| x.parse::<f64>().is_ok());
+        if !whole {
+            if torn(k) {
+                println!("{}: line {} cut short; dropped", path.display(), k + 2);
+                continue;
+            }
+            return Err(format!(
+                "{}: line {} is not a row of {cells} numbers; mend or move the file aside to resume",
+                path.display(),
+                k + 2
+            ));
+        }
+        if iteration.is_some_and(|it| it <= start) {
+            kept.push(row);
+            wall = parts[2].parse().unwrap_or(0.0);
+        }
+    }
+    Ok((kept.join("\n") + "\n", wall))
+}
+
 fn hms(s: f64) -> String {
     let s = s.max(0.0) as u64;
     format!("{}h{:02}m{:02}s", s / 3600, (s / 60) % 60, s % 60)
@@ -749,8 +852,14 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             ),
         }
     }
+    let log_path = dir.join("metrics.csv");
+    let resumed_log = match args.resume {
+        Some(_) if log_path.exists() => Some(resumed_log(&log_path, start)?),
+        _ => None,
+    };
     // Only now, with every input read, does the run folder change.
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let _lock = lock_run(&dir)?;
     if let (false, Some(trained)) = (changed.is_empty(), &trained_cfg) {
         let kept = dir.join(format!("config-to-{start}.toml"));
         crate::write_atomic(&kept, toml::to_string(trained)?.as_bytes())?;
@@ -809,32 +918,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
 
     // --- log ----------------------------------------------------------------------------------
-    let log_path = dir.join("metrics.csv");
     // A resumed run's wall clock goes on from the checkpoint's row.
     let mut wall_before = 0.0;
-    if args.resume.is_some() && log_path.exists() {
-        // Rows past the checkpoint were logged by iterations that are about to be redone.
-        let text = std::fs::read_to_string(&log_path)
-            .map_err(|e| format!("{}: {e}", log_path.display()))?;
-        let kept: Vec<&str> = text
-            .lines()
-            .enumerate()
-            .filter(|(i, line)| {
-                *i == 0
-                    || line
-                        .split(',')
-                        .next()
-                        .and_then(|x| x.parse::<usize>().ok())
-                        .is_some_and(|row_it| row_it <= start)
-            })
-            .map(|(_, line)| line)
-            .collect();
-        wall_before = kept
-            .last()
-            .and_then(|row| row.split(',').nth(2))
-            .and_then(|x| x.parse::<f64>().ok())
-            .unwrap_or(0.0);
-        crate::write_atomic(&log_path, (kept.join("\n") + "\n").as_bytes())?;
+    if let Some((kept, wall)) = &resumed_log {
+        crate::write_atomic(&log_path, kept.as_bytes())?;
+        wall_before = *wall;
     }
     let new_log = !log_path.exists();
     let mut log = std::fs::OpenOptions::new()
@@ -842,13 +930,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         .append(true)
         .open(&log_path)?;
     if new_log {
-        let mut header = String::from(
-            "iteration,samples,wall_s,samples_per_s,mean_reward,episodes,success_rate,eval_success,mean_return,cw,lr,kl,entropy,value_loss,surrogate,action_std,clip_fraction",
-        );
-        for t in TERM_NAMES {
-            header.push_str(&format!(",term_{t}"));
-        }
-        writeln!(log, "{header}")?;
+        writeln!(log, "{}", log_header())?;
     }
 
     let mut tb = crate::tfevents::EventWriter::create(&dir)
@@ -1547,6 +1629,110 @@ mod tests {
         a.envs = Some(0);
         let e = resolve(&a, None).unwrap_err();
         assert!(e.starts_with("--envs: must be"), "{e}");
+        // A check across keys names a key the file did not set: the file is named with the
+        // defaults, not the defaults alone.
+        let mut from_file = |text: &str| {
+            std::fs::write(&file, text).unwrap();
+            let mut a = args(&[]);
+            a.config = Some(file.clone());
+            resolve(&a, None).unwrap_err()
+        };
+        let e = from_file("[task.episode]\ncontrol_dt = 100.0\n");
+        let want = format!(
+            "{} with the defaults: task.episode.episode_s: must be",
+            file.display()
+        );
+        assert!(e.starts_with(&want), "{e}");
+        let e = from_file("iterations = 0\n");
+        assert!(
+            e.starts_with(&format!("{}: iterations: must be >= 1", file.display())),
+            "{e}"
+        );
+        let e = from_file("[ppo]\nminibatches = 100000\n");
+        assert!(
+            e.starts_with(&format!("{}: ppo.minibatches: ", file.display())),
+            "{e}"
+        );
+        let e = from_file("init = \"/nonexistent/policy.safetensors\"\n");
+        assert!(
+            e.starts_with(&format!(
+                "{}: init: /nonexistent/policy.safetensors: no such policy file",
+                file.display()
+            )),
+            "{e}"
+        );
+        let e = resolve(&args(&["robot=\"spot\""]), None).unwrap_err();
+        assert!(e.starts_with("--set robot: unknown robot 'spot'"), "{e}");
+        // A resumed run's bad value is its config.toml's.
+        let mut a = args(&[]);
+        a.resume = Some(dir.clone());
+        let mut resumed = TrainConfig::default();
+        resumed.ppo.learning_rate = -1.0;
+        let e = resolve(&a, Some(resumed)).unwrap_err();
+        let want = format!(
+            "{}: ppo.learning_rate: must be",
+            dir.join("config.toml").display()
+        );
+        assert!(e.starts_with(&want), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Two `train`s on one run folder: the second is refused before it writes anything.
+    #[test]
+    fn a_run_folder_is_written_by_one_train_at_a_time() {
+        let dir = std::env::temp_dir().join(format!("uprise-lock-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::create_dir_all(&dir).unwrap();
+        let held = lock_run(&dir).unwrap();
+        let e = run(tiny(&dir, 1, false)).unwrap_err().to_string();
+        assert!(
+            e.contains("another `uprise train` is writing this run"),
+            "{e}"
+        );
+        assert!(!dir.join("config.toml").exists());
+        drop(held);
+        run(tiny(&dir, 1, false)).unwrap();
+        assert!(dir.join("policy.safetensors").exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A resumed run's log: a last line cut short is dropped, rows past the checkpoint go,
+    /// and any other broken row is refused naming its line (appending to it would leave a
+    /// log nothing can read).
+    #[test]
+    fn a_resumed_log_is_cut_to_the_checkpoint_and_a_broken_one_refused() {
+        let dir = std::env::temp_dir().join(format!("uprise-log-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.csv");
+        let header = log_header();
+        let cells = header.split(',').count();
+        let row = |it: usize, wall: f64| {
+            let mut r = vec![it.to_string(), "24".into(), wall.to_string()];
+            r.resize(cells, "NaN".into());
+            r.join(",")
+        };
+        let whole = format!(
+            "{header}\n{}\n{}\n{}\n",
+            row(1, 1.5),
+            row(2, 3.0),
+            row(3, 4.5)
+        );
+        std::fs::write(&path, format!("{whole}4,24,6")).unwrap();
+        let (kept, wall) = resumed_log(&path, 2).unwrap();
+        assert_eq!(
+            kept,
+            format!("{header}\n{}\n{}\n", row(1, 1.5), row(2, 3.0))
+        );
+        assert_eq!(wall, 3.0);
+        for broken in [
+            format!("{header}\n{}\n1,zz\n{}\n", row(1, 1.5), row(2, 3.0)),
+            format!("a,b\n{}\n", row(1, 1.5)),
+            format!("{header}\n{}\n{}\n", row(1, 1.5), &row(2, 3.0)[..20]),
+        ] {
+            std::fs::write(&path, &broken).unwrap();
+            let e = resumed_log(&path, 2).unwrap_err();
+            assert!(e.starts_with(&format!("{}: line ", path.display())), "{e}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 
