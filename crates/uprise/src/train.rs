@@ -1631,7 +1631,7 @@ mod tests {
         assert!(e.starts_with("--envs: must be"), "{e}");
         // A check across keys names a key the file did not set: the file is named with the
         // defaults, not the defaults alone.
-        let mut from_file = |text: &str| {
+        let from_file = |text: &str| {
             std::fs::write(&file, text).unwrap();
             let mut a = args(&[]);
             a.config = Some(file.clone());
