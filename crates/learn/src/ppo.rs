@@ -143,10 +143,12 @@ impl PpoConfig {
             ("ppo.actor_hidden", &self.actor_hidden),
             ("ppo.critic_hidden", &self.critic_hidden),
         ] {
+            // Past 4096 a layer's weights and Adam state run to gigabytes on this CPU
+            // trainer (the paper's are 128 wide).
             require(
-                sizes.iter().all(|&n| (1..=65536).contains(&n)),
+                sizes.iter().all(|&n| (1..=4096).contains(&n)),
                 key,
-                "layer widths in 1..=65536",
+                "layer widths in 1..=4096",
                 sizes,
             )?;
         }

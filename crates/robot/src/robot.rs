@@ -242,6 +242,19 @@ impl Robot {
                 )
                 .into());
             }
+            // Gains and scales apply to leg joints only: on wheels alone they would do nothing.
+            let legs = (0..model.nbody()).any(|b| {
+                let name = &model.joint_name[b];
+                glob_match(&o.joints, name) && !settings.wheel_joints.contains(name)
+            });
+            let leg_keys = [("kp", o.kp), ("kd", o.kd), ("action_scale", o.action_scale)];
+            if let (false, Some((k, _))) = (legs, leg_keys.iter().find(|(_, v)| v.is_some())) {
+                return Err(err(
+                    &format!("overrides ({}).{k}", o.joints),
+                    "the pattern matches only wheel joints, where only saturation_effort applies (wheels.kd and wheels.action_scale set the wheels' gain and scale)".to_string(),
+                )
+                .into());
+            }
         }
         let overrides = |jname: &str| {
             let jname = jname.to_string();

@@ -491,6 +491,13 @@ fn settings_errors_name_the_file_and_key() {
     assert!(e.contains("legs.saturation_effort: must be > 0"), "{e}");
     let e = settings_error(|t| t.replace("kp = 25.0", "kp = \"x\""));
     assert!(e.contains("legs.kp: invalid type"), "{e}");
+    // Gains on wheel joints alone would do nothing.
+    let e =
+        settings_error(|t| format!("{t}\n[[overrides]]\njoints = \"FL_foot_joint\"\nkp = 5.0\n"));
+    assert!(
+        e.contains("overrides (FL_foot_joint).kp: the pattern matches only wheel joints"),
+        "{e}"
+    );
     let e = settings_error(|t| t.replace("\"FL_foot_joint\"", "\"FL_wheel\""));
     assert!(e.contains("wheel_joints") && e.contains("FL_wheel"), "{e}");
     let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_shin\","));

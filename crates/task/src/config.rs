@@ -348,6 +348,13 @@ impl TaskConfig {
             e.drop_max_s,
         )?;
         require(e.substeps >= 1, "task.episode.substeps", ">= 1", e.substeps)?;
+        // Higher, the robot would still be falling when the episode starts.
+        require(
+            e.drop_height <= 100.0,
+            "task.episode.drop_height",
+            "in (0, 100] (m)",
+            e.drop_height,
+        )?;
         require(
             e.fall_reuse >= 1,
             "task.episode.fall_reuse",

@@ -297,6 +297,27 @@ impl RecoveryEnv {
         env
     }
 
+    /// [`RecoveryEnv::new`], or an error when a fall of the first pool went non-finite in
+    /// each of its [`DROP_DRAWS`] draws: a model that cannot be simulated at its step (a
+    /// mass or inertia far out of proportion), which training would read as divergence.
+    pub fn try_new(
+        cfg: TaskConfig,
+        robot: Arc<Robot>,
+        world: Arc<World>,
+        n: usize,
+        seed: u64,
+    ) -> Result<RecoveryEnv, String> {
+        let env = RecoveryEnv::new(cfg, robot, world, n, seed);
+        let finite = |x: &[f64]| x.iter().all(|v| v.is_finite());
+        if let Some(k) = env.pool.iter().position(|(q, v)| !finite(q) || !finite(v)) {
+            return Err(format!(
+                "robot '{}': fall {k} went non-finite in each of {DROP_DRAWS} draws, so its model cannot be simulated at dt {} s; check the URDF's masses and inertias",
+                env.robot.name, env.robot.model.opt.dt
+            ));
+        }
+        Ok(env)
+    }
+
     /// Number of environments.
     pub fn len(&self) -> usize {
         self.envs.len()
@@ -631,12 +652,8 @@ pub fn sample_fall_pose(robot: &Robot, rng: &mut ChaCha8Rng) -> (DQuat, Vec<f64>
     (quat, joints)
 }
 
-/// One fall of the reset distribution: a random pose (uniform orientation, leg angles
-/// uniform within limits) at the drop height above `origin`, zero torque, simulated for
-/// `drop_s` (longer, up to `drop_max_s`, while the base still moves). `on_step(k, data)`
-/// sees the state before the first step (k = 0) and after each step k; a fall that went
-/// non-finite (never observed) is redrawn, starting again at k = 0. Returns the final state.
-pub fn drop_robot(
+/// One draw of [`drop_robot`].
+fn drop_once(
     robot: &Robot,
     world: &World,
     cfg: &TaskConfig,
@@ -670,8 +687,33 @@ pub fn drop_robot(
             break;
         }
     }
-    if !data.is_finite() {
-        return drop_robot(robot, world, cfg, origin, rng, on_step);
+    data
+}
+
+/// Draws of one fall before it is given up as non-finite ([`RecoveryEnv::try_new`] then
+/// names the robot).
+pub const DROP_DRAWS: usize = 20;
+
+/// One fall of the reset distribution: a random pose (uniform orientation, leg angles
+/// uniform within limits) at the drop height above `origin`, zero torque, simulated for
+/// `drop_s` (longer, up to `drop_max_s`, while the base still moves). `on_step(k, data)`
+/// sees the state before the first step (k = 0) and after each step k; a fall that went
+/// non-finite (never observed with the shipped robots) is redrawn, starting again at
+/// k = 0, up to [`DROP_DRAWS`] times; the last draw is returned either way.
+pub fn drop_robot(
+    robot: &Robot,
+    world: &World,
+    cfg: &TaskConfig,
+    origin: (f64, f64),
+    rng: &mut ChaCha8Rng,
+    on_step: &mut dyn FnMut(usize, &Data),
+) -> Data {
+    let mut data = drop_once(robot, world, cfg, origin, rng, on_step);
+    for _ in 1..DROP_DRAWS {
+        if data.is_finite() {
+            break;
+        }
+        data = drop_once(robot, world, cfg, origin, rng, on_step);
     }
     data
 }

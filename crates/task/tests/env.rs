@@ -609,3 +609,40 @@ fn standing_on_welded_wheels_is_a_support_state_not_a_body_collision() {
         .unwrap();
     assert!(env.term_means[support] > 0.0, "{:?}", env.term_means);
 }
+
+/// A robot whose every fall goes non-finite (a base a million times heavier than its legs)
+/// is refused by name rather than trained on NaN; before, each non-finite fall was redrawn
+/// by recursion until the stack overflowed.
+#[test]
+fn a_robot_that_cannot_be_simulated_is_refused_by_name() {
+    let dir = std::env::temp_dir().join(format!("uprise-heavy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let examples = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/robots/examples");
+    let urdf = std::fs::read_to_string(format!("{examples}/wheeled_biped.urdf")).unwrap();
+    assert!(urdf.contains("<mass value=\"6.0\"/>"));
+    std::fs::write(
+        dir.join("wheeled_biped.urdf"),
+        urdf.replace("<mass value=\"6.0\"/>", "<mass value=\"1e7\"/>"),
+    )
+    .unwrap();
+    std::fs::copy(
+        format!("{examples}/wheeled_biped.toml"),
+        dir.join("heavy.toml"),
+    )
+    .unwrap();
+    let path = dir.join("heavy.toml");
+    let robot = Robot::load(
+        path.to_str().unwrap(),
+        WheelMode::Active,
+        Options::default(),
+    )
+    .unwrap();
+    let e = RecoveryEnv::try_new(TaskConfig::default(), Arc::new(robot), flat(), 1, 0)
+        .err()
+        .unwrap();
+    assert!(
+        e.contains("robot 'heavy'") && e.contains("non-finite in each of 20 draws"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

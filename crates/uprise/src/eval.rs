@@ -599,7 +599,7 @@ pub fn evaluate(
     // Every evaluated episode starts from its own fall, stochastic or not.
     task.episode.fall_reuse = 1;
     let b = spec.batch.clamp(1, spec.episodes);
-    let mut env = RecoveryEnv::new(task, spec.robot.clone(), spec.world.clone(), b, spec.seed);
+    let mut env = RecoveryEnv::try_new(task, spec.robot.clone(), spec.world.clone(), b, spec.seed)?;
     env.training = spec.stochastic;
     if env.num_obs != policy.num_obs() || env.num_actions != policy.num_actions() {
         return Err(format!(
@@ -1446,6 +1446,26 @@ impl Table {
         Ok(Table { header, rows })
     }
 
+    /// Checks that every cell outside the `text` columns is a number or empty; the error
+    /// names `file`, the line and the column.
+    pub fn check_numbers(&self, file: &Path, text: &[&str]) -> Result<(), String> {
+        for (i, row) in self.rows.iter().enumerate() {
+            for (cell, name) in row.iter().zip(&self.header) {
+                if !cell.is_empty()
+                    && !text.contains(&name.as_str())
+                    && cell.parse::<f64>().is_err()
+                {
+                    return Err(format!(
+                        "{}: line {}: '{name}' is '{cell}', not a number",
+                        file.display(),
+                        i + 2
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Index of a column.
     pub fn col(&self, name: &str) -> Option<usize> {
         self.header.iter().position(|h| h == name)
@@ -1505,6 +1525,7 @@ impl Results {
         }
         let epath = dir.join("episodes.csv");
         let episodes = Table::parse(&String::from_utf8_lossy(&read("episodes.csv")?), &epath)?;
+        episodes.check_numbers(&epath, &["terrain", "init_orientation"])?;
         if episodes.rows.len() != metrics.episodes {
             return Err(format!(
                 "{}: {} rows, metrics.json says {} episodes",
@@ -1515,10 +1536,9 @@ impl Results {
         }
         let ppath = dir.join("pushes.csv");
         let pushes = if ppath.exists() {
-            Some(Table::parse(
-                &String::from_utf8_lossy(&read("pushes.csv")?),
-                &ppath,
-            )?)
+            let t = Table::parse(&String::from_utf8_lossy(&read("pushes.csv")?), &ppath)?;
+            t.check_numbers(&ppath, &[])?;
+            Some(t)
         } else {
             None
         };
@@ -1663,6 +1683,9 @@ pub fn policy_file(p: &Path) -> PathBuf {
     p.join("policy.safetensors")
 }
 
+/// The most episodes one evaluation runs.
+pub const MAX_EPISODES: usize = 1_000_000;
+
 /// Runs `uprise eval`; returns the results folder.
 pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     // --- every input is checked before anything is computed or written ----------------------
@@ -1694,6 +1717,11 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     }
     if args.episodes == 0 || args.batch == 0 {
         return Err("--episodes and --batch must be > 0".into());
+    }
+    // Each episode keeps its summary and traces (a few kB): past this a typo would exhaust
+    // memory rather than evaluate.
+    if args.episodes > MAX_EPISODES {
+        return Err(format!("--episodes {}: at most {MAX_EPISODES}", args.episodes).into());
     }
     let mut policy = load_policy(&policy_path)?;
     let wheels = wheels.unwrap_or(policy.meta.wheels);
@@ -1957,6 +1985,24 @@ pub(crate) mod tests {
         assert_eq!(r.action_len, 20 * 16);
         assert_eq!(r.pushes.as_ref().unwrap().rows.len(), 16);
         assert_eq!(r.metrics.pushes.as_ref().unwrap().applied, 16);
+        // A cell that is not a number is an error naming its file, line and column.
+        let text = String::from_utf8(read(&a, "episodes.csv")).unwrap();
+        let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+        let success = lines[0].split(',').position(|c| c == "success").unwrap();
+        let mut cells: Vec<&str> = lines[3].split(',').collect();
+        cells[success] = "zz";
+        lines[3] = cells.join(",");
+        let broken = dir.join("broken");
+        std::fs::create_dir_all(&broken).unwrap();
+        for f in ["metrics.json", "pushes.csv", "traces.safetensors"] {
+            std::fs::copy(a.join(f), broken.join(f)).unwrap();
+        }
+        std::fs::write(broken.join("episodes.csv"), lines.join("\n") + "\n").unwrap();
+        let e = Results::load(&broken).err().unwrap();
+        assert!(
+            e.ends_with("episodes.csv: line 4: 'success' is 'zz', not a number"),
+            "{e}"
+        );
         // The trace starts at the initial height of each episode, as episodes.csv says.
         let h0 = r.episodes.num("init_height");
         for (e, h) in h0.iter().enumerate() {

@@ -177,6 +177,17 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         )
         .into());
     }
+    if args
+        .samples
+        .as_ref()
+        .is_some_and(|s| crate::same_file(s, &args.out))
+    {
+        return Err(format!(
+            "--samples {}: the same file as --out; give the samples their own file",
+            args.out.display()
+        )
+        .into());
+    }
     let bytes = to_onnx(&policy, &metadata(&policy, &robot));
     // The samples first: a samples path that cannot be written leaves no model behind.
     if let Some(path) = &args.samples {
@@ -246,6 +257,18 @@ mod tests {
         .to_string();
         assert!(e.contains("cut.safetensors"), "{e}");
         assert!(!out2.exists(), "nothing written for a broken policy");
+        // Samples and model into one file would leave only the model: refused, the earlier
+        // export untouched.
+        let e = run(ExportArgs {
+            policy: policy_path.clone(),
+            out: out.clone(),
+            samples: Some(out.clone()),
+            robot: None,
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("the same file as --out"), "{e}");
+        assert!(std::fs::read(&out).unwrap() == bytes);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

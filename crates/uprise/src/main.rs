@@ -41,6 +41,26 @@ pub fn count_in<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
     clap::builder::RangedU64ValueParser::<T>::new().range(lo..=hi)
 }
 
+/// The same file, however the two paths are written (as written, for files not yet made).
+pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    }
+}
+
+/// An even pixel count in `64..=8192` (the video encoder halves frames), checked when the
+/// flag is read rather than after an episode was simulated.
+pub fn frame_size(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a whole number"))?;
+    if n % 2 != 0 || !(64..=8192).contains(&n) {
+        return Err(format!("{n}: use an even size in 64..=8192"));
+    }
+    Ok(n)
+}
+
 #[derive(Parser)]
 #[command(
     name = "uprise",

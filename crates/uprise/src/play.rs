@@ -60,10 +60,10 @@ pub struct PlayArgs {
     #[arg(long, conflicts_with_all = ["policy", "random"])]
     pub replay: Option<PathBuf>,
     /// Rendered frame width (pixels; the GIF and filmstrip frames are half of it).
-    #[arg(long, default_value_t = 640, value_parser = crate::count_in::<usize>(16, 8192))]
+    #[arg(long, default_value_t = 640, value_parser = crate::frame_size)]
     pub width: usize,
     /// Rendered frame height (pixels).
-    #[arg(long, default_value_t = 480, value_parser = crate::count_in::<usize>(16, 8192))]
+    #[arg(long, default_value_t = 480, value_parser = crate::frame_size)]
     pub height: usize,
     /// Also write a Rerun recording (.rrd) of the first episode (needs the `rerun` feature).
     #[arg(long)]
@@ -208,6 +208,15 @@ pub fn record_episode(
             drop.push((k, frame_of(d, dt, 0.0, 0.0, &no_terms)));
         }
     });
+    if !data.is_finite() {
+        return Err(format!(
+            "robot '{}': the fall went non-finite in each of {} draws, so its model cannot be simulated at dt {} s; check the URDF's masses and inertias",
+            robot.name,
+            uprise_task::env::DROP_DRAWS,
+            robot.model.opt.dt
+        )
+        .into());
+    }
     // The final state is the episode's first frame.
     drop.retain(|(s, _)| *s < taken);
     for (s, f) in drop.iter_mut() {
@@ -1038,6 +1047,17 @@ fn replay(file: &Path, args: &PlayArgs) -> Result<(), Box<dyn std::error::Error>
             "not recovered"
         }
     );
+    // A replay writes the file's own name; earlier images under it stay.
+    for name in [format!("{stem}.gif"), format!("{stem}-filmstrip.png")] {
+        let p = args.out.join(&name);
+        if p.exists() {
+            return Err(format!(
+                "{}: already there (from play or an earlier replay); choose another --out",
+                p.display()
+            )
+            .into());
+        }
+    }
     write_outputs(&args.out, &stem, &traj, &robot, &world, args, false)?;
     #[cfg(feature = "rerun")]
     if let Some(rrd) = &args.rerun {
@@ -1492,8 +1512,16 @@ mod tests {
         let info = reader.info();
         assert_eq!((info.width, info.height), (3 * 160 + 24, 30 + 2 * 160 + 12));
 
+        // A second replay into the same folder keeps the first's images.
+        let mut again = args(&dir.join("replay"));
+        again.replay = Some(traj.clone());
+        again.width = 128;
+        again.height = 96;
+        let e = run(again).unwrap_err().to_string();
+        assert!(e.contains("episode-000.gif: already there"), "{e}");
+        assert!(read(&dir.join("replay/episode-000.gif")) == gif1);
         // Replaying a file made for another robot fails, naming the file.
-        let mut c = args(&dir.join("replay"));
+        let mut c = args(&dir.join("replay-kyon"));
         c.replay = Some(traj.clone());
         c.robot = Some("kyon".into());
         let e = run(c).unwrap_err().to_string();

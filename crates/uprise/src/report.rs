@@ -153,14 +153,6 @@ impl Evaluated {
     }
 }
 
-/// The same file, however the two paths are written.
-fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => a == b,
-    }
-}
-
 /// Whether the results folder `dir` holds what `eval` would make of `e` now (see
 /// [`Evaluated`]; and the falls, batch, terrain, seed and pushes). `Err` says what differs.
 fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, now: &Evaluated) -> Result<(), String> {
@@ -181,7 +173,7 @@ fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, now: &Evaluated) -> Re
         spin: e.push_spin,
         interval_s: e.push_interval,
     });
-    let policy = if same_file(Path::new(&m.policy), &now.file) {
+    let policy = if crate::same_file(Path::new(&m.policy), &now.file) {
         now.file.display().to_string()
     } else {
         m.policy.clone()
@@ -293,7 +285,7 @@ fn evaluate_policies(args: &ReportArgs) -> Result<Vec<PathBuf>, Box<dyn std::err
 fn distinct_folders(paths: Vec<PathBuf>) -> Vec<PathBuf> {
     let mut out: Vec<PathBuf> = Vec::new();
     for p in paths {
-        if !out.iter().any(|q| same_file(q, &p)) {
+        if !out.iter().any(|q| crate::same_file(q, &p)) {
             out.push(p);
         }
     }
@@ -2013,13 +2005,20 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         .into());
     }
     if out.exists() {
-        // An old report is replaced whole; anything else kept in it would go with it.
+        // An old report is replaced whole; anything else kept in it would go with it. Its
+        // own files are report.md and the figures it links.
+        let old = std::fs::read_to_string(out.join("report.md"))
+            .map_err(|e| format!("{}: {e}", out.join("report.md").display()))?;
+        let linked: Vec<&str> = old
+            .lines()
+            .filter_map(|l| l.strip_prefix("![")?.split("](").nth(1)?.strip_suffix(')'))
+            .collect();
         let foreign = std::fs::read_dir(&out)
             .map_err(|e| format!("{}: {e}", out.display()))?
             .filter_map(|f| f.ok())
             .find(|f| {
-                let p = f.path();
-                !p.is_file() || !p.extension().is_some_and(|e| e == "md" || e == "png")
+                let name = f.file_name().to_string_lossy().to_string();
+                !f.path().is_file() || (name != "report.md" && !linked.contains(&name.as_str()))
             });
         if let Some(f) = foreign {
             return Err(format!(
@@ -2222,6 +2221,13 @@ mod tests {
             .to_string();
         assert!(e.contains("nope"), "{e}");
         assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), md2);
+        // A figure of the user's in the report folder is not the report's to replace.
+        std::fs::write(out.join("mine.png"), b"not the report's").unwrap();
+        let e = super::run(report_args(&folders[..2], &out))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("holds mine.png"), "{e}");
+        std::fs::remove_file(out.join("mine.png")).unwrap();
         let e = super::run(report_args(&[dir.join("ed")], &dir.join("ed")))
             .unwrap_err()
             .to_string();

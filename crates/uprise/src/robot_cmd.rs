@@ -39,12 +39,12 @@ pub fn run(args: RobotArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("--stand-s must be in (0, 60] s (got {})", args.stand_s).into());
     }
     let robot = Robot::load(&args.robot, wheels, Default::default())?;
-    print!("{}", describe(&robot, args.stand_s));
+    print!("{}", describe(&robot, args.stand_s)?);
     Ok(())
 }
 
-/// The summary `uprise robot` prints.
-pub fn describe(robot: &Robot, stand_s: f64) -> String {
+/// The summary `uprise robot` prints; an error for a robot whose falls cannot be simulated.
+pub fn describe(robot: &Robot, stand_s: f64) -> Result<String, String> {
     let m = &robot.model;
     let s = &robot.settings;
     let mut out = String::new();
@@ -139,13 +139,13 @@ pub fn describe(robot: &Robot, stand_s: f64) -> String {
         );
     }
 
-    let env = RecoveryEnv::new(
+    let env = RecoveryEnv::try_new(
         TaskConfig::default(),
         Arc::new(robot.clone()),
         Arc::new(World::Flat(Plane::flat())),
         1,
         0,
-    );
+    )?;
     let _ = writeln!(
         w,
         "\npolicy sizes at the task's defaults: actor {} observations, critic {}, {} actions",
@@ -203,7 +203,7 @@ pub fn describe(robot: &Robot, stand_s: f64) -> String {
             let _ = writeln!(w, "note: {x}");
         }
     }
-    out
+    Ok(out)
 }
 
 fn shape_name(s: &Shape) -> String {

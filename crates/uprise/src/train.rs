@@ -770,7 +770,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         cfg.terrain_difficulty,
         cfg.seed,
     )?);
-    let mut env = RecoveryEnv::new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed);
+    let mut env = RecoveryEnv::try_new(cfg.task.clone(), robot.clone(), world, cfg.envs, cfg.seed)?;
     let mut ppo = Ppo::for_env(cfg.ppo.clone(), &env, cfg.seed);
     let mut start = 0;
     // The deterministic success and iteration of `policy_best.safetensors`, carried in the

@@ -263,6 +263,34 @@ impl Trajectory {
             serde_json::from_slice(json).map_err(|e| format!("bad header: {e}"))?;
         let count = r.u32(&fixed("the frame count"))? as usize;
         let (nq, nt) = (header.nq, header.term_names.len());
+        // The header's numbers, before they size anything: a frame takes at least its
+        // time, coordinates, reward, terms and contact count.
+        let frame_bytes = (nq + 1 + nt).saturating_mul(4).saturating_add(10);
+        if count.saturating_mul(frame_bytes) > bytes.len() - r.at {
+            return Err(format!(
+                "truncated, or a bad header: its count of {count} frames, of nq = {nq} coordinates and {nt} reward terms, needs at least {} bytes; {} are left",
+                count.saturating_mul(frame_bytes),
+                bytes.len() - r.at
+            ));
+        }
+        if !(header.dt.is_finite() && header.dt > 0.0 && header.dt <= 1.0) {
+            return Err(format!(
+                "bad header: dt = {} (s) is not in (0, 1]",
+                header.dt
+            ));
+        }
+        if !(0.0..=1.0).contains(&header.difficulty) {
+            return Err(format!(
+                "bad header: difficulty = {} is not in [0, 1]",
+                header.difficulty
+            ));
+        }
+        if header.drop_frames > count {
+            return Err(format!(
+                "bad header: drop_frames = {} exceeds the {count} frames",
+                header.drop_frames
+            ));
+        }
         let mut frames = Vec::with_capacity(count.min(1 << 20));
         for k in 0..count {
             let what = || format!("frame {} of {count}", k + 1);
@@ -469,6 +497,38 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("of 20"), "names the frame: {e}");
+        // A header whose numbers the file cannot hold, or that cannot be right, is refused
+        // before it sizes anything.
+        let edit = |f: &dyn Fn(&mut Header)| {
+            // Magic (8 bytes), version and header length (u32 each), the header's JSON.
+            let b = t.to_bytes();
+            let n = u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize;
+            let mut h: Header = serde_json::from_slice(&b[16..16 + n]).unwrap();
+            f(&mut h);
+            let json = serde_json::to_vec(&h).unwrap();
+            let mut out = b[..12].to_vec();
+            out.extend((json.len() as u32).to_le_bytes());
+            out.extend(&json);
+            out.extend(&b[16 + n..]);
+            Trajectory::from_bytes(&out, &path).unwrap_err().to_string()
+        };
+        let e = edit(&|h| h.nq = 1 << 40);
+        assert!(e.contains("needs at least"), "{e}");
+        for (f, want) in [
+            (
+                &(|h: &mut Header| h.dt = 0.0) as &dyn Fn(&mut Header),
+                "dt = 0",
+            ),
+            (&|h: &mut Header| h.dt = -1.0, "dt = -1"),
+            (&|h: &mut Header| h.difficulty = 5.0, "difficulty = 5"),
+            (
+                &|h: &mut Header| h.drop_frames = 1_000_000_000,
+                "drop_frames = 1000000000",
+            ),
+        ] {
+            let e = edit(f);
+            assert!(e.contains(want) && e.contains("bad header"), "{e}");
+        }
         // Not a trajectory at all.
         std::fs::write(&path, b"PNG and other things that are not trajectories").unwrap();
         let e = Trajectory::load(&path).unwrap_err().to_string();
