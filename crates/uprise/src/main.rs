@@ -55,7 +55,7 @@ pub fn frame_size(s: &str) -> Result<usize, String> {
     let n: usize = s
         .parse()
         .map_err(|_| format!("'{s}' is not a whole number"))?;
-    if n % 2 != 0 || !(64..=8192).contains(&n) {
+    if !n.is_multiple_of(2) || !(64..=8192).contains(&n) {
         return Err(format!("{n}: use an even size in 64..=8192"));
     }
     Ok(n)

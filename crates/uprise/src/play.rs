@@ -214,8 +214,7 @@ pub fn record_episode(
             robot.name,
             uprise_task::env::DROP_DRAWS,
             robot.model.opt.dt
-        )
-        .into());
+        ));
     }
     // The final state is the episode's first frame.
     drop.retain(|(s, _)| *s < taken);
