@@ -910,6 +910,14 @@ fn pair_names(pair: &[Option<&Input>]) -> String {
             .join(" / ")
     };
     match sides[0].seed {
+        // Names that tell their seed already ("... seed 3") need no more.
+        Some(s)
+            if sides
+                .iter()
+                .all(|i| i.desc.ends_with(&format!(" seed {s}"))) =>
+        {
+            names(false)
+        }
         Some(s) if sides.iter().all(|i| i.seed == Some(s)) => {
             format!("{} (seed {s})", names(false))
         }
@@ -1208,7 +1216,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     let _ = writeln!(w.md, "Mean over episodes of each episode's mean |torque| over the leg joints and control steps (legs only; sampled at the control rate).\n");
     let _ = writeln!(w.md, "Results of the same training seed are paired (without pushes); with several pairs, the last row gives the means.\n");
     let _ = writeln!(w.md, "| robot | strategy | results (training seed) | ours: active (N m) | ours: fixed (N m) | ours: reduction % | paper: active | paper: fixed | paper: reduction % |");
-    let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(w.md, "|---|---|---|---:|---:|---:|---:|---:|---:|");
     let reduction = |a: f64, f: f64| (f > 0.0).then(|| 100.0 * (f - a) / f);
     for r in &robots {
         for label in ["ED", "baseline"] {
@@ -2316,12 +2324,12 @@ mod tests {
         );
         assert!(md.contains(&row), "{row} not in\n{md}");
         // Baselines with driven wheels only: listed per seed, nothing to pair with.
-        for (name, seed) in [("base-s3", 3), ("base-s1", 1)] {
-            let row = format!(
-                "| Go2-W | baseline | {} (seed {seed}) | {} | - |",
-                descs[name],
-                t(name)
-            );
+        // (A name that tells its seed is not told it again.)
+        for (name, named) in [
+            ("base-s3", "go2w baseline active (seed 3)"),
+            ("base-s1", "go2w baseline active seed 1"),
+        ] {
+            let row = format!("| Go2-W | baseline | {named} | {} | - |", t(name));
             assert!(md.contains(&row), "{row} not in\n{md}");
         }
         assert!(!md.contains("| Go2-W | baseline | mean of"));
