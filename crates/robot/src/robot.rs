@@ -170,7 +170,10 @@ impl Robot {
                 opt,
             },
         )?;
-        for w in &settings.wheel_joints {
+        for (k, w) in settings.wheel_joints.iter().enumerate() {
+            if settings.wheel_joints[..k].contains(w) {
+                return Err(err("wheel_joints", format!("joint '{w}' is listed twice")).into());
+            }
             let Some(d) = free.joint_dof(w) else {
                 return Err(err(
                     "wheel_joints",

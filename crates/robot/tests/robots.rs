@@ -498,6 +498,11 @@ fn settings_errors_name_the_file_and_key() {
         e.contains("overrides (FL_foot_joint).kp: the pattern matches only wheel joints"),
         "{e}"
     );
+    let e = settings_error(|t| t.replace("\"FR_foot_joint\"", "\"FL_foot_joint\""));
+    assert!(
+        e.contains("wheel_joints: joint 'FL_foot_joint' is listed twice"),
+        "{e}"
+    );
     let e = settings_error(|t| t.replace("\"FL_foot_joint\"", "\"FL_wheel\""));
     assert!(e.contains("wheel_joints") && e.contains("FL_wheel"), "{e}");
     let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_shin\","));

@@ -841,8 +841,15 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
                     .map_err(|e| format!("{}: {e}", env_path.display()))?;
                 println!("resumed from {} at iteration {it}", ckpt.display());
             }
-            Ok((snap_it, _)) => println!(
+            // A kill between the two writes leaves the next checkpoint's snapshot; any other
+            // iteration is not this run's (a corrupted or foreign file).
+            Ok((snap_it, _)) if snap_it > it && snap_it <= it + cfg.checkpoint_every => println!(
                 "resumed from {} at iteration {it} with fresh environments: {} is from iteration {snap_it}, so the run will not repeat an unstopped one bit for bit",
+                ckpt.display(),
+                env_path.display()
+            ),
+            Ok(_) => println!(
+                "resumed from {} at iteration {it} with fresh environments: {} is not a snapshot of this run (corrupted?), so the run will not repeat an unstopped one bit for bit",
                 ckpt.display(),
                 env_path.display()
             ),
