@@ -394,9 +394,17 @@ impl Ppo {
     /// Whether every parameter of the actor, the critic and the log-std is finite (a
     /// diverged update makes them NaN, and a NaN policy must not be saved over a good one).
     pub fn is_finite(&self) -> bool {
-        [&self.actor.params, &self.critic.params, &self.log_std]
-            .iter()
+        // Everything a checkpoint holds: loading refuses a non-finite tensor.
+        let nets = [&self.actor.params, &self.critic.params, &self.log_std];
+        let adam = self.opt.iter().flat_map(|o| [&o.m, &o.v]);
+        let norms = [&self.obs_norm, &self.critic_norm, &self.value_norm];
+        nets.into_iter()
+            .chain(adam)
             .all(|p| p.iter().all(|x| x.is_finite()))
+            && norms
+                .iter()
+                .flat_map(|n| n.iter())
+                .all(|n| n.count.is_finite() && n.mean.iter().chain(&n.var).all(|x| x.is_finite()))
     }
 
     /// A fresh agent sized for `env`.

@@ -148,8 +148,89 @@ struct Joint<'a, 'i> {
     child: usize,
 }
 
+/// Elements nested deeper than this are refused before parsing: the XML parser recurses
+/// once per level (20,000 levels overflowed the stack); a URDF nests about four.
+const MAX_XML_DEPTH: usize = 1000;
+
+/// The deepest element nesting of `text` and the line where it is reached, by a scan of its
+/// tags (comments, CDATA, processing instructions and declarations skipped, quoted attribute
+/// values read through). Malformed text stops the scan; the parser then reports it.
+fn xml_depth(text: &str) -> (usize, usize) {
+    let b = text.as_bytes();
+    let find = |from: usize, pat: &[u8]| {
+        b[from..]
+            .windows(pat.len())
+            .position(|w| w == pat)
+            .map(|p| from + p + pat.len())
+    };
+    let (mut i, mut depth, mut deepest, mut at) = (0, 0usize, 0, 0);
+    while i < b.len() {
+        if b[i] != b'<' {
+            i += 1;
+            continue;
+        }
+        let rest = &b[i..];
+        let skip = if rest.starts_with(b"<!--") {
+            find(i, b"-->")
+        } else if rest.starts_with(b"<![CDATA[") {
+            find(i, b"]]>")
+        } else if rest.starts_with(b"<?") {
+            find(i, b"?>")
+        } else if rest.starts_with(b"<!") {
+            // A declaration, with any internal subset in brackets.
+            let mut j = i + 2;
+            let mut bracket = 0i32;
+            while j < b.len() && !(b[j] == b'>' && bracket <= 0) {
+                bracket += (b[j] == b'[') as i32 - (b[j] == b']') as i32;
+                j += 1;
+            }
+            (j < b.len()).then_some(j + 1)
+        } else {
+            // A start or end tag: to its '>', outside quoted values.
+            let mut j = i + 1;
+            let mut quote = None;
+            while j < b.len() {
+                match (quote, b[j]) {
+                    (None, b'"' | b'\'') => quote = Some(b[j]),
+                    (Some(q), c) if c == q => quote = None,
+                    (None, b'>') => break,
+                    _ => {}
+                }
+                j += 1;
+            }
+            if j == b.len() {
+                None
+            } else {
+                if rest.starts_with(b"</") {
+                    depth = depth.saturating_sub(1);
+                } else if b[j - 1] != b'/' {
+                    depth += 1;
+                    if depth > deepest {
+                        (deepest, at) = (depth, i);
+                    }
+                }
+                Some(j + 1)
+            }
+        };
+        match skip {
+            Some(next) => i = next,
+            None => break,
+        }
+    }
+    (deepest, 1 + b[..at].iter().filter(|&&c| c == b'\n').count())
+}
+
 /// Converts URDF text; `file` names the source in errors.
 pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, UrdfError> {
+    let (depth, line) = xml_depth(text);
+    if depth > MAX_XML_DEPTH {
+        return Err(UrdfError {
+            file: file.to_path_buf(),
+            line: u32::try_from(line).unwrap_or(u32::MAX),
+            element: "XML".into(),
+            message: format!("elements nested {depth} deep (at most {MAX_XML_DEPTH})"),
+        });
+    }
     let doc = Document::parse(text).map_err(|e| {
         let pos = e.pos();
         UrdfError {

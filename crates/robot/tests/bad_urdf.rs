@@ -194,3 +194,19 @@ fn locked_joints_become_fixed() {
     );
     assert!(bad.unwrap_err().to_string().contains("locked joint 'nope'"));
 }
+
+#[test]
+fn nesting_past_the_parsers_stack_is_refused_before_parsing() {
+    // 20,000 levels overflowed the stack inside the XML parser.
+    let deep = format!("{}{}", "<a>".repeat(20_000), "</a>".repeat(20_000));
+    let e = err(&robot(&deep));
+    assert!(e.contains("nested 20001 deep (at most 1000)"), "{e}");
+    // Comments, CDATA, declarations and quoted '>' do not count as elements.
+    let shallow = format!(
+        "<!-- <a><a><a> --><![CDATA[<b><b>]]><c note=\"x > y\" other='<'/>{}{}",
+        "<d>".repeat(900),
+        "</d>".repeat(900)
+    );
+    let e = err(&robot(&shallow));
+    assert!(!e.contains("nested"), "{e}");
+}

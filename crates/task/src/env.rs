@@ -309,11 +309,8 @@ impl RecoveryEnv {
     ) -> Result<RecoveryEnv, String> {
         let env = RecoveryEnv::new(cfg, robot, world, n, seed);
         let finite = |x: &[f64]| x.iter().all(|v| v.is_finite());
-        if let Some(k) = env.pool.iter().position(|(q, v)| !finite(q) || !finite(v)) {
-            return Err(format!(
-                "robot '{}': fall {k} went non-finite in each of {DROP_DRAWS} draws, so its model cannot be simulated at dt {} s; check the URDF's masses and inertias",
-                env.robot.name, env.robot.model.opt.dt
-            ));
+        if env.pool.iter().any(|(q, v)| !finite(q) || !finite(v)) {
+            return Err(unstable_robot(&env.robot));
         }
         Ok(env)
     }
@@ -683,7 +680,9 @@ fn drop_once(
     for k in 0..max_steps.max(steps) {
         step(model, &mut data, world);
         on_step(k + 1, &data);
-        if k + 1 >= steps && DVec3::from_slice(&data.qvel[..3]).length() < 0.05 {
+        let speed = DVec3::from_slice(&data.qvel[..3]).length();
+        // A non-finite fall is redrawn: no use stepping it on.
+        if (k + 1 >= steps && speed < 0.05) || !speed.is_finite() {
             break;
         }
     }
@@ -693,6 +692,14 @@ fn drop_once(
 /// Draws of one fall before it is given up as non-finite ([`RecoveryEnv::try_new`] then
 /// names the robot).
 pub const DROP_DRAWS: usize = 20;
+
+/// The error for a robot whose fall went non-finite in each of its [`DROP_DRAWS`] draws.
+pub fn unstable_robot(robot: &Robot) -> String {
+    format!(
+        "robot '{}': a fall went non-finite in each of {DROP_DRAWS} draws, so its model cannot be simulated at dt {} s; check the URDF's masses and inertias",
+        robot.name, robot.model.opt.dt
+    )
+}
 
 /// One fall of the reset distribution: a random pose (uniform orientation, leg angles
 /// uniform within limits) at the drop height above `origin`, zero torque, simulated for

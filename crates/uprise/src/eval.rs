@@ -1684,7 +1684,7 @@ pub fn policy_file(p: &Path) -> PathBuf {
 }
 
 /// The most episodes one evaluation runs.
-pub const MAX_EPISODES: usize = 1_000_000;
+pub const MAX_EPISODES: usize = 100_000;
 
 /// Runs `uprise eval`; returns the results folder.
 pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
@@ -1718,8 +1718,8 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     if args.episodes == 0 || args.batch == 0 {
         return Err("--episodes and --batch must be > 0".into());
     }
-    // Each episode keeps its summary and traces (a few kB): past this a typo would exhaust
-    // memory rather than evaluate.
+    // Each episode keeps its summary and traces (about 16 kB for Go2-W, mostly its actions):
+    // past this a typo would exhaust memory rather than evaluate.
     if args.episodes > MAX_EPISODES {
         return Err(format!("--episodes {}: at most {MAX_EPISODES}", args.episodes).into());
     }

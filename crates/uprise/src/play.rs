@@ -209,12 +209,7 @@ pub fn record_episode(
         }
     });
     if !data.is_finite() {
-        return Err(format!(
-            "robot '{}': the fall went non-finite in each of {} draws, so its model cannot be simulated at dt {} s; check the URDF's masses and inertias",
-            robot.name,
-            uprise_task::env::DROP_DRAWS,
-            robot.model.opt.dt
-        ));
+        return Err(uprise_task::env::unstable_robot(robot));
     }
     // The final state is the episode's first frame.
     drop.retain(|(s, _)| *s < taken);
@@ -1046,18 +1041,33 @@ fn replay(file: &Path, args: &PlayArgs) -> Result<(), Box<dyn std::error::Error>
             "not recovered"
         }
     );
-    // A replay writes the file's own name; earlier images under it stay.
-    for name in [format!("{stem}.gif"), format!("{stem}-filmstrip.png")] {
-        let p = args.out.join(&name);
-        if p.exists() {
-            return Err(format!(
-                "{}: already there (from play or an earlier replay); choose another --out",
-                p.display()
-            )
-            .into());
-        }
+    // A replay writes the file's own names. Where images of those names are there already
+    // (the play that recorded it), they may only be remade bit for bit: other images (another
+    // size) are refused, and the earlier ones stay.
+    let names = [format!("{stem}.gif"), format!("{stem}-filmstrip.png")];
+    if names.iter().any(|n| args.out.join(n).exists()) {
+        let scratch = args.out.join(format!(".replay-{}", std::process::id()));
+        let made = write_outputs(&scratch, &stem, &traj, &robot, &world, args, false);
+        let differs = names.iter().find(|n| {
+            let (old, new) = (args.out.join(n), scratch.join(n));
+            old.exists() && std::fs::read(&old).ok() != std::fs::read(&new).ok()
+        });
+        let moved = match (&made, differs) {
+            (Ok(_), None) => names
+                .iter()
+                .try_for_each(|n| std::fs::rename(scratch.join(n), args.out.join(n)))
+                .map_err(|e| format!("{}: {e}", args.out.display())),
+            (Ok(_), Some(n)) => Err(format!(
+                "{}: already there with other pixels (another size, or another file's); choose another --out",
+                args.out.join(n).display()
+            )),
+            (Err(e), _) => Err(e.to_string()),
+        };
+        std::fs::remove_dir_all(&scratch).ok();
+        moved?;
+    } else {
+        write_outputs(&args.out, &stem, &traj, &robot, &world, args, false)?;
     }
-    write_outputs(&args.out, &stem, &traj, &robot, &world, args, false)?;
     #[cfg(feature = "rerun")]
     if let Some(rrd) = &args.rerun {
         rrd::write(&traj, &robot, &world, rrd)?;
@@ -1517,8 +1527,18 @@ mod tests {
         again.width = 128;
         again.height = 96;
         let e = run(again).unwrap_err().to_string();
-        assert!(e.contains("episode-000.gif: already there"), "{e}");
+        assert!(
+            e.contains("episode-000.gif: already there with other pixels"),
+            "{e}"
+        );
         assert!(read(&dir.join("replay/episode-000.gif")) == gif1);
+        // The same replay again remakes them bit for bit, in place.
+        let mut same = args(&dir.join("replay"));
+        same.replay = Some(traj.clone());
+        run(same).unwrap();
+        assert!(read(&dir.join("replay/episode-000.gif")) == gif1);
+        let left: Vec<_> = std::fs::read_dir(dir.join("replay")).unwrap().collect();
+        assert_eq!(left.len(), 2, "no scratch folder left: {left:?}");
         // Replaying a file made for another robot fails, naming the file.
         let mut c = args(&dir.join("replay-kyon"));
         c.replay = Some(traj.clone());

@@ -1278,8 +1278,12 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         }
     }
     for (robot, active, fixed, reduction, _) in PAPER_TORQUE {
-        let covered = flat.iter().any(|i| {
-            paper_robot(&i.res.metrics.robot) == Some(robot) && i.res.metrics.label == "ED"
+        // As the rows above read them: without pushes.
+        let covered = robots.iter().any(|r| {
+            paper_robot(r) == Some(robot)
+                && ["active", "fixed"]
+                    .iter()
+                    .any(|w| !of_kind(&flat, r, "ED", w).is_empty())
         });
         if !covered {
             let _ = writeln!(

@@ -39,12 +39,12 @@ pub fn run(args: RobotArgs) -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("--stand-s must be in (0, 60] s (got {})", args.stand_s).into());
     }
     let robot = Robot::load(&args.robot, wheels, Default::default())?;
-    print!("{}", describe(&robot, args.stand_s)?);
+    print!("{}", describe(&robot, args.stand_s));
     Ok(())
 }
 
-/// The summary `uprise robot` prints; an error for a robot whose falls cannot be simulated.
-pub fn describe(robot: &Robot, stand_s: f64) -> Result<String, String> {
+/// The summary `uprise robot` prints.
+pub fn describe(robot: &Robot, stand_s: f64) -> String {
     let m = &robot.model;
     let s = &robot.settings;
     let mut out = String::new();
@@ -139,13 +139,24 @@ pub fn describe(robot: &Robot, stand_s: f64) -> Result<String, String> {
         );
     }
 
-    let env = RecoveryEnv::try_new(
+    // One fall at the task's defaults: a model whose falls go non-finite is flagged below.
+    let (env, unstable) = match RecoveryEnv::try_new(
         TaskConfig::default(),
         Arc::new(robot.clone()),
         Arc::new(World::Flat(Plane::flat())),
         1,
         0,
-    )?;
+    ) {
+        Ok(env) => (env, None),
+        Err(e) => {
+            let mut sizes_only = TaskConfig::default();
+            sizes_only.episode.drop_s = 0.0;
+            sizes_only.episode.drop_max_s = 0.0;
+            let world = Arc::new(World::Flat(Plane::flat()));
+            let env = RecoveryEnv::new(sizes_only, Arc::new(robot.clone()), world, 1, 0);
+            (env, Some(e))
+        }
+    };
     let _ = writeln!(
         w,
         "\npolicy sizes at the task's defaults: actor {} observations, critic {}, {} actions",
@@ -174,7 +185,7 @@ pub fn describe(robot: &Robot, stand_s: f64) -> Result<String, String> {
         if stand.recovered { "holds" } else { "fails" }
     );
 
-    let mut warnings = Vec::new();
+    let mut warnings: Vec<String> = unstable.into_iter().collect();
     if (fk - s.standing_height).abs() > HEIGHT_TOLERANCE {
         warnings.push(format!(
             "standing_height {:.4} m is {:.1} cm from forward kinematics' {fk:.4} m: the base-height reward aims at the settings' figure",
@@ -203,7 +214,7 @@ pub fn describe(robot: &Robot, stand_s: f64) -> Result<String, String> {
             let _ = writeln!(w, "note: {x}");
         }
     }
-    Ok(out)
+    out
 }
 
 fn shape_name(s: &Shape) -> String {

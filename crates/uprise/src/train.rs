@@ -234,11 +234,20 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     // Where a bad key came from, for its error. A key no input gave holds the resumed run's
     // value, the policy's, or its default; a check across keys can name such a key for a
     // value another input set, so the inputs are named with the defaults.
+    let flags = [
+        ("--robot", args.robot.is_some()),
+        ("--envs", args.envs.is_some()),
+        ("--iterations", args.iterations.is_some()),
+        ("--seed", args.seed.is_some()),
+        ("--terrain", args.terrain.is_some()),
+        ("--difficulty", args.difficulty.is_some()),
+    ];
     let inputs: Vec<String> = args
         .config
         .iter()
         .map(|p| p.display().to_string())
         .chain(args.set.iter().map(|s| format!("--set {s}")))
+        .chain(flags.iter().filter(|f| f.1).map(|f| f.0.to_string()))
         .collect();
     let blame = |key: &str| -> String {
         given(key).unwrap_or_else(|| match (&init, &args.resume) {
@@ -249,7 +258,12 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
             {
                 format!("{} (the policy's)", file.display())
             }
-            (_, Some(dir)) => dir.join("config.toml").display().to_string(),
+            (_, Some(dir)) if inputs.is_empty() => dir.join("config.toml").display().to_string(),
+            (_, Some(dir)) => format!(
+                "{} with {}",
+                inputs.join(", "),
+                dir.join("config.toml").display()
+            ),
             _ if inputs.is_empty() => "defaults".to_string(),
             _ => format!("{} with the defaults", inputs.join(", ")),
         })
@@ -669,6 +683,9 @@ fn resumed_log(path: &Path, start: usize) -> Result<(String, f64), String> {
     for (k, row) in rows.iter().enumerate() {
         let parts: Vec<&str> = row.split(',').collect();
         let iteration = parts[0].parse::<usize>().ok();
+        if iteration.is_some_and(|it| it > start) && !torn(k) {
+            continue; // about to be redone
+        }
         let whole = parts.len() == cells
             && iteration.is_some()
             && parts[1..].iter().all(|x| x.parse::<f64>().is_ok());
@@ -699,6 +716,11 @@ fn hms(s: f64) -> String {
 /// Runs `uprise train`.
 pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     // --- configuration and run folder ------------------------------------------------------
+    // A resumed run is locked before anything of it is read; a new one when its folder is made.
+    let mut lock = match &args.resume {
+        Some(dir) if dir.is_dir() => Some(lock_run(dir)?),
+        _ => None,
+    };
     let (resumed_cfg, trained_cfg) = match &args.resume {
         Some(dir) => {
             let (cfg, trained) = resumed_config(dir)?;
@@ -866,7 +888,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     };
     // Only now, with every input read, does the run folder change.
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let _lock = lock_run(&dir)?;
+    if lock.is_none() {
+        lock = Some(lock_run(&dir)?);
+    }
+    let _lock = lock;
     if let (false, Some(trained)) = (changed.is_empty(), &trained_cfg) {
         let kept = dir.join(format!("config-to-{start}.toml"));
         crate::write_atomic(&kept, toml::to_string(trained)?.as_bytes())?;

@@ -265,7 +265,10 @@ impl Trajectory {
         let (nq, nt) = (header.nq, header.term_names.len());
         // The header's numbers, before they size anything: a frame takes at least its
         // time, coordinates, reward, terms and contact count.
-        let frame_bytes = (nq + 1 + nt).saturating_mul(4).saturating_add(10);
+        let frame_bytes = nq
+            .saturating_add(1 + nt)
+            .saturating_mul(4)
+            .saturating_add(10);
         if count.saturating_mul(frame_bytes) > bytes.len() - r.at {
             return Err(format!(
                 "truncated, or a bad header: its count of {count} frames, of nq = {nq} coordinates and {nt} reward terms, needs at least {} bytes; {} are left",
@@ -273,9 +276,9 @@ impl Trajectory {
                 bytes.len() - r.at
             ));
         }
-        if !(header.dt.is_finite() && header.dt > 0.0 && header.dt <= 1.0) {
+        if !(header.dt.is_finite() && header.dt > 0.0 && header.dt <= 1e3) {
             return Err(format!(
-                "bad header: dt = {} (s) is not in (0, 1]",
+                "bad header: dt = {} (s) is not in (0, 1000]",
                 header.dt
             ));
         }
