@@ -854,8 +854,19 @@ fn write_outputs(
         r.ms_per_frame,
         keys.join(", ")
     );
+    // A replay remaking images in place writes them to a scratch folder first.
+    let shown = |p: &Path| match p.file_name() {
+        Some(f)
+            if out
+                .file_name()
+                .is_some_and(|d| d.to_string_lossy().starts_with(".replay-")) =>
+        {
+            out.parent().unwrap_or(out).join(f)
+        }
+        _ => p.to_path_buf(),
+    };
     for p in written {
-        println!("  -> {}", p.display());
+        println!("  -> {}", shown(&p).display());
     }
     Ok(r)
 }
