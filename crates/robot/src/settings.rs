@@ -149,7 +149,7 @@ impl RobotSettings {
             let msg = e.message().to_string();
             let line = e
                 .span()
-                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
             let named = msg.split('`').nth(1).map(|k| k.to_string());
             let key = match (path.as_str(), named) {
                 // An unknown or missing field: its name, under the table it belongs to.

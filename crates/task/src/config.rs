@@ -405,7 +405,7 @@ impl TaskConfig {
                 let line = e
                     .inner()
                     .span()
-                    .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+                    .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
                 let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
                 error(format!("{}: {}{at}", e.path(), e.inner().message()))
             })?;

@@ -190,7 +190,7 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let file: toml::Table = text
             .parse()
-            .map_err(|e: toml::de::Error| format!("{}: {}", path.display(), e.message()))?;
+            .map_err(|e: toml::de::Error| toml_error(path, &text, &e))?;
         merge(&mut table, file.clone());
         file_keys = file;
     }
@@ -574,8 +574,7 @@ fn resumed_config(dir: &Path) -> Result<(TrainConfig, TrainConfig), String> {
     let file = std::fs::read_to_string(&path)
         .map_err(|e| format!("{}: {e}", path.display()))
         .and_then(|text| {
-            toml::from_str::<toml::Table>(&text)
-                .map_err(|e| format!("{}: {}", path.display(), e.message()))
+            toml::from_str::<toml::Table>(&text).map_err(|e| toml_error(&path, &text, &e))
         });
     let saved = checkpoint::metadata(&ckpt)
         .map_err(|e| e.to_string())?
@@ -645,6 +644,19 @@ fn lock_run(dir: &Path) -> Result<std::fs::File, String> {
             dir.display()
         )),
         Err(std::fs::TryLockError::Error(e)) => Err(format!("{}: {e}", path.display())),
+    }
+}
+
+/// A TOML syntax error in `path` (its text `text`), with the line.
+fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(s) => format!(
+            "{}: line {}: {}",
+            path.display(),
+            text[..s.start.min(text.len())].matches('\n').count() + 1,
+            e.message()
+        ),
+        None => format!("{}: {}", path.display(), e.message()),
     }
 }
 
@@ -1675,6 +1687,12 @@ mod tests {
             file.display()
         );
         assert!(e.starts_with(&want), "{e}");
+        // A syntax error gives its line (here the start of line 2).
+        let e = from_file("seed = 3\nenvs = \n");
+        assert!(
+            e.starts_with(&format!("{}: line 2: ", file.display())),
+            "{e}"
+        );
         let e = from_file("iterations = 0\n");
         assert!(
             e.starts_with(&format!("{}: iterations: must be >= 1", file.display())),
