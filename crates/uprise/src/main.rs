@@ -49,18 +49,6 @@ pub fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
     }
 }
 
-/// An even pixel count in `64..=8192` (the video encoder halves frames), checked when the
-/// flag is read rather than after an episode was simulated.
-pub fn frame_size(s: &str) -> Result<usize, String> {
-    let n: usize = s
-        .parse()
-        .map_err(|_| format!("'{s}' is not a whole number"))?;
-    if !n.is_multiple_of(2) || !(64..=8192).contains(&n) {
-        return Err(format!("{n}: use an even size in 64..=8192"));
-    }
-    Ok(n)
-}
-
 #[derive(Parser)]
 #[command(
     name = "uprise",

@@ -60,10 +60,10 @@ pub struct PlayArgs {
     #[arg(long, conflicts_with_all = ["policy", "random"])]
     pub replay: Option<PathBuf>,
     /// Rendered frame width (pixels; the GIF and filmstrip frames are half of it).
-    #[arg(long, default_value_t = 640, value_parser = crate::frame_size)]
+    #[arg(long, default_value_t = 640, value_parser = frame_size)]
     pub width: usize,
     /// Rendered frame height (pixels).
-    #[arg(long, default_value_t = 480, value_parser = crate::frame_size)]
+    #[arg(long, default_value_t = 480, value_parser = frame_size)]
     pub height: usize,
     /// Also write a Rerun recording (.rrd) of the first episode (needs the `rerun` feature).
     #[arg(long)]
@@ -485,6 +485,24 @@ fn time_label(t: f64) -> String {
     format!("{t:.2} s")
 }
 
+/// A frame size the renderer takes: even (the GIF and the filmstrip halve frames) and in
+/// `64..=8192` pixels.
+fn frame_size_ok(n: usize) -> bool {
+    n.is_multiple_of(2) && (64..=8192).contains(&n)
+}
+
+/// `--width` and `--height`, checked when the flag is read rather than after an episode was
+/// simulated.
+pub fn frame_size(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a whole number"))?;
+    if !frame_size_ok(n) {
+        return Err(format!("{n}: use an even size in 64..=8192"));
+    }
+    Ok(n)
+}
+
 /// Renders the GIF and the filmstrip of `traj` at `width x height` (halved in the outputs).
 pub fn render_trajectory(
     traj: &Trajectory,
@@ -493,9 +511,9 @@ pub fn render_trajectory(
     width: usize,
     height: usize,
 ) -> Result<Rendered, String> {
-    if width & 1 != 0 || height & 1 != 0 || width < 64 || height < 64 {
+    if !frame_size_ok(width) || !frame_size_ok(height) {
         return Err(format!(
-            "frame size {width}x{height}: use even sizes of at least 64"
+            "frame size {width}x{height}: use even sizes in 64..=8192"
         ));
     }
     if traj.frames.is_empty() {

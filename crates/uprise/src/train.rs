@@ -204,18 +204,21 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     }
     // Which input gave a key: a flag, the last `--set` at or under it, or the file; none
     // where the key keeps its default (or, with `--init`, the policy's value).
+    // The flags that set a key: (key, flag, given).
+    let flags = [
+        ("robot", "--robot", args.robot.is_some()),
+        ("envs", "--envs", args.envs.is_some()),
+        ("iterations", "--iterations", args.iterations.is_some()),
+        ("seed", "--seed", args.seed.is_some()),
+        ("terrain", "--terrain", args.terrain.is_some()),
+        (
+            "terrain_difficulty",
+            "--difficulty",
+            args.difficulty.is_some(),
+        ),
+    ];
     let given = |key: &str| -> Option<String> {
-        for (k, flag, given) in [
-            ("envs", "--envs", args.envs.is_some()),
-            ("iterations", "--iterations", args.iterations.is_some()),
-            ("robot", "--robot", args.robot.is_some()),
-            ("terrain", "--terrain", args.terrain.is_some()),
-            (
-                "terrain_difficulty",
-                "--difficulty",
-                args.difficulty.is_some(),
-            ),
-        ] {
+        for (k, flag, given) in flags {
             if key == k && given {
                 return Some(flag.into());
             }
@@ -234,20 +237,12 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     // Where a bad key came from, for its error. A key no input gave holds the resumed run's
     // value, the policy's, or its default; a check across keys can name such a key for a
     // value another input set, so the inputs are named with the defaults.
-    let flags = [
-        ("--robot", args.robot.is_some()),
-        ("--envs", args.envs.is_some()),
-        ("--iterations", args.iterations.is_some()),
-        ("--seed", args.seed.is_some()),
-        ("--terrain", args.terrain.is_some()),
-        ("--difficulty", args.difficulty.is_some()),
-    ];
     let inputs: Vec<String> = args
         .config
         .iter()
         .map(|p| p.display().to_string())
         .chain(args.set.iter().map(|s| format!("--set {s}")))
-        .chain(flags.iter().filter(|f| f.1).map(|f| f.0.to_string()))
+        .chain(flags.iter().filter(|f| f.2).map(|f| f.1.to_string()))
         .collect();
     let blame = |key: &str| -> String {
         given(key).unwrap_or_else(|| match (&init, &args.resume) {
