@@ -218,17 +218,7 @@ impl Policy {
             policy.obs_mean = f32s(&values["obs.mean"]);
             policy.obs_inv_std = f32s(&values["obs.inv_std"]);
         }
-        // A diverged run's NaN weights would act as NaN targets on a robot.
-        let finite = |x: &[f32]| x.iter().all(|v| v.is_finite());
-        if !finite(&policy.actor.params) {
-            return Err(err(path, "the actor's weights hold NaN or infinite values"));
-        }
-        if !finite(&policy.obs_mean) || !finite(&policy.obs_inv_std) {
-            return Err(err(
-                path,
-                "the observation normaliser holds NaN or infinite values",
-            ));
-        }
+        // NaN or infinite tensors (a diverged run's) were refused by `read_tensors`.
         if policy.obs_inv_std.iter().any(|&v| v <= 0.0) {
             return Err(err(
                 path,
