@@ -161,6 +161,17 @@ fn samples_json(policy: &mut Policy, robot: Robot) -> String {
     .to_string()
 }
 
+/// An ONNX model's first bytes: a protobuf `ModelProto` opens with its IR version (field 1,
+/// a varint: tag 0x08). A safetensors file, whose ninth byte opens its JSON header, is not one.
+fn is_onnx(head: &[u8]) -> bool {
+    head.first() == Some(&0x08) && head.get(8) != Some(&b'{')
+}
+
+/// The first bytes of `samples_json`'s output (keys in either order).
+fn is_samples(head: &[u8]) -> bool {
+    head.starts_with(b"{\"actions\":") || head.starts_with(b"{\"obs\":")
+}
+
 /// Runs `uprise export`.
 pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let file = crate::eval::policy_file(&args.policy);
@@ -187,6 +198,10 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
             args.out.display()
         )
         .into());
+    }
+    crate::check_replaceable(&args.out, "--out", "an ONNX model", is_onnx)?;
+    if let Some(path) = &args.samples {
+        crate::check_replaceable(path, "--samples", "an export's samples", is_samples)?;
     }
     let bytes = to_onnx(&policy, &metadata(&policy, &robot));
     // The samples first: a samples path that cannot be written leaves no model behind.
@@ -269,6 +284,47 @@ mod tests {
         .to_string();
         assert!(e.contains("the same file as --out"), "{e}");
         assert!(std::fs::read(&out).unwrap() == bytes);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn replaces_its_own_outputs_and_nothing_else() {
+        let dir = std::env::temp_dir().join(format!("uprise-export-over-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let meta = PolicyMeta {
+            robot: "go2w".into(),
+            wheels: WheelMode::Active,
+            task: uprise_task::TaskConfig::default(),
+            iteration: 3,
+        };
+        let policy_path = dir.join("policy.safetensors");
+        Policy::zero(90, 16, meta).save(&policy_path).unwrap();
+        let policy_bytes = std::fs::read(&policy_path).unwrap();
+        let config = dir.join("config.toml");
+        std::fs::write(&config, "seed = 1\n").unwrap();
+        let args = |out: &std::path::Path, samples: Option<&std::path::Path>| ExportArgs {
+            policy: policy_path.clone(),
+            out: out.to_path_buf(),
+            samples: samples.map(|s| s.to_path_buf()),
+            robot: None,
+        };
+        let (out, samples) = (dir.join("p.onnx"), dir.join("s.json"));
+        run(args(&out, Some(&samples))).unwrap();
+        // An earlier export and its samples are replaced (twice: each key order counts).
+        run(args(&out, Some(&samples))).unwrap();
+        assert!(is_onnx(&std::fs::read(&out).unwrap()));
+        for (o, s, flag) in [
+            (policy_path.as_path(), None, "--out"),
+            (config.as_path(), None, "--out"),
+            (dir.as_path(), None, "is a folder"),
+            (out.as_path(), Some(policy_path.as_path()), "--samples"),
+            (out.as_path(), Some(config.as_path()), "--samples"),
+        ] {
+            let e = run(args(o, s)).unwrap_err().to_string();
+            assert!(e.contains(flag), "{e}");
+        }
+        assert_eq!(std::fs::read(&policy_path).unwrap(), policy_bytes);
+        assert_eq!(std::fs::read_to_string(&config).unwrap(), "seed = 1\n");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

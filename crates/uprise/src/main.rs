@@ -32,6 +32,47 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> 
     })
 }
 
+/// Refuses to write `flag`'s file `path` over something `uprise` did not write there. An
+/// output replaces only an earlier output of its own kind (`looks_like` reads the file's
+/// first bytes) or an empty file, so a mistyped `--out` never destroys a policy, a config or
+/// a user's own file.
+pub fn check_replaceable(
+    path: &std::path::Path,
+    flag: &str,
+    kind: &str,
+    looks_like: fn(&[u8]) -> bool,
+) -> Result<(), String> {
+    use std::io::Read;
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(format!("{flag} {}: {e}", path.display())),
+    };
+    if meta.is_dir() {
+        return Err(format!(
+            "{flag} {}: is a folder; give the {kind} a file name",
+            path.display()
+        ));
+    }
+    let mut head = Vec::with_capacity(64);
+    std::fs::File::open(path)
+        .and_then(|f| f.take(64).read_to_end(&mut head))
+        .map_err(|e| format!("{flag} {}: {e}", path.display()))?;
+    if head.is_empty() || looks_like(&head) {
+        return Ok(());
+    }
+    Err(format!(
+        "{flag} {}: the file exists and is not {kind}; uprise replaces only an earlier \
+         output of its own kind (remove the file or choose another path)",
+        path.display()
+    ))
+}
+
+/// A PNG image's first bytes (its signature).
+pub fn is_png(head: &[u8]) -> bool {
+    head.starts_with(b"\x89PNG\r\n\x1a\n")
+}
+
 /// A count option limited to `lo..=hi`, checked while parsing (`--envs 0` is an error that
 /// names the option, not a division by zero later).
 pub fn count_in<T: TryFrom<u64> + Clone + Send + Sync + 'static>(

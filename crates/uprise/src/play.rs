@@ -903,6 +903,12 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
     if args.out.exists() && !args.out.is_dir() {
         return Err(format!("{}: not a folder", args.out.display()).into());
     }
+    if let Some(rrd) = &args.rerun {
+        // Rerun's files open with "RRF".
+        crate::check_replaceable(rrd, "--rerun", "a Rerun recording", |h| {
+            h.starts_with(b"RRF")
+        })?;
+    }
     if let Some(file) = &args.replay {
         return replay(file, &args);
     }

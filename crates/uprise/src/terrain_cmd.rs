@@ -94,6 +94,7 @@ pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     if !(0.0..=1.0).contains(&args.difficulty) {
         return Err(format!("--difficulty must be in [0, 1], got {}", args.difficulty).into());
     }
+    crate::check_replaceable(&args.png, "--png", "a PNG image", crate::is_png)?;
     let terrain = Terrain::generate(
         &[kind],
         args.difficulty,
@@ -113,4 +114,33 @@ pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         args.png.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_an_image_and_replaces_only_an_image() {
+        let dir = std::env::temp_dir().join(format!("uprise-terrain-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let args = |png: &Path| TerrainArgs {
+            kind: "stairs".into(),
+            difficulty: 0.5,
+            seed: 0,
+            png: png.to_path_buf(),
+            size: 32,
+        };
+        let png = dir.join("t.png");
+        run(args(&png)).unwrap();
+        run(args(&png)).unwrap();
+        let bytes = std::fs::read(&png).unwrap();
+        assert!(crate::is_png(&bytes) && bytes.len() > 100);
+        let notes = dir.join("notes.png");
+        std::fs::write(&notes, "my notes\n").unwrap();
+        let e = run(args(&notes)).unwrap_err().to_string();
+        assert!(e.contains("--png") && e.contains("notes.png"), "{e}");
+        assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
