@@ -228,9 +228,9 @@ mod tests {
     use super::*;
     use uprise_learn::policy::PolicyMeta;
 
-    #[test]
-    fn exports_a_policy_and_refuses_a_broken_one_without_writing() {
-        let dir = std::env::temp_dir().join(format!("uprise-export-{}", std::process::id()));
+    /// A scratch folder `name-PID` holding a zero Go2-W policy, and that policy's path.
+    fn scratch_policy(name: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+        let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let meta = PolicyMeta {
             robot: "go2w".into(),
@@ -240,6 +240,12 @@ mod tests {
         };
         let policy_path = dir.join("policy.safetensors");
         Policy::zero(90, 16, meta).save(&policy_path).unwrap();
+        (dir, policy_path)
+    }
+
+    #[test]
+    fn exports_a_policy_and_refuses_a_broken_one_without_writing() {
+        let (dir, policy_path) = scratch_policy("uprise-export");
         let out = dir.join("p.onnx");
         run(ExportArgs {
             policy: policy_path.clone(),
@@ -289,16 +295,7 @@ mod tests {
 
     #[test]
     fn replaces_its_own_outputs_and_nothing_else() {
-        let dir = std::env::temp_dir().join(format!("uprise-export-over-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let meta = PolicyMeta {
-            robot: "go2w".into(),
-            wheels: WheelMode::Active,
-            task: uprise_task::TaskConfig::default(),
-            iteration: 3,
-        };
-        let policy_path = dir.join("policy.safetensors");
-        Policy::zero(90, 16, meta).save(&policy_path).unwrap();
+        let (dir, policy_path) = scratch_policy("uprise-export-over");
         let policy_bytes = std::fs::read(&policy_path).unwrap();
         let config = dir.join("config.toml");
         std::fs::write(&config, "seed = 1\n").unwrap();
