@@ -518,8 +518,36 @@ pub struct EpisodeRecord {
     pub peak_abs_torque: f64,
     /// Start of the final unbroken run of passing steps (s), when it succeeded.
     pub time_to_recover: Option<f64>,
+    /// RMS change of the leg actions from one control step to the next over the episode's
+    /// last second: near 0 for a policy holding still, about 1 for one chattering between
+    /// targets (the deterministic policy's legs then never come to rest).
+    pub final_action_change: f64,
     /// How it started.
     pub init: InitialState,
+}
+
+/// [`EpisodeRecord::final_action_change`] of one episode's actions
+/// (`[recovery_steps][num_actions]`, leg actions first), over its last `steps` changes.
+pub fn final_action_change(actions: &[f32], num_actions: usize, legs: usize, steps: usize) -> f64 {
+    let n = actions.len() / num_actions.max(1);
+    let from = n.saturating_sub(steps + 1);
+    let (mut sum, mut count) = (0.0, 0usize);
+    for t in from + 1..n {
+        let (prev, now) = (
+            &actions[(t - 1) * num_actions..],
+            &actions[t * num_actions..],
+        );
+        for j in 0..legs {
+            let d = (now[j] - prev[j]) as f64;
+            sum += d * d;
+            count += 1;
+        }
+    }
+    if count == 0 {
+        0.0
+    } else {
+        (sum / count as f64).sqrt()
+    }
 }
 
 /// One push's record.
@@ -766,6 +794,8 @@ pub fn evaluate(
                 sum += mean;
             }
             let row = &peak_speed[k * nj..(k + 1) * nj];
+            let per_episode = recovery_steps * na;
+            let last_second = (1.0 / dt).round() as usize;
             out.episodes.push(EpisodeRecord {
                 episode: e,
                 terrain: terrain_of(world, k),
@@ -777,6 +807,12 @@ pub fn evaluate(
                     .cloned()
                     .fold(0.0, f64::max),
                 time_to_recover: ttr,
+                final_action_change: final_action_change(
+                    &out.actions[e * per_episode..(e + 1) * per_episode],
+                    na,
+                    nj,
+                    last_second,
+                ),
                 init: inits[k].clone(),
             });
         }
@@ -981,6 +1017,88 @@ pub struct Metrics {
     pub by_orientation: Vec<OrientationStats>,
     /// Pushes, when any.
     pub pushes: Option<PushMetrics>,
+    /// The failed episodes by the test they failed (one can fail several).
+    #[serde(default)]
+    pub failures: Option<FailureCounts>,
+    /// Median over episodes of [`EpisodeRecord::final_action_change`].
+    #[serde(default)]
+    pub final_action_change_median: Option<f64>,
+}
+
+/// How the failed episodes failed, test by test (a failure can count under several).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FailureCounts {
+    /// Failed episodes.
+    pub failed: usize,
+    /// Base at or below the success height (flat criterion).
+    pub low: usize,
+    /// A leg joint more than `joint_deviation` from its default.
+    pub joint_off: usize,
+    /// A leg joint at `joint_speed` or faster (flat criterion).
+    pub joint_moving: usize,
+    /// Projected-gravity error at `gravity_error` or more (terrain criterion).
+    pub tilted: usize,
+    /// Median of the failed episodes' [`EpisodeRecord::final_action_change`].
+    pub final_action_change_median: Option<f64>,
+}
+
+impl FailureCounts {
+    /// Counts `episodes`' failures under `criterion` (`flat` or `terrain`).
+    pub fn of(
+        episodes: &[EpisodeRecord],
+        cfg: &SuccessConfig,
+        success_height: f64,
+        terrain: bool,
+    ) -> FailureCounts {
+        let mut c = FailureCounts::default();
+        let mut change = Vec::new();
+        for e in episodes.iter().filter(|e| !e.end.success) {
+            change.push(e.final_action_change);
+            let end = &e.end;
+            c.failed += 1;
+            c.joint_off += (end.max_joint_dev > cfg.joint_deviation) as usize;
+            if terrain {
+                c.tilted += (end.gravity_error >= cfg.gravity_error) as usize;
+            } else {
+                c.low += (end.height <= success_height) as usize;
+                c.joint_moving += (end.max_joint_speed >= cfg.joint_speed) as usize;
+            }
+        }
+        c.final_action_change_median = median(change);
+        c
+    }
+}
+
+/// One line on how the failures failed, and whether the legs chattered.
+fn failure_line(f: &FailureCounts, m: &Metrics) -> String {
+    let cfg = &m.success_config;
+    let tests = if m.criterion == "terrain" {
+        format!(
+            "{} a joint > {} rad off, {} tilted (gravity error >= {})",
+            f.joint_off, cfg.joint_deviation, f.tilted, cfg.gravity_error
+        )
+    } else {
+        format!(
+            "{} at or below {} m, {} a joint > {} rad off, {} a joint >= {} rad/s",
+            f.low,
+            m.success_height,
+            f.joint_off,
+            cfg.joint_deviation,
+            f.joint_moving,
+            cfg.joint_speed
+        )
+    };
+    let change = f
+        .final_action_change_median
+        .map(|c| {
+            format!(
+                "; their leg actions change by {c:.3} per step over the last second (median of \
+                 each one's RMS; the median episode: {:.3})",
+                m.final_action_change_median.unwrap_or(f64::NAN)
+            )
+        })
+        .unwrap_or_default();
+    format!("failures: {} ({tests}){change}", f.failed)
 }
 
 /// The run's identity for `metrics.json`.
@@ -1114,6 +1232,13 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
             recovered_any: ev.pushes.iter().filter(|p| p.recovered).count(),
         }
     });
+    let terrain_criterion = matches!(&*spec.world, World::Terrain(_));
+    let failures = FailureCounts::of(
+        &ev.episodes,
+        &spec.task.success,
+        robot.settings.success_height,
+        terrain_criterion,
+    );
     Metrics {
         format: RESULTS_FORMAT.into(),
         policy: info.policy.clone(),
@@ -1125,7 +1250,7 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
         motors: motor_name(&robot.model).into(),
         terrain: spec.terrain.clone(),
         difficulty: spec.difficulty,
-        criterion: if matches!(&*spec.world, World::Terrain(_)) {
+        criterion: if terrain_criterion {
             "terrain".into()
         } else {
             "flat".into()
@@ -1155,6 +1280,10 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
         by_terrain,
         by_orientation,
         pushes,
+        failures: Some(failures),
+        final_action_change_median: median(
+            ev.episodes.iter().map(|e| e.final_action_change).collect(),
+        ),
     }
 }
 
@@ -1177,7 +1306,7 @@ fn episodes_csv(ev: &Evaluation) -> String {
     for l in &ev.legs {
         s.push_str(&format!(",init_ground_{l}"));
     }
-    s.push('\n');
+    s.push_str(",final_action_change\n");
     for e in &ev.episodes {
         let i = &e.init;
         s.push_str(&format!(
@@ -1209,7 +1338,7 @@ fn episodes_csv(ev: &Evaluation) -> String {
         for g in &i.leg_on_ground {
             s.push_str(&format!(",{}", *g as u8));
         }
-        s.push('\n');
+        s.push_str(&format!(",{:.5}\n", e.final_action_change));
     }
     s
 }
@@ -1865,6 +1994,9 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         wall,
         out.display()
     );
+    if let Some(f) = metrics.failures.as_ref().filter(|f| f.failed > 0) {
+        println!("{}", failure_line(f, &metrics));
+    }
     if let Some(p) = &metrics.pushes {
         println!(
             "pushes: {} applied, {} while standing, recovered after {}{}",
@@ -2094,6 +2226,96 @@ pub(crate) mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn failures_are_counted_by_test_and_chatter_is_measured() {
+        // Three actions per step, two of them legs: legs alternating by +-0.5 (a change of
+        // 1.0 per step) for the last 3 steps, still before; the wheel moves throughout.
+        let steps: Vec<[f32; 3]> = vec![
+            [0.2, 0.2, 0.0],
+            [0.2, 0.2, 1.0],
+            [0.2, 0.2, -1.0],
+            [0.7, -0.3, 1.0],
+            [0.2, 0.2, -1.0],
+            [0.7, -0.3, 1.0],
+        ];
+        let a: Vec<f32> = steps.concat();
+        assert!((final_action_change(&a, 3, 2, 3) - 0.5f64.hypot(0.5) / 2f64.sqrt()).abs() < 1e-6);
+        assert_eq!(
+            final_action_change(&a[..9], 3, 2, 3),
+            0.0,
+            "still legs, moving wheel"
+        );
+        // Over more steps than there are, every change counts: 3 of 5 are 0.5-ish per leg.
+        let all = final_action_change(&a, 3, 2, 100);
+        assert!((all - (3.0 * 0.25f64 / 5.0).sqrt()).abs() < 1e-6, "{all}");
+        assert_eq!(
+            final_action_change(&a[..3], 3, 2, 50),
+            0.0,
+            "one step, no change"
+        );
+
+        let cfg = SuccessConfig::default();
+        let init = InitialState {
+            quat: [1.0, 0.0, 0.0, 0.0],
+            gravity: [0.0, 0.0, -1.0],
+            height: 0.1,
+            orientation: "upright",
+            leg_dev: vec![],
+            leg_on_ground: vec![],
+        };
+        let record = |height: f64, dev: f64, speed: f64, gravity: f64, change: f64| {
+            let end = EndState {
+                height,
+                max_joint_dev: dev,
+                max_joint_speed: speed,
+                gravity_error: gravity,
+                success: false,
+            };
+            let success = passes(&cfg, 0.3, &end);
+            EpisodeRecord {
+                episode: 0,
+                terrain: "flat",
+                end: EndState { success, ..end },
+                max_joint_speed: speed,
+                mean_abs_torque: 0.0,
+                peak_abs_torque: 0.0,
+                time_to_recover: None,
+                final_action_change: change,
+                init: init.clone(),
+            }
+        };
+        let eps = vec![
+            record(0.4, 0.1, 0.01, 0.0, 0.001), // a success
+            record(0.2, 0.1, 0.01, 0.0, 0.002), // low
+            record(0.4, 0.7, 0.50, 0.3, 1.200), // off and moving (and tilted)
+            record(0.4, 0.1, 0.50, 0.0, 0.900), // moving
+        ];
+        let flat = FailureCounts::of(&eps, &cfg, 0.3, false);
+        assert_eq!(
+            (
+                flat.failed,
+                flat.low,
+                flat.joint_off,
+                flat.joint_moving,
+                flat.tilted
+            ),
+            (3, 1, 1, 2, 0)
+        );
+        assert_eq!(flat.final_action_change_median, Some(0.9));
+        let terrain = FailureCounts::of(&eps, &cfg, 0.3, true);
+        assert_eq!(
+            (terrain.low, terrain.joint_moving, terrain.tilted),
+            (0, 0, 1)
+        );
+    }
+
+    /// The flat criterion on an end state's numbers.
+    fn passes(cfg: &SuccessConfig, success_height: f64, e: &EndState) -> bool {
+        e.height > success_height
+            && e.max_joint_dev <= cfg.joint_deviation
+            && e.max_joint_speed < cfg.joint_speed
     }
 
     #[test]

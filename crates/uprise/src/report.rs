@@ -1859,8 +1859,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         }
         if fails > 0 {
             let _ = writeln!(w.md, "\nFirst failed episodes (of {fails}):\n");
-            let mut header = String::from("| episode | terrain | orientation | projected gravity | final height (m) | max joint dev (rad) | final joint speed (rad/s) |");
-            let mut rule = String::from("|---:|---|---|---|---:|---:|---:|");
+            let mut header = String::from("| episode | terrain | orientation | projected gravity | final height (m) | max joint dev (rad) | final joint speed (rad/s) | leg action change, last second |");
+            let mut rule = String::from("|---:|---|---|---|---:|---:|---:|---:|");
             for l in &m.legs {
                 header.push_str(&format!(" dev {l} |"));
                 rule.push_str("---:|");
@@ -1875,6 +1875,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 e.num("max_joint_dev"),
                 e.num("final_joint_speed"),
             );
+            // Older results folders have no such column: shown as "-".
+            let change = e.num("final_action_change");
             let devs: Vec<Vec<f64>> = m
                 .legs
                 .iter()
@@ -1882,8 +1884,17 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 .collect();
             for k in (0..success.len()).filter(|&k| success[k] == 0.0).take(12) {
                 let mut row = format!(
-                    "| {} | {} | {} | ({:.2}, {:.2}, {:.2}) | {:.3} | {:.3} | {:.3} |",
-                    ep[k], terrain[k], orient[k], gx[k], gy[k], gz[k], fh[k], fd[k], fs[k]
+                    "| {} | {} | {} | ({:.2}, {:.2}, {:.2}) | {:.3} | {:.3} | {:.3} | {} |",
+                    ep[k],
+                    terrain[k],
+                    orient[k],
+                    gx[k],
+                    gy[k],
+                    gz[k],
+                    fh[k],
+                    fd[k],
+                    fs[k],
+                    num(change.get(k).copied().unwrap_or(f64::NAN), 3)
                 );
                 for d in &devs {
                     row.push_str(&format!(" {:.2} |", d[k]));
