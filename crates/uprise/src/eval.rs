@@ -1043,7 +1043,7 @@ pub struct FailureCounts {
 }
 
 impl FailureCounts {
-    /// Counts `episodes`' failures under `criterion` (`flat` or `terrain`).
+    /// Counts `episodes`' failures under the flat criterion, or the terrain one if `terrain`.
     pub fn of(
         episodes: &[EpisodeRecord],
         cfg: &SuccessConfig,
@@ -2230,8 +2230,8 @@ pub(crate) mod tests {
 
     #[test]
     fn failures_are_counted_by_test_and_chatter_is_measured() {
-        // Three actions per step, two of them legs: legs alternating by +-0.5 (a change of
-        // 1.0 per step) for the last 3 steps, still before; the wheel moves throughout.
+        // Three actions per step, two of them legs: the legs jump by 0.5 each way at each of
+        // the last 3 steps and are still before; the wheel moves throughout.
         let steps: Vec<[f32; 3]> = vec![
             [0.2, 0.2, 0.0],
             [0.2, 0.2, 1.0],
