@@ -662,6 +662,9 @@ pub fn evaluate(
     };
     let batches = n.div_ceil(b);
     let mut actions = vec![0.0f32; b * na];
+    // Each episode's stretch of `out.actions`, and the steps of its last second.
+    let per_episode = recovery_steps * na;
+    let last_second = (1.0 / dt).round() as usize;
     let success_cfg = spec.task.success.clone();
     let world = &*spec.world;
     for batch in 0..batches {
@@ -794,8 +797,6 @@ pub fn evaluate(
                 sum += mean;
             }
             let row = &peak_speed[k * nj..(k + 1) * nj];
-            let per_episode = recovery_steps * na;
-            let last_second = (1.0 / dt).round() as usize;
             out.episodes.push(EpisodeRecord {
                 episode: e,
                 terrain: terrain_of(world, k),
