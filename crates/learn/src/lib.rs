@@ -33,6 +33,12 @@ pub trait VecEnv {
     fn critic_obs(&self) -> &[f32];
     /// Steps with `actions`; returns rewards and episode ends (timeouts).
     fn step(&mut self, actions: &[f32]) -> (&[f32], &[bool]);
+    /// [`VecEnv::step`] with the policy's mean actions behind the sampled `actions`, for an
+    /// environment that may show them in its next observations.
+    fn step_observing(&mut self, actions: &[f32], means: &[f32]) -> (&[f32], &[bool]) {
+        let _ = means;
+        self.step(actions)
+    }
 }
 
 impl VecEnv for uprise_task::RecoveryEnv {
@@ -59,6 +65,10 @@ impl VecEnv for uprise_task::RecoveryEnv {
     }
     fn step(&mut self, actions: &[f32]) -> (&[f32], &[bool]) {
         uprise_task::RecoveryEnv::step(self, actions);
+        (&self.rewards, &self.dones)
+    }
+    fn step_observing(&mut self, actions: &[f32], means: &[f32]) -> (&[f32], &[bool]) {
+        uprise_task::RecoveryEnv::step_observing(self, actions, means);
         (&self.rewards, &self.dones)
     }
 }

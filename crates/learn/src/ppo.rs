@@ -759,7 +759,10 @@ impl Ppo {
         let mut reward_sum = 0.0f64;
         for _ in 0..self.cfg.num_steps {
             self.act(env.obs(), env.critic_obs(), actions);
-            let (r, d) = env.step(actions);
+            let len = self.n_envs * self.n_act;
+            let t = self.storage.step;
+            let means = &self.storage.mu[t * len..(t + 1) * len];
+            let (r, d) = env.step_observing(actions, means);
             reward_sum += r.iter().map(|x| *x as f64).sum::<f64>();
             self.record(r, d);
             after_step(env);

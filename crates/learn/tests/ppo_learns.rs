@@ -409,3 +409,69 @@ fn an_agent_started_from_a_saved_policy_acts_like_it_and_first_trains_only_its_c
     let e = plain.init_actor(&policy, 1e6).unwrap_err();
     assert!(e.contains("ppo.obs_normalization"), "{e}");
 }
+
+/// The pendulum, recording what each step is handed.
+struct Recording {
+    env: Pendulum,
+    seen: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+}
+
+impl VecEnv for Recording {
+    fn num_envs(&self) -> usize {
+        self.env.num_envs()
+    }
+    fn num_obs(&self) -> usize {
+        3
+    }
+    fn num_critic_obs(&self) -> usize {
+        3
+    }
+    fn num_actions(&self) -> usize {
+        1
+    }
+    fn reset(&mut self) {
+        self.env.reset()
+    }
+    fn obs(&self) -> &[f32] {
+        self.env.obs()
+    }
+    fn critic_obs(&self) -> &[f32] {
+        self.env.critic_obs()
+    }
+    fn step(&mut self, actions: &[f32]) -> (&[f32], &[bool]) {
+        self.env.step(actions)
+    }
+    fn step_observing(&mut self, actions: &[f32], means: &[f32]) -> (&[f32], &[bool]) {
+        let obs = self.env.obs().to_vec();
+        self.seen.push((obs, actions.to_vec(), means.to_vec()));
+        self.env.step(actions)
+    }
+}
+
+#[test]
+fn each_step_is_handed_the_policys_mean_behind_its_sampled_actions() {
+    let mut env = Recording {
+        env: Pendulum::new(16, 4),
+        seen: Vec::new(),
+    };
+    env.reset();
+    // A zero learning rate keeps the policy as it acted, so its means can be recomputed.
+    let cfg = PpoConfig {
+        learning_rate: 0.0,
+        adaptive_lr: false,
+        ..small_config()
+    };
+    let mut ppo = Ppo::new(cfg.clone(), 16, 3, 3, 1, 3);
+    let mut actions = Vec::new();
+    ppo.iteration(&mut env, &mut actions, |_| {});
+    assert_eq!(env.seen.len(), cfg.num_steps);
+    let mut mean = vec![0.0; 16];
+    for (obs, sampled, means) in &env.seen {
+        ppo.act_mean(obs, 16, &mut mean);
+        assert_eq!(&mean, means, "the step was not handed the policy's means");
+        assert!(
+            sampled.iter().zip(means).any(|(a, m)| a != m),
+            "no exploration noise"
+        );
+    }
+}

@@ -404,7 +404,7 @@ impl RecoveryEnv {
             .par_iter_mut()
             .zip(obs.par_chunks_mut(ctx.num_obs))
             .zip(critic.par_chunks_mut(ctx.num_critic_obs))
-            .for_each(|((e, o), c)| ctx.observe(e, o, c));
+            .for_each(|((e, o), c)| ctx.observe(e, o, c, None));
     }
 
     /// Mutable simulator state of environment `k` (for tests and tools that set up a state;
@@ -535,13 +535,22 @@ impl RecoveryEnv {
     /// Applies `actions` (`[envs][num_actions]`), advances every environment by one control
     /// step, computes rewards, resets finished episodes and writes the next observations.
     pub fn step(&mut self, actions: &[f32]) {
+        self.step_observing(actions, actions);
+    }
+
+    /// [`RecoveryEnv::step`], where the observations' previous-action term shows `means`
+    /// (the policy's mean actions behind the sampled `actions`) if the configuration's
+    /// `observation.mean_previous_action` says so, and the applied actions otherwise.
+    pub fn step_observing(&mut self, actions: &[f32], means: &[f32]) {
         assert_eq!(
             actions.len(),
             self.envs.len() * self.num_actions,
             "actions: wrong length"
         );
+        assert_eq!(means.len(), actions.len(), "means: wrong length");
         let ctx = ctx!(self);
         let na = self.num_actions;
+        let show_means = self.cfg.observation.mean_previous_action;
         let reuse = self.reuse();
         let (obs, critic, rewards, dones) = (
             &mut self.obs,
@@ -556,26 +565,28 @@ impl RecoveryEnv {
             .zip(self.uses.par_iter_mut());
         self.envs
             .par_iter_mut()
-            .zip(actions.par_chunks(na))
+            .zip(actions.par_chunks(na).zip(means.par_chunks(na)))
             .zip(obs.par_chunks_mut(ctx.num_obs))
             .zip(critic.par_chunks_mut(ctx.num_critic_obs))
             .zip(rewards.par_iter_mut().zip(dones.par_iter_mut()))
             .zip(slots)
-            .for_each(|(((((e, a), o), c), (r, done)), ((slot, rng), uses))| {
-                // The slot the last step's resets spent is dropped again here, among the
-                // other environments' steps, not alone after the step, where its 2-6 s fall
-                // had one core to itself (with 1024 envs about one fall per step). Its next
-                // reset is an episode away, and the fall is the same one either way.
-                refill_slot(
-                    ctx.robot, ctx.world, ctx.cfg, reuse, e.origin, slot, rng, uses,
-                );
-                let (reward, finished) = ctx.advance(e, a);
-                *r = reward as f32;
-                *done = finished;
-                if !finished {
-                    ctx.observe(e, o, c);
-                }
-            });
+            .for_each(
+                |(((((e, (a, m)), o), c), (r, done)), ((slot, rng), uses))| {
+                    // The slot the last step's resets spent is dropped again here, among the
+                    // other environments' steps, not alone after the step, where its 2-6 s fall
+                    // had one core to itself (with 1024 envs about one fall per step). Its next
+                    // reset is an episode away, and the fall is the same one either way.
+                    refill_slot(
+                        ctx.robot, ctx.world, ctx.cfg, reuse, e.origin, slot, rng, uses,
+                    );
+                    let (reward, finished) = ctx.advance(e, a);
+                    *r = reward as f32;
+                    *done = finished;
+                    if !finished {
+                        ctx.observe(e, o, c, show_means.then_some(m));
+                    }
+                },
+            );
         // Finished episodes: the curriculum weight steps before the reset (Eq. 3).
         for k in 0..self.envs.len() {
             if self.dones[k] {
@@ -586,7 +597,7 @@ impl RecoveryEnv {
                     &mut self.obs[k * ctx.num_obs..(k + 1) * ctx.num_obs],
                     &mut self.critic_obs[k * ctx.num_critic_obs..(k + 1) * ctx.num_critic_obs],
                 );
-                ctx.observe(&mut self.envs[k], o, c);
+                ctx.observe(&mut self.envs[k], o, c, None);
             }
         }
         let n = self.envs.len().max(1) as f64;
@@ -936,7 +947,15 @@ impl Ctx<'_> {
     }
 
     /// Writes the actor and critic observations of `e`.
-    fn observe(&self, e: &mut EnvState, obs: &mut [f32], critic: &mut [f32]) {
+    /// Writes one environment's observations; the previous-action term is `shown`, or the
+    /// applied action where that is `None`.
+    fn observe(
+        &self,
+        e: &mut EnvState,
+        obs: &mut [f32],
+        critic: &mut [f32],
+        shown: Option<&[f32]>,
+    ) {
         let cfg = &self.cfg.observation;
         let robot = self.robot;
         let nl = robot.leg_dofs.len();
@@ -980,7 +999,8 @@ impl Ctx<'_> {
             obs[o] = (x + std[j % len] * noise) as f32;
             o += 1;
         }
-        for a in &e.action {
+        let last_action = shown.unwrap_or(&e.action);
+        for a in last_action {
             obs[o] = *a;
             o += 1;
         }
@@ -1017,7 +1037,7 @@ impl Ctx<'_> {
                 c += 1;
             }
         }
-        for a in &e.action {
+        for a in last_action {
             critic[c] = *a;
             c += 1;
         }

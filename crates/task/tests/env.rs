@@ -646,3 +646,42 @@ fn a_robot_that_cannot_be_simulated_is_refused_by_name() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_previous_action_term_shows_the_mean_only_when_asked_and_nothing_else_changes() {
+    let robot = go2w();
+    let run = |show_mean: bool| {
+        let mut cfg = TaskConfig::default();
+        cfg.observation.mean_previous_action = show_mean;
+        let mut env = RecoveryEnv::new(cfg, robot.clone(), flat(), 2, 7);
+        env.reset();
+        let na = env.num_actions;
+        let means: Vec<f32> = (0..2 * na).map(|i| 0.05 * (i % 7) as f32 - 0.1).collect();
+        // Sampled actions a fixed offset away from the means.
+        let actions: Vec<f32> = means.iter().map(|m| m + 0.3).collect();
+        env.step_observing(&actions, &means);
+        (env, actions, means)
+    };
+    let (applied, actions, means) = run(false);
+    let (shown, _, _) = run(true);
+    let (na, no, nc) = (applied.num_actions, applied.num_obs, applied.num_critic_obs);
+    for k in 0..2 {
+        let tail = |o: &[f32]| o[(k + 1) * no - na..(k + 1) * no].to_vec();
+        let a = &actions[k * na..(k + 1) * na];
+        let m = &means[k * na..(k + 1) * na];
+        // Applied: the sampled action plus the env's own action noise (std 0.02).
+        for (x, y) in tail(&applied.obs).iter().zip(a) {
+            assert!((x - y).abs() < 0.15, "applied term {x} vs action {y}");
+        }
+        assert_eq!(tail(&shown.obs), m, "the actor was not shown the mean");
+        // The critic's copy of the actor's terms shows the same.
+        let critic = &shown.critic_obs[k * nc..(k + 1) * nc];
+        assert!(
+            critic.windows(na).any(|w| w == m),
+            "the critic was not shown the mean"
+        );
+    }
+    // What the robot did is the same: only the observation differs.
+    assert_eq!(applied.rewards, shown.rewards);
+    assert_eq!(applied.data(0).qpos, shown.data(0).qpos);
+}
