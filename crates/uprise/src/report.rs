@@ -1038,13 +1038,16 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         "Every number under \"ours\" was measured by `uprise eval` on the folders below; every number under \"paper\" is quoted from the paper (shared/reference/paper-learning-to-recover.tex), with its table or figure. The paper's numbers come from Isaac Sim with its own robots' training; ours from this repository's simulator and policies, so the comparison is of outcomes, not a reproduction check. Intervals are Wilson 95% score intervals.\n"
     );
     let _ = writeln!(w.md, "## Inputs\n");
-    let _ = writeln!(w.md, "| name | folder | robot | strategy | wheels | training seed | terrain | episodes | policy (iteration) | episode (s) | pushes |");
-    let _ = writeln!(w.md, "|---|---|---|---|---|---:|---|---:|---|---:|---:|");
+    let _ = writeln!(w.md, "| name | folder | robot | strategy | wheels | training seed | terrain | episodes | policy (iteration) | episode (s) | pushes | training settings off the defaults |");
+    let _ = writeln!(
+        w.md,
+        "|---|---|---|---|---|---:|---|---:|---|---:|---:|---|"
+    );
     for i in inputs {
         let m = &i.res.metrics;
         let _ = writeln!(
             w.md,
-            "| {} | `{}` | {} | {} | {} | {} | {}{} | {} | `{}` ({}) | {:.2} | {} |",
+            "| {} | `{}` | {} | {} | {} | {} | {}{} | {} | `{}` ({}) | {:.2} | {} | {} |",
             i.desc,
             i.res.dir.display(),
             m.robot,
@@ -1061,7 +1064,8 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             m.policy,
             m.policy_iteration,
             m.recovery_steps as f64 * m.control_dt,
-            m.pushes.as_ref().map(|p| p.spec.count).unwrap_or(0)
+            m.pushes.as_ref().map(|p| p.spec.count).unwrap_or(0),
+            settings_off_defaults(Path::new(&m.policy))
         );
     }
     if inputs.is_empty() {
@@ -2073,6 +2077,76 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     Ok(out)
 }
 
+/// Keys of `uprise train`'s configuration that the policy's run set off their defaults
+/// ("ppo.init_std = 0.5"), read from the `config.toml` beside the policy file, so that a
+/// reader sees what else made a result. Left out: what other columns show (robot, wheels,
+/// terrain, seed, ED) and the run's bookkeeping (its length, checkpoints, evaluations). "-"
+/// for none; "(no config.toml)" where there is none to read.
+fn settings_off_defaults(policy: &Path) -> String {
+    const SHOWN: [&str; 10] = [
+        "robot",
+        "wheels",
+        "terrain",
+        "terrain_difficulty",
+        "seed",
+        "iterations",
+        "checkpoint_every",
+        "eval_every",
+        "eval_episodes",
+        "task.reward.episode_factor",
+    ];
+    let Some(path) = policy.parent().map(|d| d.join("config.toml")) else {
+        return "(no config.toml)".into();
+    };
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return "(no config.toml)".into();
+    };
+    // Through the config type, so that keys added since the run read as their defaults.
+    let Ok(cfg) = toml::from_str::<crate::train::TrainConfig>(&text) else {
+        return format!("(`{}` does not read as a training config)", path.display());
+    };
+    let (Ok(ran), Ok(default)) = (
+        toml::Table::try_from(&cfg),
+        toml::Table::try_from(crate::train::TrainConfig::default()),
+    ) else {
+        return "-".into();
+    };
+    let (mut ran_keys, mut default_keys) = (Vec::new(), Vec::new());
+    flatten("", &ran, &mut ran_keys);
+    flatten("", &default, &mut default_keys);
+    let off: Vec<String> = ran_keys
+        .iter()
+        .filter(|(k, v)| {
+            !SHOWN.contains(&k.as_str()) && default_keys.iter().all(|(dk, dv)| dk != k || dv != v)
+        })
+        .map(|(k, v)| format!("`{k} = {v}`"))
+        .collect();
+    if off.is_empty() {
+        "-".into()
+    } else {
+        off.join(", ")
+    }
+}
+
+/// `(dotted key, value)` of every leaf of `t`.
+fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, String)>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => flatten(&key, sub, out),
+            // An f32 setting (a PPO number) reads as itself, not as its f64 widening.
+            toml::Value::Float(x) if (*x as f32) as f64 == *x => {
+                out.push((key, (*x as f32).to_string()))
+            }
+            v => out.push((key, v.to_string())),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -2494,5 +2568,46 @@ mod tests {
         assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), md);
         assert!(!has_temp_folder(&dir) && !has_temp_folder(&results));
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_inputs_name_the_training_settings_off_the_defaults() {
+        let dir = scratch("report-settings");
+        let policy = dir.join("policy.safetensors");
+        // No config beside the policy.
+        assert_eq!(settings_off_defaults(&policy), "(no config.toml)");
+        // A run's resolved config: its seed, length and ED switch are other columns.
+        let mut cfg = crate::train::TrainConfig::default();
+        cfg.seed = 7;
+        cfg.iterations = 3;
+        cfg.task.reward.episode_factor = false;
+        let text = toml::to_string(&cfg).unwrap();
+        std::fs::write(dir.join("config.toml"), &text).unwrap();
+        assert_eq!(settings_off_defaults(&policy), "-");
+        cfg.ppo.init_std = 0.5;
+        cfg.task.observation.mean_previous_action = true;
+        std::fs::write(dir.join("config.toml"), toml::to_string(&cfg).unwrap()).unwrap();
+        let cell = settings_off_defaults(&policy);
+        assert!(cell.contains("`ppo.init_std = 0.5`"), "{cell}");
+        assert!(
+            cell.contains("`task.observation.mean_previous_action = true`"),
+            "{cell}"
+        );
+        assert!(
+            !cell.contains("seed") && !cell.contains("episode_factor"),
+            "{cell}"
+        );
+        // A config written before a key existed reads that key as its default.
+        let old: String = toml::to_string(&crate::train::TrainConfig::default())
+            .unwrap()
+            .lines()
+            .filter(|l| !l.starts_with("mean_previous_action"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(dir.join("config.toml"), old).unwrap();
+        assert_eq!(settings_off_defaults(&policy), "-");
+        std::fs::write(dir.join("config.toml"), "robot = [").unwrap();
+        assert!(settings_off_defaults(&policy).contains("does not read"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
