@@ -71,6 +71,9 @@ pub struct ObservationConfig {
     pub scale_joint_vel: f64,
     /// Scale of contact forces in the critic's observation (1 / N).
     pub scale_contact_force: f64,
+    /// The actor sees its previous action (the paper's list). Off, the actor's observation
+    /// ends with the readings; the critic keeps the term.
+    pub previous_action: bool,
     /// Show the policy's mean action as the "previous action" term during training, not the
     /// sampled action that was applied (the paper and legged_gym show the applied one). A
     /// deployed policy acts with its mean, so this makes the training-time loop of the mean
@@ -95,6 +98,7 @@ impl Default for ObservationConfig {
             scale_lin_vel: 2.0,
             scale_joint_vel: 0.05,
             scale_contact_force: 0.01,
+            previous_action: true,
             mean_previous_action: false,
         }
     }

@@ -235,7 +235,12 @@ impl RecoveryEnv {
         let reading_len = 3 + lin + 3 + 2 * nl + nw;
         let num_actions = nl + nw;
         let hist = cfg.observation.history + 1;
-        let num_obs = reading_len * hist + num_actions;
+        let shown_actions = if cfg.observation.previous_action {
+            num_actions
+        } else {
+            0
+        };
+        let num_obs = reading_len * hist + shown_actions;
         let nb = robot.collision_bodies.len();
         // Clean readings (always with linear velocity), contacts, vector-to-go, height,
         // randomisation, episode phase and curriculum weight.
@@ -1000,9 +1005,11 @@ impl Ctx<'_> {
             o += 1;
         }
         let last_action = shown.unwrap_or(&e.action);
-        for a in last_action {
-            obs[o] = *a;
-            o += 1;
+        if cfg.previous_action {
+            for a in last_action {
+                obs[o] = *a;
+                o += 1;
+            }
         }
         debug_assert_eq!(o, self.num_obs);
 

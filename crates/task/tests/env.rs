@@ -685,3 +685,24 @@ fn the_previous_action_term_shows_the_mean_only_when_asked_and_nothing_else_chan
     assert_eq!(applied.rewards, shown.rewards);
     assert_eq!(applied.data(0).qpos, shown.data(0).qpos);
 }
+
+#[test]
+fn without_the_previous_action_the_actor_sees_only_the_readings() {
+    let mut cfg = TaskConfig::default();
+    let mut with = RecoveryEnv::new(cfg.clone(), go2w(), flat(), 2, 5);
+    cfg.observation.previous_action = false;
+    let mut without = RecoveryEnv::new(cfg, go2w(), flat(), 2, 5);
+    // Go2-W: 90 floats less its 16 actions; the critic keeps the term.
+    assert_eq!((without.num_obs, without.num_critic_obs), (74, 146));
+    with.reset();
+    without.reset();
+    let actions = vec![0.3f32; 2 * with.num_actions];
+    with.step(&actions);
+    without.step(&actions);
+    for k in 0..2 {
+        let w = &with.obs[k * 90..k * 90 + 74];
+        assert_eq!(w, &without.obs[k * 74..(k + 1) * 74]);
+    }
+    assert_eq!(with.critic_obs, without.critic_obs);
+    assert_eq!(with.rewards, without.rewards);
+}

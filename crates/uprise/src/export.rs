@@ -3,6 +3,7 @@
 //! PD gains, effort and velocity limits and the motor model, control period, observation
 //! layout and scales).
 
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use clap::Args;
@@ -67,13 +68,16 @@ fn metadata(policy: &Policy, robot: &Robot) -> Vec<(String, String)> {
         .iter()
         .map(|&d| model.joint_name[model.dof_body[d]].clone())
         .collect();
-    let layout = format!(
-        "[{}] x {} readings (newest first, {} s apart), then previous_action[{}]",
+    let mut layout = format!(
+        "[{}] x {} readings (newest first, {} s apart)",
         reading_layout(robot, obs.base_lin_vel),
         obs.history + 1,
         obs.history_spacing_s,
-        robot.leg_dofs.len() + robot.wheel_dofs.len()
     );
+    if obs.previous_action {
+        let na = robot.leg_dofs.len() + robot.wheel_dofs.len();
+        let _ = write!(layout, ", then previous_action[{na}]");
+    }
     let wheels = match robot.wheels {
         WheelMode::Active => "active",
         WheelMode::Fixed => "fixed",
