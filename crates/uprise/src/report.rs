@@ -2105,45 +2105,15 @@ fn settings_off_defaults(policy: &Path) -> String {
     let Ok(cfg) = toml::from_str::<crate::train::TrainConfig>(&text) else {
         return format!("(`{}` does not read as a training config)", path.display());
     };
-    let (Ok(ran), Ok(default)) = (
-        toml::Table::try_from(&cfg),
-        toml::Table::try_from(crate::train::TrainConfig::default()),
-    ) else {
-        return "-".into();
-    };
-    let (mut ran_keys, mut default_keys) = (Vec::new(), Vec::new());
-    flatten("", &ran, &mut ran_keys);
-    flatten("", &default, &mut default_keys);
-    let off: Vec<String> = ran_keys
-        .iter()
-        .filter(|(k, v)| {
-            !SHOWN.contains(&k.as_str()) && default_keys.iter().all(|(dk, dv)| dk != k || dv != v)
-        })
-        .map(|(k, v)| format!("`{k} = {v}`"))
+    let off: Vec<String> = crate::train::changed_keys(&crate::train::TrainConfig::default(), &cfg)
+        .into_iter()
+        .filter(|(k, _, _)| !SHOWN.contains(&k.as_str()))
+        .map(|(k, _, v)| format!("`{k} = {v}`"))
         .collect();
     if off.is_empty() {
         "-".into()
     } else {
         off.join(", ")
-    }
-}
-
-/// `(dotted key, value)` of every leaf of `t`.
-fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, String)>) {
-    for (k, v) in t {
-        let key = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
-        match v {
-            toml::Value::Table(sub) => flatten(&key, sub, out),
-            // An f32 setting (a PPO number) reads as itself, not as its f64 widening.
-            toml::Value::Float(x) if (*x as f32) as f64 == *x => {
-                out.push((key, (*x as f32).to_string()))
-            }
-            v => out.push((key, v.to_string())),
-        }
     }
 }
 

@@ -457,7 +457,10 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 
 /// The keys (dotted) whose values differ between two configs, with both values; the run
 /// length is left out (a resume that only goes further changes nothing else).
-fn changed_keys(before: &TrainConfig, after: &TrainConfig) -> Vec<(String, String, String)> {
+pub(crate) fn changed_keys(
+    before: &TrainConfig,
+    after: &TrainConfig,
+) -> Vec<(String, String, String)> {
     let flat = |c: &TrainConfig| {
         let mut values = BTreeMap::new();
         if let Ok(t) = toml::Table::try_from(c) {
