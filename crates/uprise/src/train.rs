@@ -498,21 +498,43 @@ pub fn git_commit() -> String {
 }
 
 /// Success rate of the deterministic policy (mean actions, no noise or randomisation) on
-/// `eval_episodes` fresh falls, the same falls every time.
-fn deterministic_success(cfg: &TrainConfig, env: &RecoveryEnv, ppo: &mut Ppo) -> f64 {
+/// `eval_episodes` fresh falls, the same falls every time; and the median over those falls
+/// of the leg actions' RMS change per control step over the episode's last second (as
+/// `uprise eval`'s `final_action_change`: about 0 for legs at rest, about 1 for a policy
+/// chattering between targets, the way KYON's ED runs collapse).
+fn deterministic_success(cfg: &TrainConfig, env: &RecoveryEnv, ppo: &mut Ppo) -> (f64, f64) {
     let n = cfg.eval_episodes;
     let (robot, world) = (env.robot.clone(), env.world.clone());
+    let legs = robot.leg_dofs.len();
     let mut ev = RecoveryEnv::new(cfg.task.clone(), robot, world, n, cfg.seed ^ 0xE7A1);
     ev.training = false;
     ev.reset();
-    let mut actions = vec![0.0f32; n * ev.num_actions];
+    let na = ev.num_actions;
+    let mut actions = vec![0.0f32; n * na];
+    let steps = cfg.task.episode_steps();
+    // The last second's actions, `[env][step][action]`, one more step than changes.
+    let last = ((1.0 / cfg.task.episode.control_dt).round() as usize).min(steps.saturating_sub(1));
+    let kept = last + 1;
+    let mut tail = vec![0.0f32; n * kept * na];
     let mut ok = 0;
-    for _ in 0..cfg.task.episode_steps() {
+    for t in 0..steps {
         ppo.act_mean(&ev.obs, n, &mut actions);
+        if let Some(slot) = (t + kept).checked_sub(steps) {
+            for e in 0..n {
+                let to = (e * kept + slot) * na;
+                tail[to..to + na].copy_from_slice(&actions[e * na..(e + 1) * na]);
+            }
+        }
         ev.step(&actions);
         ok += ev.finished().filter(|(_, r)| r.success).count();
     }
-    ok as f64 / n.max(1) as f64
+    let mut change: Vec<f64> = tail
+        .chunks(kept * na)
+        .map(|a| crate::eval::final_action_change(a, na, legs, last))
+        .collect();
+    change.sort_by(f64::total_cmp);
+    let median = change.get(change.len() / 2).copied().unwrap_or(f64::NAN);
+    (ok as f64 / n.max(1) as f64, median)
 }
 
 /// The iteration and environment snapshot in `path` (written by the checkpoint step).
@@ -1031,10 +1053,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         };
         let cw = env.curriculum_weight(0);
         let due = |every: usize| every > 0 && ((it + 1) % every == 0 || it + 1 == cfg.iterations);
-        let eval_success = if due(cfg.eval_every) {
+        let (eval_success, eval_action_change) = if due(cfg.eval_every) {
             deterministic_success(&cfg, &env, &mut ppo)
         } else {
-            f64::NAN
+            (f64::NAN, f64::NAN)
         };
         let mut row = format!(
             "{},{samples},{wall:.1},{sps:.0},{mean_reward:.4},{episodes},{success:.4},{eval_success:.4},{mean_return:.2},{cw:.4},{:.3e},{:.5},{:.4},{:.4},{:.5},{:.4},{:.4}",
@@ -1056,6 +1078,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             ("train/mean_reward", mean_reward),
             ("train/success_rate", success),
             ("eval/success_rate", eval_success),
+            ("eval/action_change", eval_action_change),
             ("train/mean_return", mean_return),
             ("train/samples_per_s", sps),
             ("curriculum/cw", cw),
@@ -1074,10 +1097,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         tb.scalars((it + 1) as u64, &scalars)?;
         if eval_success.is_finite() {
             println!(
-                "it {:>5}: deterministic policy recovers from {:.1}% of {} fresh falls",
+                "it {:>5}: deterministic policy recovers from {:.1}% of {} fresh falls; its leg actions change by {:.3} per step over the last second (median)",
                 it + 1,
                 eval_success * 100.0,
-                cfg.eval_episodes
+                cfg.eval_episodes,
+                eval_action_change
             );
             // The deterministic success is not monotone in the iteration (a run can learn
             // to stand and later to chatter): the best policy seen is kept apart. Ties go
