@@ -2547,9 +2547,11 @@ mod tests {
         // No config beside the policy.
         assert_eq!(settings_off_defaults(&policy), "(no config.toml)");
         // A run's resolved config: its seed, length and ED switch are other columns.
-        let mut cfg = crate::train::TrainConfig::default();
-        cfg.seed = 7;
-        cfg.iterations = 3;
+        let mut cfg = crate::train::TrainConfig {
+            seed: 7,
+            iterations: 3,
+            ..Default::default()
+        };
         cfg.task.reward.episode_factor = false;
         let text = toml::to_string(&cfg).unwrap();
         std::fs::write(dir.join("config.toml"), &text).unwrap();
