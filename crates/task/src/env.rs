@@ -951,9 +951,8 @@ impl Ctx<'_> {
         (reward, done)
     }
 
-    /// Writes the actor and critic observations of `e`.
-    /// Writes one environment's observations; the previous-action term is `shown`, or the
-    /// applied action where that is `None`.
+    /// Writes the actor and critic observations of `e`; the previous-action term is
+    /// `shown`, or the applied action where that is `None`.
     fn observe(
         &self,
         e: &mut EnvState,
