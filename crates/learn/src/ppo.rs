@@ -62,6 +62,12 @@ pub struct PpoConfig {
     /// `normalize_value`): Eq. 4's returns run into the thousands, which an Adam-trained
     /// output layer takes thousands of steps to reach.
     pub value_normalization: bool,
+    /// Weight of a temporal smoothness loss on the policy's mean (CAPS, Mysore et al. 2021):
+    /// `smoothness_coef * |mu(s_t) - mu(s_t+1)|^2` over consecutive rollout states of one
+    /// episode, added to the surrogate. 0 (the paper's, and rsl_rl's) turns it off; a policy
+    /// whose mean jumps between targets at every step pays for it directly, not only through
+    /// the sampled actions' action-rate reward.
+    pub smoothness_coef: f32,
 }
 
 impl Default for PpoConfig {
@@ -86,6 +92,7 @@ impl Default for PpoConfig {
             activation: Activation::Elu,
             obs_normalization: false,
             value_normalization: false,
+            smoothness_coef: 0.0,
         }
     }
 }
@@ -139,6 +146,12 @@ impl PpoConfig {
             self.max_grad_norm,
         )?;
         require(pos(self.init_std), "ppo.init_std", "> 0", self.init_std)?;
+        require(
+            self.smoothness_coef.is_finite() && self.smoothness_coef >= 0.0,
+            "ppo.smoothness_coef",
+            ">= 0",
+            self.smoothness_coef,
+        )?;
         for (key, sizes) in [
             ("ppo.actor_hidden", &self.actor_hidden),
             ("ppo.critic_hidden", &self.critic_hidden),
@@ -173,6 +186,9 @@ pub struct UpdateStats {
     pub clip_fraction: f32,
     /// Mean action std.
     pub action_std: f32,
+    /// Mean `|mu(s_t) - mu(s_t+1)|^2` over the consecutive pairs of the minibatches (NaN
+    /// when `smoothness_coef` is 0: it is only computed for the loss).
+    pub smoothness: f32,
 }
 
 /// Rollout buffers `[step][env][dim]`, filled through a cursor.
@@ -191,10 +207,15 @@ struct Storage {
     step: usize,
 }
 
-/// Minibatch scratch, allocated once.
+/// Minibatch scratch, allocated once. With the smoothness loss on, the actor's rows are the
+/// minibatch's observations followed by their successors'.
 #[derive(Clone, Debug)]
 struct Batch {
     obs: Vec<f32>,
+    /// Each sample's successor in the rollout (itself where the episode ends or the rollout
+    /// does), and whether it is one.
+    next: Vec<usize>,
+    has_next: Vec<f32>,
     critic_obs: Vec<f32>,
     d_mu: Vec<f32>,
     d_v: Vec<f32>,
@@ -344,10 +365,18 @@ impl Ppo {
             advantages: vec![0.0; total],
             step: 0,
         };
+        // The actor's minibatch rows: the samples, then (for the smoothness loss) their successors.
+        let actor_rows = if cfg.smoothness_coef > 0.0 {
+            2 * mb
+        } else {
+            mb
+        };
         let batch = Batch {
-            obs: vec![0.0; mb * n_obs],
+            obs: vec![0.0; actor_rows * n_obs],
+            next: vec![0; mb],
+            has_next: vec![0.0; mb],
             critic_obs: vec![0.0; mb * n_critic],
-            d_mu: vec![0.0; mb * n_act],
+            d_mu: vec![0.0; actor_rows * n_act],
             d_v: vec![0.0; mb],
             index: (0..total).collect(),
             std: vec![0.0; n_act],
@@ -367,7 +396,7 @@ impl Ppo {
             ],
             actor_cache: actor.cache(n_envs),
             critic_cache: critic.cache(n_envs),
-            mb_actor: actor.cache(mb),
+            mb_actor: actor.cache(actor_rows),
             mb_critic: critic.cache(mb),
             lr: cfg.learning_rate,
             obs_norm: cfg.obs_normalization.then(|| Normalizer::new(n_obs)),
@@ -593,6 +622,16 @@ impl Ppo {
         let mb = total / self.cfg.minibatches.max(1);
         let mut stats = UpdateStats::default();
         let mut count = 0.0f32;
+        let (n_envs, coef) = (self.n_envs, self.cfg.smoothness_coef);
+        let smooth = coef > 0.0;
+        let actor_rows = if smooth { 2 * mb } else { mb };
+        if self.batch.obs.len() < actor_rows * n_obs {
+            // The loss was switched on after this agent was made (its buffers are sized by
+            // the config it was made with).
+            self.batch.obs.resize(actor_rows * n_obs, 0.0);
+            self.batch.d_mu.resize(actor_rows * na, 0.0);
+            self.mb_actor = self.actor.cache(actor_rows);
+        }
         for _ in 0..self.cfg.epochs {
             let index = &mut self.batch.index[..total];
             index.iter_mut().enumerate().for_each(|(k, i)| *i = k);
@@ -602,15 +641,26 @@ impl Ppo {
                 let s = &self.storage;
                 gather_rows(&mut self.batch.obs, &s.obs, ids, n_obs);
                 gather_rows(&mut self.batch.critic_obs, &s.critic_obs, ids, n_critic);
+                if smooth {
+                    // A sample's successor is the same env's next step, unless its episode
+                    // ended there (the next observation is a new fall's) or the rollout did.
+                    for (k, &i) in ids.iter().enumerate() {
+                        let has = i + n_envs < total && s.dones[i] == 0.0;
+                        self.batch.next[k] = if has { i + n_envs } else { i };
+                        self.batch.has_next[k] = if has { 1.0 } else { 0.0 };
+                    }
+                    let next = &self.batch.next[..mb];
+                    gather_rows(&mut self.batch.obs[mb * n_obs..], &s.obs, next, n_obs);
+                }
                 // The two networks side by side, one per core (see `mlp::serial`).
                 let (actor, critic) = (&self.actor, &self.critic);
                 let (ca, cc) = (&mut self.mb_actor, &mut self.mb_critic);
                 let (xa, xc) = (&self.batch.obs, &self.batch.critic_obs);
                 rayon::join(
-                    || serial(|| actor.forward(xa, mb, ca)),
+                    || serial(|| actor.forward(xa, actor_rows, ca)),
                     || serial(|| critic.forward(xc, mb, cc)),
                 );
-                let mu = self.actor.output(&self.mb_actor, mb);
+                let mu = self.actor.output(&self.mb_actor, actor_rows);
                 let v = self.critic.output(&self.mb_critic, mb);
                 let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
                 self.grads
@@ -683,16 +733,34 @@ impl Ppo {
                             - 0.5;
                     }
                 }
+                if smooth {
+                    // L_s = coef / mb * sum over pairs |mu - mu_next|^2, on both ends of a pair.
+                    let (d_now, d_next) = self.batch.d_mu[..2 * mb * na].split_at_mut(mb * na);
+                    let (now, next) = mu.split_at(mb * na);
+                    let (mut sum, mut pairs) = (0.0f32, 0.0f32);
+                    for r in 0..mb {
+                        let has = self.batch.has_next[r];
+                        pairs += has;
+                        for j in r * na..(r + 1) * na {
+                            let d = has * (now[j] - next[j]);
+                            sum += d * d;
+                            d_now[j] += 2.0 * coef * inv_b * d;
+                            d_next[j] = -2.0 * coef * inv_b * d;
+                        }
+                    }
+                    stats.smoothness += sum / pairs.max(1.0);
+                }
                 // Entropy bonus: H = sum log s + const, so d(-c H)/d log s = -c.
                 for g in self.grads[2].iter_mut() {
                     *g -= self.cfg.entropy_coef;
                 }
-                let (d_mu, d_v) = (&self.batch.d_mu[..mb * na], &self.batch.d_v[..mb]);
+                let d_mu = &self.batch.d_mu[..actor_rows * na];
+                let d_v = &self.batch.d_v[..mb];
                 let (xa, xc) = (&self.batch.obs, &self.batch.critic_obs);
                 let (ca, cc) = (&mut self.mb_actor, &mut self.mb_critic);
                 let [ga, gc, _] = &mut self.grads;
                 rayon::join(
-                    || serial(|| actor.backward(xa, mb, ca, d_mu, ga)),
+                    || serial(|| actor.backward(xa, actor_rows, ca, d_mu, ga)),
                     || serial(|| critic.backward(xc, mb, cc, d_v, gc)),
                 );
                 // Gradient-norm clip, the policy (actor and log-std) and the critic apart: with
@@ -739,6 +807,11 @@ impl Ppo {
         stats.surrogate /= count;
         stats.value_loss /= count;
         stats.clip_fraction /= count;
+        stats.smoothness = if smooth {
+            stats.smoothness / count
+        } else {
+            f32::NAN
+        };
         stats.lr = self.lr;
         stats.entropy = self.log_std.iter().map(|l| l + 0.5 + 0.5 * LOG_2PI).sum();
         stats.action_std = self.log_std.iter().map(|l| l.exp()).sum::<f32>() / na as f32;

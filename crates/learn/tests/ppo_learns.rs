@@ -475,3 +475,142 @@ fn each_step_is_handed_the_policys_mean_behind_its_sampled_actions() {
         );
     }
 }
+
+/// A bandit whose observation flips sign at every step: the reward `-(a - s)^2` asks the
+/// action to flip with it, the chatter the smoothness loss exists to price.
+struct Flicker {
+    n: usize,
+    /// Steps per episode.
+    episode: usize,
+    t: usize,
+    obs: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+}
+
+impl Flicker {
+    fn new(n: usize, episode: usize) -> Flicker {
+        Flicker {
+            n,
+            episode,
+            t: 0,
+            obs: vec![0.0; 2 * n],
+            rewards: vec![0.0; n],
+            dones: vec![false; n],
+        }
+    }
+    fn sign(&self, e: usize) -> f32 {
+        if (self.t + e) % 2 == 0 {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+    fn observe(&mut self) {
+        for e in 0..self.n {
+            self.obs[2 * e] = self.sign(e);
+            self.obs[2 * e + 1] = 1.0;
+        }
+    }
+}
+
+impl VecEnv for Flicker {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+    fn num_obs(&self) -> usize {
+        2
+    }
+    fn num_critic_obs(&self) -> usize {
+        2
+    }
+    fn num_actions(&self) -> usize {
+        1
+    }
+    fn reset(&mut self) {
+        self.t = 0;
+        self.observe();
+    }
+    fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+    fn critic_obs(&self) -> &[f32] {
+        &self.obs
+    }
+    fn step(&mut self, actions: &[f32]) -> (&[f32], &[bool]) {
+        for e in 0..self.n {
+            self.rewards[e] = -(actions[e] - self.sign(e)).powi(2);
+        }
+        self.t += 1;
+        let done = self.t % self.episode == 0;
+        self.dones.iter_mut().for_each(|d| *d = done);
+        self.observe();
+        (&self.rewards, &self.dones)
+    }
+}
+
+/// Trains on `Flicker` and returns the actor's parameters, the last update's statistics and
+/// the deterministic actions' jump `|mu(+1) - mu(-1)|`.
+fn train_flicker(coef: f32, episode: usize, iterations: usize) -> (Vec<f32>, f32, f32) {
+    let mut env = Flicker::new(32, episode);
+    env.reset();
+    let cfg = PpoConfig {
+        smoothness_coef: coef,
+        ..small_config()
+    };
+    let mut ppo = Ppo::new(cfg, 32, 2, 2, 1, 5);
+    let (mut actions, mut smoothness) = (Vec::new(), f32::NAN);
+    for _ in 0..iterations {
+        smoothness = ppo.iteration(&mut env, &mut actions, |_| {}).0.smoothness;
+    }
+    let mut mu = [0.0; 2];
+    ppo.act_mean(&[1.0, 1.0, -1.0, 1.0], 2, &mut mu);
+    (ppo.actor.params.clone(), smoothness, (mu[0] - mu[1]).abs())
+}
+
+#[test]
+fn the_smoothness_loss_prices_a_mean_that_jumps_between_steps_of_one_episode() {
+    let (_, off, jump_off) = train_flicker(0.0, 1000, 60);
+    let (_, on, jump_on) = train_flicker(2.0, 1000, 60);
+    eprintln!("jump without the loss {jump_off:.3}, with {jump_on:.3} (|dmu|^2 {on:.4})");
+    assert!(off.is_nan(), "the loss is not computed when off ({off})");
+    // Alone, PPO follows the flips (the optimum jumps by 2); with the loss the two means
+    // come together: the loss, 2 |dmu|^2, outweighs the reward's (1 -/+ mu)^2.
+    assert!(
+        jump_off > 1.0,
+        "PPO did not learn to follow the flips: {jump_off}"
+    );
+    assert!(
+        jump_on < 0.5 * jump_off,
+        "the smoothness loss did not pull the means together: {jump_on} vs {jump_off}"
+    );
+    assert!(
+        (on - jump_on * jump_on).abs() < 0.1 + 0.5 * on,
+        "{on} vs {jump_on}"
+    );
+    // Episodes of one step have no consecutive pairs: the loss is zero and the training is
+    // that without it, up to the rounding of the actor's longer batch (which chaotic training
+    // grows: 3e-8 after 1 iteration, 1e-3 after 20); with pairs, two iterations move it by more.
+    let largest_change = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let (p_off, _, _) = train_flicker(0.0, 1, 2);
+    let (p_on, none, _) = train_flicker(2.0, 1, 2);
+    assert_eq!(none, 0.0, "pairs across an episode's end were counted");
+    let without_pairs = largest_change(&p_off, &p_on);
+    let (p_off, _, _) = train_flicker(0.0, 1000, 2);
+    let (p_on, _, _) = train_flicker(2.0, 1000, 2);
+    let with_pairs = largest_change(&p_off, &p_on);
+    eprintln!("largest parameter change from the loss: {without_pairs:e} without pairs, {with_pairs:e} with");
+    assert!(
+        without_pairs < 1e-6,
+        "a loss with no pairs changed the training: {without_pairs}"
+    );
+    assert!(
+        with_pairs > 1e-4,
+        "the loss hardly moved the actor: {with_pairs}"
+    );
+}

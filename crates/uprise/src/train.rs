@@ -1088,6 +1088,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             ("ppo/value_loss", stats.value_loss as f64),
             ("ppo/surrogate", stats.surrogate as f64),
             ("ppo/action_std", stats.action_std as f64),
+            ("ppo/smoothness", stats.smoothness as f64),
         ];
         let term_tags: Vec<String> = TERM_NAMES.iter().map(|t| format!("reward/{t}")).collect();
         for (tag, t) in term_tags.iter().zip(terms) {
