@@ -500,7 +500,7 @@ impl Flicker {
         }
     }
     fn sign(&self, e: usize) -> f32 {
-        if (self.t + e) % 2 == 0 {
+        if (self.t + e).is_multiple_of(2) {
             1.0
         } else {
             -1.0
@@ -542,7 +542,7 @@ impl VecEnv for Flicker {
             self.rewards[e] = -(actions[e] - self.sign(e)).powi(2);
         }
         self.t += 1;
-        let done = self.t % self.episode == 0;
+        let done = self.t.is_multiple_of(self.episode);
         self.dones.iter_mut().for_each(|d| *d = done);
         self.observe();
         (&self.rewards, &self.dones)
