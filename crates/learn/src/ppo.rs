@@ -98,6 +98,16 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
+    /// Rows of the actor's minibatch pass: the `mb` samples, followed (for the smoothness
+    /// loss) by their successors.
+    fn actor_rows(&self, mb: usize) -> usize {
+        if self.smoothness_coef > 0.0 {
+            2 * mb
+        } else {
+            mb
+        }
+    }
+
     /// Checks every number for the range PPO can run with; the error names the key (as in
     /// the training config, under `ppo.`).
     pub fn validate(&self) -> Result<(), String> {
@@ -365,12 +375,7 @@ impl Ppo {
             advantages: vec![0.0; total],
             step: 0,
         };
-        // The actor's minibatch rows: the samples, then (for the smoothness loss) their successors.
-        let actor_rows = if cfg.smoothness_coef > 0.0 {
-            2 * mb
-        } else {
-            mb
-        };
+        let actor_rows = cfg.actor_rows(mb);
         let batch = Batch {
             obs: vec![0.0; actor_rows * n_obs],
             next: vec![0; mb],
@@ -624,7 +629,7 @@ impl Ppo {
         let mut count = 0.0f32;
         let (n_envs, coef) = (self.n_envs, self.cfg.smoothness_coef);
         let smooth = coef > 0.0;
-        let actor_rows = if smooth { 2 * mb } else { mb };
+        let actor_rows = self.cfg.actor_rows(mb);
         if self.batch.obs.len() < actor_rows * n_obs {
             // The loss was switched on after this agent was made (its buffers are sized by
             // the config it was made with).
@@ -738,14 +743,15 @@ impl Ppo {
                     let (d_now, d_next) = self.batch.d_mu[..2 * mb * na].split_at_mut(mb * na);
                     let (now, next) = mu.split_at(mb * na);
                     let (mut sum, mut pairs) = (0.0f32, 0.0f32);
+                    let scale = 2.0 * coef * inv_b;
                     for r in 0..mb {
                         let has = self.batch.has_next[r];
                         pairs += has;
                         for j in r * na..(r + 1) * na {
                             let d = has * (now[j] - next[j]);
                             sum += d * d;
-                            d_now[j] += 2.0 * coef * inv_b * d;
-                            d_next[j] = -2.0 * coef * inv_b * d;
+                            d_now[j] += scale * d;
+                            d_next[j] = -scale * d;
                         }
                     }
                     stats.smoothness += sum / pairs.max(1.0);
