@@ -49,6 +49,12 @@ pub struct PpoConfig {
     pub max_grad_norm: f32,
     /// Initial action std.
     pub init_std: f32,
+    /// Iterations over which the action std decays from `init_std` to `final_std`
+    /// (geometrically), set by the schedule instead of learned. 0 (the paper's, and
+    /// rsl_rl's) learns the log-std with the policy.
+    pub std_decay_iterations: usize,
+    /// Action std at the end of the decay (with `std_decay_iterations` > 0).
+    pub final_std: f32,
     /// Actor hidden layers.
     pub actor_hidden: Vec<usize>,
     /// Critic hidden layers.
@@ -87,6 +93,8 @@ impl Default for PpoConfig {
             desired_kl: 0.01,
             max_grad_norm: 1.0,
             init_std: 1.0,
+            std_decay_iterations: 0,
+            final_std: 0.25,
             actor_hidden: vec![128, 128, 128],
             critic_hidden: vec![128, 128, 128],
             activation: Activation::Elu,
@@ -156,6 +164,7 @@ impl PpoConfig {
             self.max_grad_norm,
         )?;
         require(pos(self.init_std), "ppo.init_std", "> 0", self.init_std)?;
+        require(pos(self.final_std), "ppo.final_std", "> 0", self.final_std)?;
         require(
             self.smoothness_coef.is_finite() && self.smoothness_coef >= 0.0,
             "ppo.smoothness_coef",
@@ -450,6 +459,22 @@ impl Ppo {
             env.num_actions(),
         );
         Ppo::new(cfg, n, obs, critic, act, seed)
+    }
+
+    /// With a std schedule (`std_decay_iterations` > 0), sets every action dimension's std
+    /// to its value at `iteration`: `init_std * (final_std / init_std)^(iteration / N)`,
+    /// `final_std` from N on. Without one, does nothing (the std is learned).
+    pub fn schedule_std(&mut self, iteration: usize) {
+        let n = self.cfg.std_decay_iterations;
+        if n == 0 {
+            return;
+        }
+        let frac = (iteration as f64 / n as f64).min(1.0);
+        let (a, b) = (
+            (self.cfg.init_std as f64).ln(),
+            (self.cfg.final_std as f64).ln(),
+        );
+        self.log_std.fill((a + frac * (b - a)) as f32);
     }
 
     /// Deterministic action (the mean) for `obs` (`[n][num_obs]`), into `out`.
@@ -800,7 +825,9 @@ impl Ppo {
                 let lr = self.lr;
                 if !self.critic_only {
                     self.opt[0].step(&mut self.actor.params, &self.grads[0], lr);
-                    self.opt[2].step(&mut self.log_std, &self.grads[2], lr);
+                    if self.cfg.std_decay_iterations == 0 {
+                        self.opt[2].step(&mut self.log_std, &self.grads[2], lr);
+                    }
                 }
                 self.opt[1].step(&mut self.critic.params, &self.grads[1], lr);
                 stats.surrogate += surr_sum * inv_b;

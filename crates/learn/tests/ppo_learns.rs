@@ -614,3 +614,48 @@ fn the_smoothness_loss_prices_a_mean_that_jumps_between_steps_of_one_episode() {
         "the loss hardly moved the actor: {with_pairs}"
     );
 }
+
+#[test]
+fn a_std_schedule_sets_the_std_by_iteration_and_the_update_leaves_it() {
+    let cfg = PpoConfig {
+        init_std: 1.0,
+        std_decay_iterations: 4,
+        final_std: 0.25,
+        ..small_config()
+    };
+    let mut env = Flicker::new(32, 1000);
+    env.reset();
+    let mut ppo = Ppo::new(cfg, 32, 2, 2, 1, 5);
+    let mut actions = Vec::new();
+    // Geometric: 1.0, 0.707, 0.5, 0.354, then 0.25 from iteration 4 on.
+    for (it, want) in [1.0f32, 0.70710677, 0.5, 0.35355338, 0.25, 0.25]
+        .into_iter()
+        .enumerate()
+    {
+        ppo.schedule_std(it);
+        let stats = ppo.iteration(&mut env, &mut actions, |_| {}).0;
+        let std = ppo.log_std[0].exp();
+        assert!(
+            (std - want).abs() < 1e-5,
+            "iteration {it}: std {std}, want {want}"
+        );
+        assert!(
+            (stats.action_std - want).abs() < 1e-5,
+            "{}",
+            stats.action_std
+        );
+    }
+    // Without a schedule the update moves the learned log-std, and `schedule_std` does not.
+    let mut ppo = Ppo::new(small_config(), 32, 2, 2, 1, 5);
+    let before = ppo.log_std.clone();
+    ppo.schedule_std(3);
+    assert_eq!(ppo.log_std, before);
+    ppo.iteration(&mut env, &mut actions, |_| {});
+    assert_ne!(ppo.log_std, before, "the learned log-std did not move");
+    let bad = PpoConfig {
+        final_std: 0.0,
+        ..small_config()
+    };
+    let err = bad.validate().unwrap_err();
+    assert!(err.contains("ppo.final_std"), "{err}");
+}

@@ -1009,6 +1009,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     for it in start..cfg.iterations {
         let t_it = Instant::now();
         ppo.critic_only = cfg.init.is_some() && it < cfg.init_critic_iterations;
+        ppo.schedule_std(it);
         let (mut episodes, mut successes, mut returns) = (0usize, 0usize, 0.0f64);
         let mut terms = [0.0f64; TERM_NAMES.len()];
         let steps = cfg.ppo.num_steps as f64;
