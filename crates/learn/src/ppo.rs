@@ -825,6 +825,8 @@ impl Ppo {
                 let lr = self.lr;
                 if !self.critic_only {
                     self.opt[0].step(&mut self.actor.params, &self.grads[0], lr);
+                    // A scheduled std is not stepped. Its gradient still counts in the clip
+                    // norm above, so that the schedule changes the std and nothing else.
                     if self.cfg.std_decay_iterations == 0 {
                         self.opt[2].step(&mut self.log_std, &self.grads[2], lr);
                     }
