@@ -327,6 +327,14 @@ impl Mlp {
         &cache.y[self.layers() - 1][..batch * self.io().1]
     }
 
+    /// The last hidden layer's output of the last forward pass, `[batch][width]` (the
+    /// features the output layer reads). Panics for a network without hidden layers.
+    pub fn features<'a>(&self, cache: &'a MlpCache, batch: usize) -> &'a [f32] {
+        let l = self.layers();
+        assert!(l >= 2, "a network without hidden layers has no features");
+        &cache.y[l - 2][..batch * self.sizes[l - 1]]
+    }
+
     /// Backward pass after [`Mlp::forward`] on the same `x`: adds `d loss / d params` to
     /// `grad` given `d loss / d output` (`[batch][out]`).
     pub fn backward(

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
-use crate::mlp::{serial, Activation, Mlp, MlpCache};
+use crate::mlp::{matmul, serial, Activation, Mlp, MlpCache};
 use crate::normalizer::Normalizer;
 use crate::policy::Policy;
 use crate::VecEnv;
@@ -74,6 +74,19 @@ pub struct PpoConfig {
     /// whose mean jumps between targets at every step pays for it directly, not only through
     /// the sampled actions' action-rate reward.
     pub smoothness_coef: f32,
+    /// Draw the action noise state-dependent (gSDE, Raffin et al. 2022) instead of white:
+    /// `eps = theta^T z(s) / |z(s)|` over the actor's last hidden layer `z` (width `h`;
+    /// the noise trains no feature), with a matrix `theta` per environment whose entries are
+    /// N(0, s_ij^2), held for `sde_sample_steps`. The features are scaled to unit RMS, so an
+    /// action's std, `sqrt(sum_i z_i^2 s_ij^2 / |z|^2)`, is a mean of its column's entries
+    /// weighted by the state; the log-std becomes an `[h][actions]` matrix, `init_std` in
+    /// every entry (so every state's std starts there). Between draws each environment runs a deterministic
+    /// policy, so the rollouts meet the closed loop the mean makes, which white noise at
+    /// every step masks. false (the paper's, and rsl_rl's) draws white noise.
+    pub sde: bool,
+    /// Rollout steps between fresh `theta` draws with `sde`; every rollout starts with one.
+    /// 0: one draw per rollout.
+    pub sde_sample_steps: usize,
 }
 
 impl Default for PpoConfig {
@@ -101,6 +114,8 @@ impl Default for PpoConfig {
             obs_normalization: false,
             value_normalization: false,
             smoothness_coef: 0.0,
+            sde: false,
+            sde_sample_steps: 0,
         }
     }
 }
@@ -171,6 +186,12 @@ impl PpoConfig {
             ">= 0",
             self.smoothness_coef,
         )?;
+        require(
+            !self.sde || !self.actor_hidden.is_empty(),
+            "ppo.sde",
+            "false without hidden layers (ppo.actor_hidden = [])",
+            self.sde,
+        )?;
         for (key, sizes) in [
             ("ppo.actor_hidden", &self.actor_hidden),
             ("ppo.critic_hidden", &self.critic_hidden),
@@ -217,6 +238,8 @@ struct Storage {
     critic_obs: Vec<f32>,
     actions: Vec<f32>,
     mu: Vec<f32>,
+    /// Each sample's action std (with `sde` only: it depends on the state).
+    std: Vec<f32>,
     log_prob: Vec<f32>,
     values: Vec<f32>,
     rewards: Vec<f32>,
@@ -243,6 +266,12 @@ struct Batch {
     std: Vec<f32>,
     old_std: Vec<f32>,
     log_std_ratio: Vec<f32>,
+    /// gSDE scratch: squared features `[rows][h]`, action variances and the log-std
+    /// gradient's coefficients `[rows][actions]`, and `s^2 / h` `[h][actions]`.
+    feat2: Vec<f32>,
+    var: Vec<f32>,
+    coef: Vec<f32>,
+    std2: Vec<f32>,
 }
 
 /// The agent: actor, critic, optimiser state, rollout storage.
@@ -254,7 +283,8 @@ pub struct Ppo {
     pub actor: Mlp,
     /// Value network (critic observation -> value).
     pub critic: Mlp,
-    /// Log std of every action dimension.
+    /// Log std of every action dimension (with `sde`, `[h][actions]`: see
+    /// [`PpoConfig::sde`]).
     pub log_std: Vec<f32>,
     /// Optimiser of the actor, the critic and the log-std.
     pub opt: [Adam; 3],
@@ -286,6 +316,10 @@ pub struct Ppo {
     grads: [Vec<f32>; 3],
     norm_obs: Vec<f32>,
     norm_critic: Vec<f32>,
+    /// gSDE: the width of the features (0 with white noise), and each environment's noise
+    /// matrix `[env][h][actions]`.
+    sde_h: usize,
+    sde_theta: Vec<f32>,
 }
 
 /// A value in return units from the critic's output.
@@ -339,6 +373,81 @@ fn normalized<'a>(
 
 const LOG_2PI: f32 = 1.837_877;
 
+/// gSDE: `s_ij^2 / h` of every entry of the log-std matrix `[h][actions]`, into `std2`.
+fn sde_scaled_var(log_std: &[f32], h: usize, std2: &mut [f32]) {
+    let inv_h = 1.0 / h as f32;
+    for (s2, l) in std2.iter_mut().zip(log_std) {
+        *s2 = (2.0 * l).exp() * inv_h;
+    }
+}
+
+/// gSDE: every row's action variances `var[r][j] = sum_i u_ri^2 s_ij^2 / h` (the variance of
+/// `theta^T u / sqrt(h)` over `theta`'s draws) for the features `z` (`[rows][h]`) scaled to
+/// unit RMS, `u = z / rms(z)`, keeping `u^2` in `feat2` for the gradient
+/// ([`sde_log_std_grad`]). The scaling makes each variance a weighted mean of its column's
+/// `s_ij^2`: unscaled, the std grew with the features' size, which every step of the mean's
+/// training moves, and the KL of those std changes held the adaptive learning rate at its
+/// floor (KYON: KL 0.025 at lr 1e-5, the std rising from 1.0 to 1.8 in 40 iterations).
+fn sde_variance(
+    z: &[f32],
+    std2: &[f32],
+    rows: usize,
+    h: usize,
+    na: usize,
+    feat2: &mut [f32],
+    var: &mut [f32],
+) {
+    let feat2 = &mut feat2[..rows * h];
+    for (f, x) in feat2.chunks_exact_mut(h).zip(z[..rows * h].chunks_exact(h)) {
+        let inv_ms = 1.0 / sde_mean_square(x);
+        f.iter_mut().zip(x).for_each(|(f, x)| *f = x * x * inv_ms);
+    }
+    let var = &mut var[..rows * na];
+    matmul(
+        rows,
+        na,
+        h,
+        var,
+        false,
+        feat2,
+        (h as isize, 1),
+        std2,
+        (na as isize, 1),
+    );
+}
+
+/// gSDE: the mean square of one row of features, kept off zero.
+#[inline]
+fn sde_mean_square(z: &[f32]) -> f32 {
+    (z.iter().map(|x| x * x).sum::<f32>() / z.len() as f32).max(1e-12)
+}
+
+/// gSDE: `d L / d log s_ij` into `grad` (`[h][actions]`) from `coef[r][j] = 2 var_rj
+/// dL/d var_rj` of each row: `d var_rj / d log s_ij = 2 z_ri^2 s_ij^2 / h`, so the gradient
+/// is `(s_ij^2 / h) sum_r z_ri^2 coef_rj / var_rj`; `coef` arrives divided by `var` already.
+fn sde_log_std_grad(
+    feat2: &[f32],
+    coef: &[f32],
+    std2: &[f32],
+    rows: usize,
+    h: usize,
+    na: usize,
+    grad: &mut [f32],
+) {
+    matmul(
+        h,
+        na,
+        rows,
+        grad,
+        false,
+        &feat2[..rows * h],
+        (1, h as isize),
+        &coef[..rows * na],
+        (na as isize, 1),
+    );
+    grad.iter_mut().zip(std2).for_each(|(g, s2)| *g *= s2);
+}
+
 impl Ppo {
     /// A fresh agent for `env`'s sizes.
     pub fn new(
@@ -368,14 +477,20 @@ impl Ppo {
             1.0,
             &mut rng,
         );
-        let log_std = vec![cfg.init_std.ln(); n_act];
+        let sde_h = match cfg.actor_hidden.last() {
+            Some(&h) if cfg.sde => h,
+            _ => 0,
+        };
+        let log_std = vec![cfg.init_std.ln(); n_act * sde_h.max(1)];
         let total = cfg.num_steps * n_envs;
         let mb = total / cfg.minibatches.max(1);
+        let sde_rows = if sde_h > 0 { n_envs.max(mb) } else { 0 };
         let storage = Storage {
             obs: vec![0.0; total * n_obs],
             critic_obs: vec![0.0; total * n_critic],
             actions: vec![0.0; total * n_act],
             mu: vec![0.0; total * n_act],
+            std: vec![0.0; if sde_h > 0 { total * n_act } else { 0 }],
             log_prob: vec![0.0; total],
             values: vec![0.0; total],
             rewards: vec![0.0; total],
@@ -396,17 +511,21 @@ impl Ppo {
             std: vec![0.0; n_act],
             old_std: vec![0.0; n_act],
             log_std_ratio: vec![0.0; n_act],
+            feat2: vec![0.0; sde_rows * sde_h],
+            var: vec![0.0; sde_rows * n_act],
+            coef: vec![0.0; sde_rows * n_act],
+            std2: vec![0.0; sde_h * n_act],
         };
         Ppo {
             opt: [
                 Adam::new(actor.params.len()),
                 Adam::new(critic.params.len()),
-                Adam::new(n_act),
+                Adam::new(log_std.len()),
             ],
             grads: [
                 vec![0.0; actor.params.len()],
                 vec![0.0; critic.params.len()],
-                vec![0.0; n_act],
+                vec![0.0; log_std.len()],
             ],
             actor_cache: actor.cache(n_envs),
             critic_cache: critic.cache(n_envs),
@@ -431,6 +550,8 @@ impl Ppo {
             n_act,
             storage,
             batch,
+            sde_h,
+            sde_theta: vec![0.0; n_envs * sde_h * n_act],
         }
     }
 
@@ -514,22 +635,61 @@ impl Ppo {
             self.rollout_log_std.copy_from_slice(&self.log_std);
         }
         let s = &mut self.storage;
-        for (sd, l) in self.batch.std.iter_mut().zip(&self.log_std) {
-            *sd = l.exp();
-        }
-        let std = &self.batch.std;
-        let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
-        for e in 0..n {
-            let mut lp = 0.0;
-            for j in 0..na {
-                let eps: f32 = StandardNormal.sample(&mut self.rng);
-                let a = mu[e * na + j] + std[j] * eps;
-                actions[e * na + j] = a;
-                lp -= 0.5 * eps * eps;
+        if self.sde_h > 0 {
+            let h = self.sde_h;
+            let every = self.cfg.sde_sample_steps;
+            // `is_multiple_of(0)` holds at step 0 alone: one draw per rollout.
+            if t.is_multiple_of(every) {
+                let stds = self.log_std.iter().cycle();
+                for (th, l) in self.sde_theta.iter_mut().zip(stds) {
+                    let xi: f32 = StandardNormal.sample(&mut self.rng);
+                    *th = l.exp() * xi;
+                }
             }
-            let i = t * n + e;
-            s.log_prob[i] = lp - log_norm;
-            s.values[i] = denormalize(&self.value_norm, v[e]);
+            let z = self.actor.features(&self.actor_cache, n);
+            let b = &mut self.batch;
+            sde_scaled_var(&self.log_std, h, &mut b.std2);
+            sde_variance(z, &b.std2, n, h, na, &mut b.feat2, &mut b.var);
+            for e in 0..n {
+                // eps = theta^T u / sqrt(h), u = z / rms(z), built in the action row.
+                let a = &mut actions[e * na..(e + 1) * na];
+                a.fill(0.0);
+                let theta = &self.sde_theta[e * h * na..(e + 1) * h * na];
+                let ze = &z[e * h..(e + 1) * h];
+                for (zi, row) in ze.iter().zip(theta.chunks_exact(na)) {
+                    a.iter_mut().zip(row).for_each(|(a, th)| *a += zi * th);
+                }
+                let scale = 1.0 / (h as f32 * sde_mean_square(ze)).sqrt();
+                let i = t * n + e;
+                let mut lp = -0.5 * na as f32 * LOG_2PI;
+                for j in 0..na {
+                    let eps = a[j] * scale;
+                    let var = b.var[e * na + j];
+                    a[j] = mu[e * na + j] + eps;
+                    lp -= 0.5 * (eps * eps / var + var.ln());
+                    s.std[i * na + j] = var.sqrt();
+                }
+                s.log_prob[i] = lp;
+                s.values[i] = denormalize(&self.value_norm, v[e]);
+            }
+        } else {
+            for (sd, l) in self.batch.std.iter_mut().zip(&self.log_std) {
+                *sd = l.exp();
+            }
+            let std = &self.batch.std;
+            let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
+            for e in 0..n {
+                let mut lp = 0.0;
+                for j in 0..na {
+                    let eps: f32 = StandardNormal.sample(&mut self.rng);
+                    let a = mu[e * na + j] + std[j] * eps;
+                    actions[e * na + j] = a;
+                    lp -= 0.5 * eps * eps;
+                }
+                let i = t * n + e;
+                s.log_prob[i] = lp - log_norm;
+                s.values[i] = denormalize(&self.value_norm, v[e]);
+            }
         }
         s.obs[t * n * self.n_obs..(t + 1) * n * self.n_obs].copy_from_slice(obs);
         s.critic_obs[t * n * self.n_critic..(t + 1) * n * self.n_critic]
@@ -692,6 +852,14 @@ impl Ppo {
                 );
                 let mu = self.actor.output(&self.mb_actor, actor_rows);
                 let v = self.critic.output(&self.mb_critic, mb);
+                let (sde, h) = (self.sde_h > 0, self.sde_h);
+                if sde {
+                    let z = self.actor.features(&self.mb_actor, actor_rows);
+                    let std2 = &mut self.batch.std2;
+                    sde_scaled_var(&self.log_std, h, std2);
+                    let (feat2, var) = (&mut self.batch.feat2, &mut self.batch.var);
+                    sde_variance(z, &self.batch.std2, mb, h, na, feat2, var);
+                }
                 let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
                 self.grads
                     .iter_mut()
@@ -709,12 +877,22 @@ impl Ppo {
                 let log_std_ratio = &self.batch.log_std_ratio;
                 for (r, &i) in ids.iter().enumerate() {
                     // log pi(a|s) under the current parameters.
-                    let mut quad = 0.0;
-                    for j in 0..na {
-                        let z = (s.actions[i * na + j] - mu[r * na + j]) / std[j];
-                        quad += z * z;
-                    }
-                    let lp = -0.5 * quad - log_norm;
+                    let lp = if sde {
+                        let var = &self.batch.var[r * na..(r + 1) * na];
+                        let mut lp = -0.5 * na as f32 * LOG_2PI;
+                        for j in 0..na {
+                            let d = s.actions[i * na + j] - mu[r * na + j];
+                            lp -= 0.5 * (d * d / var[j] + var[j].ln());
+                        }
+                        lp
+                    } else {
+                        let mut quad = 0.0;
+                        for j in 0..na {
+                            let z = (s.actions[i * na + j] - mu[r * na + j]) / std[j];
+                            quad += z * z;
+                        }
+                        -0.5 * quad - log_norm
+                    };
                     let ratio = (lp - s.log_prob[i]).exp();
                     let adv = s.advantages[i];
                     // L = -min(r A, clip(r) A); the gradient flows only where r A is the min.
@@ -727,10 +905,23 @@ impl Ppo {
                     }
                     // dL/d lp = -A r (active) ; d lp / d mu_j = (a - mu) / s^2 ; d lp / d log s_j = z^2 - 1.
                     let dlp = if active { -adv * ratio * inv_b } else { 0.0 };
-                    for j in 0..na {
-                        let diff = s.actions[i * na + j] - mu[r * na + j];
-                        self.batch.d_mu[r * na + j] = dlp * diff / (std[j] * std[j]);
-                        self.grads[2][j] += dlp * (diff * diff / (std[j] * std[j]) - 1.0);
+                    if sde {
+                        // d lp / d var = (d^2 / var - 1) / (2 var); the entropy bonus adds
+                        // -c / mb * d(log var / 2) / d var per row.
+                        let entropy = self.cfg.entropy_coef * inv_b;
+                        for j in 0..na {
+                            let k = r * na + j;
+                            let var = self.batch.var[k];
+                            let diff = s.actions[i * na + j] - mu[k];
+                            self.batch.d_mu[k] = dlp * diff / var;
+                            self.batch.coef[k] = (dlp * (diff * diff / var - 1.0) - entropy) / var;
+                        }
+                    } else {
+                        for j in 0..na {
+                            let diff = s.actions[i * na + j] - mu[r * na + j];
+                            self.batch.d_mu[r * na + j] = dlp * diff / (std[j] * std[j]);
+                            self.grads[2][j] += dlp * (diff * diff / (std[j] * std[j]) - 1.0);
+                        }
                     }
                     // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2), or plain (v - R)^2.
                     let (vo, ret) = (
@@ -755,6 +946,17 @@ impl Ppo {
                     };
                     self.batch.d_v[r] = self.cfg.value_coef * dloss * inv_b;
                     // KL(old || new) of diagonal Gaussians with the rollout's means.
+                    if sde {
+                        for j in 0..na {
+                            let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
+                            let vo = s.std[i * na + j] * s.std[i * na + j];
+                            let vn = self.batch.var[r * na + j];
+                            kl_sum += 0.5 * (vn / vo).ln()
+                                + (vo + (mo - mn) * (mo - mn)) / (2.0 * vn)
+                                - 0.5;
+                        }
+                        continue;
+                    }
                     for j in 0..na {
                         let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
                         kl_sum += log_std_ratio[j]
@@ -781,9 +983,15 @@ impl Ppo {
                     }
                     stats.smoothness += sum / pairs.max(1.0);
                 }
-                // Entropy bonus: H = sum log s + const, so d(-c H)/d log s = -c.
-                for g in self.grads[2].iter_mut() {
-                    *g -= self.cfg.entropy_coef;
+                if sde {
+                    let (feat2, coef) = (&self.batch.feat2, &self.batch.coef);
+                    let grad = &mut self.grads[2];
+                    sde_log_std_grad(feat2, coef, &self.batch.std2, mb, h, na, grad);
+                } else {
+                    // Entropy bonus: H = sum log s + const, so d(-c H)/d log s = -c.
+                    for g in self.grads[2].iter_mut() {
+                        *g -= self.cfg.entropy_coef;
+                    }
                 }
                 let d_mu = &self.batch.d_mu[..actor_rows * na];
                 let d_v = &self.batch.d_v[..mb];
@@ -848,8 +1056,17 @@ impl Ppo {
             f32::NAN
         };
         stats.lr = self.lr;
-        stats.entropy = self.log_std.iter().map(|l| l + 0.5 + 0.5 * LOG_2PI).sum();
-        stats.action_std = self.log_std.iter().map(|l| l.exp()).sum::<f32>() / na as f32;
+        if self.sde_h > 0 {
+            // The rollout's stds: with gSDE they depend on the state.
+            let std = &self.storage.std[..total * na];
+            let log_sum: f64 = std.iter().map(|s| s.ln() as f64).sum();
+            stats.entropy = (log_sum / total as f64) as f32 + na as f32 * (0.5 + 0.5 * LOG_2PI);
+            stats.action_std =
+                (std.iter().map(|&s| s as f64).sum::<f64>() / std.len() as f64) as f32;
+        } else {
+            stats.entropy = self.log_std.iter().map(|l| l + 0.5 + 0.5 * LOG_2PI).sum();
+            stats.action_std = self.log_std.iter().map(|l| l.exp()).sum::<f32>() / na as f32;
+        }
         self.storage.step = 0;
         stats
     }
@@ -881,5 +1098,70 @@ impl Ppo {
             stats,
             (reward_sum / (self.cfg.num_steps * self.n_envs) as f64) as f32,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    /// The gSDE log-std gradient against central differences of the loss it is the gradient
+    /// of: `sum_r w_r lp_r - c / rows * sum_rj log(var_rj) / 2`, the surrogate's and the
+    /// entropy bonus's dependence on the std.
+    #[test]
+    fn the_sde_log_std_gradient_matches_finite_differences() {
+        let (rows, h, na, c) = (6, 5, 3, 0.3f32);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut draw = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..n).map(|_| rng.random_range(lo..hi)).collect()
+        };
+        let (z, diff, w) = (
+            draw(rows * h, -1.0, 2.0),
+            draw(rows * na, -1.5, 1.5),
+            draw(rows, -1.0, 1.0),
+        );
+        let log_std = draw(h * na, -1.0, 0.5);
+        let loss = |log_std: &[f32]| -> f64 {
+            let (mut std2, mut feat2, mut var) =
+                (vec![0.0; h * na], vec![0.0; rows * h], vec![0.0; rows * na]);
+            sde_scaled_var(log_std, h, &mut std2);
+            sde_variance(&z, &std2, rows, h, na, &mut feat2, &mut var);
+            let mut l = 0.0f64;
+            for r in 0..rows {
+                for j in 0..na {
+                    let (d, v) = (diff[r * na + j] as f64, var[r * na + j] as f64);
+                    l += w[r] as f64 * -0.5 * (d * d / v + v.ln());
+                    l -= c as f64 / rows as f64 * 0.5 * v.ln();
+                }
+            }
+            l
+        };
+        let (mut std2, mut feat2, mut var) =
+            (vec![0.0; h * na], vec![0.0; rows * h], vec![0.0; rows * na]);
+        sde_scaled_var(&log_std, h, &mut std2);
+        sde_variance(&z, &std2, rows, h, na, &mut feat2, &mut var);
+        let mut coef = vec![0.0; rows * na];
+        for r in 0..rows {
+            for j in 0..na {
+                let (d, v) = (diff[r * na + j], var[r * na + j]);
+                coef[r * na + j] = (w[r] * (d * d / v - 1.0) - c / rows as f32) / v;
+            }
+        }
+        let mut grad = vec![0.0; h * na];
+        sde_log_std_grad(&feat2, &coef, &std2, rows, h, na, &mut grad);
+        let eps = 1e-2;
+        let scale = grad.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+        for k in 0..h * na {
+            let (mut up, mut down) = (log_std.clone(), log_std.clone());
+            up[k] += eps;
+            down[k] -= eps;
+            let fd = ((loss(&up) - loss(&down)) / (2.0 * eps as f64)) as f32;
+            assert!(
+                (fd - grad[k]).abs() < 2e-3 * scale.max(1.0),
+                "entry {k}: analytic {}, finite differences {fd}",
+                grad[k]
+            );
+        }
     }
 }

@@ -659,3 +659,167 @@ fn a_std_schedule_sets_the_std_by_iteration_and_the_update_leaves_it() {
     let err = bad.validate().unwrap_err();
     assert!(err.contains("ppo.final_std"), "{err}");
 }
+
+/// The std of one action dimension under gSDE for `obs`, from the actor's features `z`:
+/// `sqrt(sum_i z_i^2 s_ij^2 / |z|^2)`.
+fn sde_std(ppo: &Ppo, obs: &[f32], j: usize) -> f32 {
+    let mut cache = ppo.actor.cache(1);
+    ppo.actor.forward(obs, 1, &mut cache);
+    let z = ppo.actor.features(&cache, 1);
+    let (h, na) = (z.len(), ppo.actor.io().1);
+    let sum: f32 = (0..h)
+        .map(|i| z[i] * z[i] * (2.0 * ppo.log_std[i * na + j]).exp())
+        .sum();
+    (sum / z.iter().map(|x| x * x).sum::<f32>()).sqrt()
+}
+
+#[test]
+fn sde_noise_has_its_state_dependent_std_and_is_held_between_draws() {
+    let n = 4096;
+    let obs_one = [0.3f32, -0.5, 0.8];
+    let obs: Vec<f32> = obs_one.iter().copied().cycle().take(3 * n).collect();
+    let cfg = |every: usize| PpoConfig {
+        sde: true,
+        sde_sample_steps: every,
+        init_std: 0.5,
+        num_steps: 4,
+        ..small_config()
+    };
+    let (rewards, dones) = (vec![0.0; n], vec![false; n]);
+    let mut mean = vec![0.0; 2];
+    for every in [0, 1] {
+        let mut ppo = Ppo::new(cfg(every), n, 3, 3, 2, 11);
+        assert_eq!(
+            ppo.log_std.len(),
+            32 * 2,
+            "one log-std per feature and action"
+        );
+        // Every entry at init_std: every state's std is init_std.
+        assert!((sde_std(&ppo, &obs_one, 1) - 0.5).abs() < 1e-5);
+        // Entries apart, so that the std depends on the state.
+        for (k, l) in ppo.log_std.iter_mut().enumerate() {
+            *l = -1.5 + 0.1 * (k % 17) as f32;
+        }
+        let elsewhere = sde_std(&ppo, &[-0.9, 0.2, -0.4], 0);
+        assert!(
+            (elsewhere / sde_std(&ppo, &obs_one, 0) - 1.0).abs() > 0.01,
+            "the std does not depend on the state"
+        );
+        ppo.act_mean(&obs_one, 1, &mut mean);
+        let (mut first, mut second) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
+        ppo.act(&obs, &obs, &mut first);
+        ppo.record(&rewards, &dones);
+        ppo.act(&obs, &obs, &mut second);
+        // Over the environments' draws, the same state's noise has the std gSDE gives it.
+        for j in 0..2 {
+            let want = sde_std(&ppo, &obs_one, j);
+            let var: f32 = (0..n)
+                .map(|e| (first[2 * e + j] - mean[j]).powi(2))
+                .sum::<f32>()
+                / n as f32;
+            let got = var.sqrt();
+            assert!(
+                (got / want - 1.0).abs() < 0.05,
+                "action {j}: noise std {got}, gSDE std {want}"
+            );
+        }
+        let same = first.iter().zip(&second).filter(|(a, b)| a == b).count();
+        if every == 0 {
+            assert_eq!(
+                same,
+                2 * n,
+                "one draw per rollout: the same state, the same action"
+            );
+        } else {
+            assert_eq!(same, 0, "a draw every step: the same state, new noise");
+        }
+    }
+    // The rollout's log-probabilities are the update's: with a step too small to move the
+    // policy, no ratio leaves the clip range and the KL is zero.
+    let mut env = Pendulum::new(64, 3);
+    env.reset();
+    let mut ppo = Ppo::new(
+        PpoConfig {
+            sde: true,
+            learning_rate: 1e-12,
+            adaptive_lr: false,
+            epochs: 1,
+            minibatches: 1,
+            ..small_config()
+        },
+        64,
+        3,
+        3,
+        1,
+        5,
+    );
+    let mut actions = Vec::new();
+    let stats = ppo.iteration(&mut env, &mut actions, |_| {}).0;
+    assert_eq!(stats.clip_fraction, 0.0);
+    assert!(stats.kl.abs() < 1e-5, "kl {}", stats.kl);
+    assert!(stats.action_std > 0.0 && stats.action_std.is_finite());
+    // Features are needed: a network without hidden layers is refused by name.
+    let bad = PpoConfig {
+        sde: true,
+        actor_hidden: vec![],
+        ..small_config()
+    };
+    let err = bad.validate().unwrap_err();
+    assert!(err.contains("ppo.sde"), "{err}");
+}
+
+#[test]
+fn ppo_learns_with_state_dependent_exploration() {
+    learns(PpoConfig {
+        sde: true,
+        ..small_config()
+    });
+}
+
+#[test]
+fn an_sde_run_resumed_from_its_checkpoint_continues_bit_for_bit() {
+    use uprise_learn::checkpoint::{load, save};
+    let dir = std::env::temp_dir().join(format!("uprise-sde-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = PpoConfig {
+        sde: true,
+        sde_sample_steps: 7,
+        ..small_config()
+    };
+    let bits = |p: &Ppo| -> Vec<u32> {
+        let params = p.actor.params.iter().chain(&p.critic.params);
+        params.chain(&p.log_std).map(|x| x.to_bits()).collect()
+    };
+    let mut actions = Vec::new();
+    // Unstopped: three iterations.
+    let mut env = Pendulum::new(64, 8);
+    env.reset();
+    let mut whole = Ppo::new(cfg.clone(), 64, 3, 3, 1, 3);
+    for _ in 0..3 {
+        whole.iteration(&mut env, &mut actions, |_| {});
+    }
+    // Stopped after two, loaded into a fresh agent, one more. The pendulum's own state is
+    // carried over as it is (the trainer saves the environments beside the checkpoint).
+    let mut env = Pendulum::new(64, 8);
+    env.reset();
+    let mut first = Ppo::new(cfg.clone(), 64, 3, 3, 1, 3);
+    for _ in 0..2 {
+        first.iteration(&mut env, &mut actions, |_| {});
+    }
+    let path = dir.join("sde.safetensors");
+    save(&first, 2, &[], &path).unwrap();
+    let mut resumed = Ppo::new(cfg, 64, 3, 3, 1, 77);
+    load(&mut resumed, &path).unwrap();
+    resumed.iteration(&mut env, &mut actions, |_| {});
+    assert!(bits(&resumed) == bits(&whole), "the resumed run differs");
+    // A white-noise agent's checkpoint does not fit an sde agent, and the error says where.
+    let white = Ppo::new(small_config(), 64, 3, 3, 1, 3);
+    let white_path = dir.join("white.safetensors");
+    save(&white, 0, &[], &white_path).unwrap();
+    let e = load(&mut resumed, &white_path).unwrap_err().to_string();
+    assert!(
+        e.contains("white.safetensors") && e.contains("log_std"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
