@@ -80,9 +80,9 @@ pub struct PpoConfig {
     /// N(0, s_ij^2), held for `sde_sample_steps`. The features are scaled to unit RMS, so an
     /// action's std, `sqrt(sum_i z_i^2 s_ij^2 / |z|^2)`, is a mean of its column's entries
     /// weighted by the state; the log-std becomes an `[h][actions]` matrix, `init_std` in
-    /// every entry (so every state's std starts there). Between draws each environment runs a deterministic
-    /// policy, so the rollouts meet the closed loop the mean makes, which white noise at
-    /// every step masks. false (the paper's, and rsl_rl's) draws white noise.
+    /// every entry (so every state's std starts there). Between draws each environment runs
+    /// a deterministic policy, so the rollouts meet the closed loop the mean makes, which
+    /// white noise at every step masks. false (the paper's, and rsl_rl's) draws white noise.
     pub sde: bool,
     /// Rollout steps between fresh `theta` draws with `sde`; every rollout starts with one.
     /// 0: one draw per rollout.
@@ -422,9 +422,10 @@ fn sde_mean_square(z: &[f32]) -> f32 {
     (z.iter().map(|x| x * x).sum::<f32>() / z.len() as f32).max(1e-12)
 }
 
-/// gSDE: `d L / d log s_ij` into `grad` (`[h][actions]`) from `coef[r][j] = 2 var_rj
-/// dL/d var_rj` of each row: `d var_rj / d log s_ij = 2 z_ri^2 s_ij^2 / h`, so the gradient
-/// is `(s_ij^2 / h) sum_r z_ri^2 coef_rj / var_rj`; `coef` arrives divided by `var` already.
+/// gSDE: `d L / d log s_ij` into `grad` (`[h][actions]`) from each row's `coef[r][j] =
+/// 2 dL/d var_rj` and the scaled squared features `u^2` in `feat2` ([`sde_variance`]):
+/// `d var_rj / d log s_ij = 2 u_ri^2 s_ij^2 / h`, so the gradient is
+/// `(s_ij^2 / h) sum_r u_ri^2 coef_rj`.
 fn sde_log_std_grad(
     feat2: &[f32],
     coef: &[f32],
@@ -906,8 +907,8 @@ impl Ppo {
                     // dL/d lp = -A r (active) ; d lp / d mu_j = (a - mu) / s^2 ; d lp / d log s_j = z^2 - 1.
                     let dlp = if active { -adv * ratio * inv_b } else { 0.0 };
                     if sde {
-                        // d lp / d var = (d^2 / var - 1) / (2 var); the entropy bonus adds
-                        // -c / mb * d(log var / 2) / d var per row.
+                        // coef = 2 dL/d var: d lp / d var = (d^2 / var - 1) / (2 var), and the
+                        // entropy bonus -c / mb * log(var) / 2 per row adds -c / (2 mb var).
                         let entropy = self.cfg.entropy_coef * inv_b;
                         for j in 0..na {
                             let k = r * na + j;
@@ -955,14 +956,14 @@ impl Ppo {
                                 + (vo + (mo - mn) * (mo - mn)) / (2.0 * vn)
                                 - 0.5;
                         }
-                        continue;
-                    }
-                    for j in 0..na {
-                        let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
-                        kl_sum += log_std_ratio[j]
-                            + (old_std[j] * old_std[j] + (mo - mn) * (mo - mn))
-                                / (2.0 * std[j] * std[j])
-                            - 0.5;
+                    } else {
+                        for j in 0..na {
+                            let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
+                            kl_sum += log_std_ratio[j]
+                                + (old_std[j] * old_std[j] + (mo - mn) * (mo - mn))
+                                    / (2.0 * std[j] * std[j])
+                                - 0.5;
+                        }
                     }
                 }
                 if smooth {
