@@ -74,6 +74,12 @@ pub struct PpoConfig {
     /// whose mean jumps between targets at every step pays for it directly, not only through
     /// the sampled actions' action-rate reward.
     pub smoothness_coef: f32,
+    /// Which difference of the mean the smoothness loss prices: 1, CAPS' `mu(s_t) -
+    /// mu(s_t+1)`; 2, the second difference `mu(s_t-1) - 2 mu(s_t) + mu(s_t+1)` over three
+    /// consecutive states of one episode. A mean that alternates between two targets at
+    /// every step has a second difference twice its first; a steady swing, such as turning
+    /// over, has almost none, so the second prices chatter and leaves deliberate motion.
+    pub smoothness_order: usize,
     /// Draw the action noise state-dependent (gSDE, Raffin et al. 2022) instead of white:
     /// `eps = theta^T z(s) / |z(s)|` over the actor's last hidden layer `z` (width `h`;
     /// the noise trains no feature), with a matrix `theta` per environment whose entries are
@@ -114,6 +120,7 @@ impl Default for PpoConfig {
             obs_normalization: false,
             value_normalization: false,
             smoothness_coef: 0.0,
+            smoothness_order: 1,
             sde: false,
             sde_sample_steps: 0,
         }
@@ -122,10 +129,10 @@ impl Default for PpoConfig {
 
 impl PpoConfig {
     /// Rows of the actor's minibatch pass: the `mb` samples, followed (for the smoothness
-    /// loss) by their successors.
+    /// loss) by their successors and (second differences) their predecessors.
     fn actor_rows(&self, mb: usize) -> usize {
         if self.smoothness_coef > 0.0 {
-            2 * mb
+            (1 + self.smoothness_order.clamp(1, 2)) * mb
         } else {
             mb
         }
@@ -187,6 +194,12 @@ impl PpoConfig {
             self.smoothness_coef,
         )?;
         require(
+            (1..=2).contains(&self.smoothness_order),
+            "ppo.smoothness_order",
+            "1 or 2",
+            self.smoothness_order,
+        )?;
+        require(
             !self.sde || !self.actor_hidden.is_empty(),
             "ppo.sde",
             "false without hidden layers (ppo.actor_hidden = [])",
@@ -226,8 +239,9 @@ pub struct UpdateStats {
     pub clip_fraction: f32,
     /// Mean action std.
     pub action_std: f32,
-    /// Mean `|mu(s_t) - mu(s_t+1)|^2` over the consecutive pairs of the minibatches (NaN
-    /// when `smoothness_coef` is 0: it is only computed for the loss).
+    /// Mean `|mu(s_t) - mu(s_t+1)|^2` over the consecutive pairs of the minibatches, or of
+    /// the second differences with `smoothness_order` 2 (NaN when `smoothness_coef` is 0: it
+    /// is only computed for the loss).
     pub smoothness: f32,
 }
 
@@ -257,6 +271,8 @@ struct Batch {
     /// Each sample's successor in the rollout (itself where the episode ends or the rollout
     /// does), and whether it is one.
     next: Vec<usize>,
+    /// Each sample's predecessor (second differences), like `next`.
+    prev: Vec<usize>,
     has_next: Vec<f32>,
     critic_obs: Vec<f32>,
     d_mu: Vec<f32>,
@@ -504,6 +520,7 @@ impl Ppo {
         let batch = Batch {
             obs: vec![0.0; actor_rows * n_obs],
             next: vec![0; mb],
+            prev: vec![0; mb],
             has_next: vec![0.0; mb],
             critic_obs: vec![0.0; mb * n_critic],
             d_mu: vec![0.0; actor_rows * n_act],
@@ -814,7 +831,7 @@ impl Ppo {
         let mut stats = UpdateStats::default();
         let mut count = 0.0f32;
         let (n_envs, coef) = (self.n_envs, self.cfg.smoothness_coef);
-        let smooth = coef > 0.0;
+        let (smooth, order) = (coef > 0.0, self.cfg.smoothness_order.clamp(1, 2));
         let actor_rows = self.cfg.actor_rows(mb);
         if self.batch.obs.len() < actor_rows * n_obs {
             // The loss was switched on after this agent was made (its buffers are sized by
@@ -834,14 +851,23 @@ impl Ppo {
                 gather_rows(&mut self.batch.critic_obs, &s.critic_obs, ids, n_critic);
                 if smooth {
                     // A sample's successor is the same env's next step, unless its episode
-                    // ended there (the next observation is a new fall's) or the rollout did.
+                    // ended there (the next observation is a new fall's) or the rollout did;
+                    // its predecessor the step before, unless that one ended an episode.
                     for (k, &i) in ids.iter().enumerate() {
-                        let has = i + n_envs < total && s.dones[i] == 0.0;
+                        let next = i + n_envs < total && s.dones[i] == 0.0;
+                        let prev = i >= n_envs && s.dones[i.saturating_sub(n_envs)] == 0.0;
+                        let has = next && (order == 1 || prev);
                         self.batch.next[k] = if has { i + n_envs } else { i };
+                        self.batch.prev[k] = if has && order == 2 { i - n_envs } else { i };
                         self.batch.has_next[k] = if has { 1.0 } else { 0.0 };
                     }
                     let next = &self.batch.next[..mb];
                     gather_rows(&mut self.batch.obs[mb * n_obs..], &s.obs, next, n_obs);
+                    if order == 2 {
+                        let prev = &self.batch.prev[..mb];
+                        let rows = &mut self.batch.obs[2 * mb * n_obs..];
+                        gather_rows(rows, &s.obs, prev, n_obs);
+                    }
                 }
                 // The two networks side by side, one per core (see `mlp::serial`).
                 let (actor, critic) = (&self.actor, &self.critic);
@@ -966,7 +992,7 @@ impl Ppo {
                         }
                     }
                 }
-                if smooth {
+                if smooth && order == 1 {
                     // L_s = coef / mb * sum over pairs |mu - mu_next|^2, on both ends of a pair.
                     let (d_now, d_next) = self.batch.d_mu[..2 * mb * na].split_at_mut(mb * na);
                     let (now, next) = mu.split_at(mb * na);
@@ -983,6 +1009,26 @@ impl Ppo {
                         }
                     }
                     stats.smoothness += sum / pairs.max(1.0);
+                } else if smooth {
+                    // L_s = coef / mb * sum over triples |mu_prev - 2 mu + mu_next|^2.
+                    let (d_now, rest) = self.batch.d_mu[..3 * mb * na].split_at_mut(mb * na);
+                    let (d_next, d_prev) = rest.split_at_mut(mb * na);
+                    let (now, rest) = mu.split_at(mb * na);
+                    let (next, prev) = rest.split_at(mb * na);
+                    let (mut sum, mut triples) = (0.0f32, 0.0f32);
+                    let scale = 2.0 * coef * inv_b;
+                    for r in 0..mb {
+                        let has = self.batch.has_next[r];
+                        triples += has;
+                        for j in r * na..(r + 1) * na {
+                            let d = has * (prev[j] - 2.0 * now[j] + next[j]);
+                            sum += d * d;
+                            d_now[j] -= 2.0 * scale * d;
+                            d_next[j] = scale * d;
+                            d_prev[j] = scale * d;
+                        }
+                    }
+                    stats.smoothness += sum / triples.max(1.0);
                 }
                 if sde {
                     let (feat2, coef) = (&self.batch.feat2, &self.batch.coef);

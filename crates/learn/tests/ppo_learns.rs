@@ -552,10 +552,21 @@ impl VecEnv for Flicker {
 /// Trains on `Flicker` and returns the actor's parameters, the last update's statistics and
 /// the deterministic actions' jump `|mu(+1) - mu(-1)|`.
 fn train_flicker(coef: f32, episode: usize, iterations: usize) -> (Vec<f32>, f32, f32) {
+    train_flicker_order(coef, 1, episode, iterations)
+}
+
+/// [`train_flicker`] with the smoothness loss of the given order.
+fn train_flicker_order(
+    coef: f32,
+    order: usize,
+    episode: usize,
+    iterations: usize,
+) -> (Vec<f32>, f32, f32) {
     let mut env = Flicker::new(32, episode);
     env.reset();
     let cfg = PpoConfig {
         smoothness_coef: coef,
+        smoothness_order: order,
         ..small_config()
     };
     let mut ppo = Ppo::new(cfg, 32, 2, 2, 1, 5);
@@ -822,4 +833,50 @@ fn an_sde_run_resumed_from_its_checkpoint_continues_bit_for_bit() {
         "{e}"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_second_difference_loss_prices_chatter_and_needs_three_steps_of_one_episode() {
+    let (_, _, jump_off) = train_flicker(0.0, 1000, 60);
+    let (_, on, jump_on) = train_flicker_order(0.5, 2, 1000, 60);
+    eprintln!("jump without the loss {jump_off:.3}, with the second difference {jump_on:.3} (|d2mu|^2 {on:.4})");
+    assert!(
+        jump_on < 0.5 * jump_off,
+        "the second-difference loss did not pull the means together: {jump_on} vs {jump_off}"
+    );
+    // A mean alternating by J has second differences of 2 J.
+    assert!(
+        (on - 4.0 * jump_on * jump_on).abs() < 0.1 + 0.5 * on,
+        "{on} vs {jump_on}"
+    );
+    // Episodes of two steps have pairs but no triples: the loss is zero, and the training
+    // is that without it (up to the rounding of the actor's longer batch).
+    let (p_off, _, _) = train_flicker(0.0, 2, 2);
+    let (p_on, none, _) = train_flicker_order(2.0, 2, 2, 2);
+    assert_eq!(none, 0.0, "triples across an episode's end were counted");
+    let change = p_off
+        .iter()
+        .zip(&p_on)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        change < 1e-6,
+        "a loss with no triples changed the training: {change}"
+    );
+    let (p_pairs, _, _) = train_flicker_order(2.0, 1, 2, 2);
+    let pairs_change = p_off
+        .iter()
+        .zip(&p_pairs)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        pairs_change > 1e-4,
+        "the first difference has pairs here: {pairs_change}"
+    );
+    let bad = PpoConfig {
+        smoothness_order: 3,
+        ..small_config()
+    };
+    let err = bad.validate().unwrap_err();
+    assert!(err.contains("ppo.smoothness_order"), "{err}");
 }
