@@ -549,6 +549,14 @@ impl VecEnv for Flicker {
     }
 }
 
+/// The largest entry-wise difference of two parameter vectors.
+fn largest_change(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max)
+}
+
 /// Trains on `Flicker` and returns the actor's parameters, the last update's statistics and
 /// the deterministic actions' jump `|mu(+1) - mu(-1)|`.
 fn train_flicker(coef: f32, episode: usize, iterations: usize) -> (Vec<f32>, f32, f32) {
@@ -602,12 +610,6 @@ fn the_smoothness_loss_prices_a_mean_that_jumps_between_steps_of_one_episode() {
     // Episodes of one step have no consecutive pairs: the loss is zero and the training is
     // that without it, up to the rounding of the actor's longer batch (which chaotic training
     // grows: 3e-8 after 1 iteration, 1e-3 after 20); with pairs, two iterations move it by more.
-    let largest_change = |a: &[f32], b: &[f32]| {
-        a.iter()
-            .zip(b)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max)
-    };
     let (p_off, _, _) = train_flicker(0.0, 1, 2);
     let (p_on, none, _) = train_flicker(2.0, 1, 2);
     assert_eq!(none, 0.0, "pairs across an episode's end were counted");
@@ -854,21 +856,13 @@ fn the_second_difference_loss_prices_chatter_and_needs_three_steps_of_one_episod
     let (p_off, _, _) = train_flicker(0.0, 2, 2);
     let (p_on, none, _) = train_flicker_order(2.0, 2, 2, 2);
     assert_eq!(none, 0.0, "triples across an episode's end were counted");
-    let change = p_off
-        .iter()
-        .zip(&p_on)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let change = largest_change(&p_off, &p_on);
     assert!(
         change < 1e-6,
         "a loss with no triples changed the training: {change}"
     );
     let (p_pairs, _, _) = train_flicker_order(2.0, 1, 2, 2);
-    let pairs_change = p_off
-        .iter()
-        .zip(&p_pairs)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let pairs_change = largest_change(&p_off, &p_pairs);
     assert!(
         pairs_change > 1e-4,
         "the first difference has pairs here: {pairs_change}"
