@@ -77,8 +77,8 @@ pub struct PpoConfig {
     /// Which difference of the mean the smoothness loss prices: 1, CAPS' `mu(s_t) -
     /// mu(s_t+1)`; 2, the second difference `mu(s_t-1) - 2 mu(s_t) + mu(s_t+1)` over three
     /// consecutive states of one episode. A mean that alternates between two targets at
-    /// every step has a second difference twice its first; a steady swing, such as turning
-    /// over, has almost none, so the second prices chatter and leaves deliberate motion.
+    /// every step has a second difference twice its first; a swing at a steady rate has
+    /// none. So against motion the second prices chatter more than the first does.
     pub smoothness_order: usize,
     /// Draw the action noise state-dependent (gSDE, Raffin et al. 2022) instead of white:
     /// `eps = theta^T z(s) / |z(s)|` over the actor's last hidden layer `z` (width `h`;
