@@ -666,7 +666,11 @@ impl Ppo {
             }
             let z = self.actor.features(&self.actor_cache, n);
             let b = &mut self.batch;
-            sde_scaled_var(&self.log_std, h, &mut b.std2);
+            if t == 0 {
+                // The log-std holds through a rollout (the update changes it, and uses
+                // `std2` itself), so its variances are set once per rollout.
+                sde_scaled_var(&self.log_std, h, &mut b.std2);
+            }
             sde_variance(z, &b.std2, n, h, na, &mut b.feat2, &mut b.var);
             for e in 0..n {
                 // eps = theta^T u / sqrt(h), u = z / rms(z), built in the action row.
