@@ -31,7 +31,10 @@ impl Batch {
     /// Steps every environment `substeps` times, in parallel on the current rayon pool.
     pub fn step<G: Ground + ?Sized>(&mut self, ground: &G, substeps: usize) {
         let model = &*self.model;
-        self.envs.par_iter_mut().with_min_len(4).for_each(|d| {
+        // One env per task: stealing then balances envs of unequal cost (contacts) to the
+        // end, where rayon's default leaves (a quarter of the batch each) can leave a thread
+        // idle.
+        self.envs.par_iter_mut().with_max_len(1).for_each(|d| {
             for _ in 0..substeps {
                 step(model, d, ground);
             }

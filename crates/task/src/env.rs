@@ -575,6 +575,9 @@ impl RecoveryEnv {
             .zip(critic.par_chunks_mut(ctx.num_critic_obs))
             .zip(rewards.par_iter_mut().zip(dones.par_iter_mut()))
             .zip(slots)
+            // Small tasks, so that a step that also drops a fall (hundreds of physics steps)
+            // is balanced by stealing instead of holding up a quarter of the batch.
+            .with_max_len(8)
             .for_each(
                 |(((((e, (a, m)), o), c), (r, done)), ((slot, rng), uses))| {
                     // The slot the last step's resets spent is dropped again here, among the

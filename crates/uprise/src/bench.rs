@@ -51,8 +51,8 @@ pub enum BenchCommand {
         /// Timed steps per scene.
         #[arg(long, default_value_t = 20_000, value_parser = crate::count_in::<usize>(1, 1 << 30))]
         steps: usize,
-        /// Environments for the thread-scaling measurement.
-        #[arg(long, default_value_t = 256, value_parser = crate::count_in::<usize>(1, 1 << 20))]
+        /// Environments for the thread-scaling measurement (0: skip it).
+        #[arg(long, default_value_t = 256, value_parser = crate::count_in::<usize>(0, 1 << 20))]
         envs: usize,
         /// Skip the MuJoCo baseline.
         #[arg(long)]
@@ -338,7 +338,7 @@ fn bench_sim(
                 ),
             }
         }
-        if !scenes.iter().any(|s| s == "flailing") {
+        if envs == 0 || !scenes.iter().any(|s| s == "flailing") {
             continue;
         }
         let chunks = (steps / CHUNK / envs).max(5);
