@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# Re-make docs/report from the committed policies: every results folder it reads (each an
+# `uprise eval` of a policy under policies/), then `uprise report` of those folders and the
+# policies' training logs. Folders already under results/ are kept, so an interrupted run
+# goes on where it stopped; the report is written to a scratch folder first and replaces
+# docs/report only when it is complete.
+# Usage: tools/remake_report.sh [OUT]   (from anywhere; OUT defaults to docs/report)
+# UPRISE names the binary (default: target/release/uprise, built if missing).
+# It took 47 minutes on one core of a 2-core host, beside other work (thirty-second session).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=${1:-docs/report}
+uprise=${UPRISE:-target/release/uprise}
+[ -x "$uprise" ] || cargo build --release
+mkdir -p results
+
+ev() {  # ev FOLDER EVAL-ARGS...
+  local dir=results/$1
+  shift
+  [ -f "$dir/metrics.json" ] && return 0
+  rm -rf "$dir"
+  echo "eval $dir"
+  "$uprise" eval "$@" --out "$dir" | tail -n 1
+}
+
+for p in go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3 \
+  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05 \
+  kyon-ed-seed2-smooth2 kyon-baseline kyon-baseline-fixed-s23; do
+  ev "$p-flat" --policy "policies/$p" --episodes 2048
+done
+ev go2w-ed-flat --policy policies/go2w-default --episodes 2048
+ev go2w-baseline-flat --policy policies/go2w-baseline-1000 --episodes 2048
+ev kyon-dc-flat --policy policies/kyon-dc --episodes 2048
+ev go2w-ed-mixed --policy policies/go2w-default --episodes 500 --terrain mixed
+ev go2w-baseline-mixed --policy policies/go2w-baseline-1000 --episodes 500 --terrain mixed
+for p in kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-baseline kyon-dc; do
+  ev "$p-mixed" --policy "policies/$p" --episodes 500 --terrain mixed
+done
+ev go2w-ed-pushes --policy policies/go2w-default --episodes 256 --pushes 3 --push-speed 1.0 --push-interval 2
+# The policies on DC motors: Go2-W's on the DC settings, KYON's ideal-motor baseline on KYON's.
+ev go2w-ed-dc --policy policies/go2w-default --robot assets/robots/dc/go2w.toml --episodes 2048
+ev go2w-baseline-dc --policy policies/go2w-baseline-1000 --robot assets/robots/dc/go2w.toml --episodes 2048
+ev kyon-baseline-dc --policy policies/kyon-baseline --robot policies/kyon-dc/kyon.toml --episodes 2048
+
+results=(
+  go2w-ed-flat go2w-baseline-flat go2w-fixed-s22-flat go2w-baseline-fixed-s24-flat
+  go2w-driven-s24-seed3-flat go2w-fixed-s24-seed3-flat go2w-baseline-driven-s24-seed3-flat
+  go2w-baseline-fixed-s24-seed3-flat go2w-ed-mixed go2w-baseline-mixed go2w-ed-pushes
+  kyon-ed-default-flat kyon-ed-std05-flat kyon-ed-seed2-smooth2-flat kyon-baseline-flat
+  kyon-baseline-fixed-s23-flat kyon-ed-default-mixed kyon-ed-std05-mixed
+  kyon-ed-seed2-smooth2-mixed kyon-baseline-mixed go2w-ed-dc go2w-baseline-dc kyon-baseline-dc
+  kyon-dc-flat kyon-dc-mixed
+)
+runs=(
+  go2w-default go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3
+  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05
+  kyon-ed-seed2-smooth2 kyon-baseline kyon-baseline-fixed-s23 kyon-dc
+)
+scratch=$(mktemp -d)
+"$uprise" report "${results[@]/#/results/}" "${runs[@]/#/policies/}" --out "$scratch/report"
+rm -rf "$out"
+mv "$scratch/report" "$out"
+rmdir "$scratch"
+echo "report: $out/report.md"
