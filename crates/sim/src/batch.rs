@@ -32,8 +32,8 @@ impl Batch {
     pub fn step<G: Ground + ?Sized>(&mut self, ground: &G, substeps: usize) {
         let model = &*self.model;
         // One env per task: stealing then balances envs of unequal cost (contacts) to the
-        // end, where rayon's default leaves (a quarter of the batch each) can leave a thread
-        // idle.
+        // end. Rayon's adaptive split, unless work is stolen, leaves pieces of about a quarter
+        // of the batch on two threads, and one of costly envs can keep a thread busy alone.
         self.envs.par_iter_mut().with_max_len(1).for_each(|d| {
             for _ in 0..substeps {
                 step(model, d, ground);
