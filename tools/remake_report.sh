@@ -6,7 +6,7 @@
 # docs/report only when it is complete.
 # Usage: tools/remake_report.sh [OUT]   (from anywhere; OUT defaults to docs/report)
 # UPRISE names the binary (default: target/release/uprise, built if missing).
-# It took 47 minutes on one core of a 2-core host, beside other work (thirty-second session).
+# The first full run took 47 minutes on one core of a 2-core host, beside other work.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-docs/report}
@@ -25,7 +25,8 @@ ev() {  # ev FOLDER EVAL-ARGS...
 
 for p in go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3 \
   go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05 \
-  kyon-ed-seed2-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline kyon-baseline-fixed-s23; do
+  kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline \
+  kyon-baseline-fixed-s23; do
   ev "$p-flat" --policy "policies/$p" --episodes 2048
 done
 ev go2w-ed-flat --policy policies/go2w-default --episodes 2048
@@ -33,8 +34,8 @@ ev go2w-baseline-flat --policy policies/go2w-baseline-1000 --episodes 2048
 ev kyon-dc-flat --policy policies/kyon-dc --episodes 2048
 ev go2w-ed-mixed --policy policies/go2w-default --episodes 500 --terrain mixed
 ev go2w-baseline-mixed --policy policies/go2w-baseline-1000 --episodes 500 --terrain mixed
-for p in kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline \
-  kyon-dc; do
+for p in kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 \
+  kyon-ed-std05-seed3-smooth2 kyon-baseline kyon-dc; do
   ev "$p-mixed" --policy "policies/$p" --episodes 500 --terrain mixed
 done
 ev go2w-ed-pushes --policy policies/go2w-default --episodes 256 --pushes 3 --push-speed 1.0 --push-interval 2
@@ -47,16 +48,17 @@ results=(
   go2w-ed-flat go2w-baseline-flat go2w-fixed-s22-flat go2w-baseline-fixed-s24-flat
   go2w-driven-s24-seed3-flat go2w-fixed-s24-seed3-flat go2w-baseline-driven-s24-seed3-flat
   go2w-baseline-fixed-s24-seed3-flat go2w-ed-mixed go2w-baseline-mixed go2w-ed-pushes
-  kyon-ed-default-flat kyon-ed-std05-flat kyon-ed-seed2-smooth2-flat
+  kyon-ed-default-flat kyon-ed-std05-flat kyon-ed-seed2-smooth2-flat kyon-ed-std05-smooth2-flat
   kyon-ed-std05-seed3-smooth2-flat kyon-baseline-flat kyon-baseline-fixed-s23-flat
   kyon-ed-default-mixed kyon-ed-std05-mixed kyon-ed-seed2-smooth2-mixed
-  kyon-ed-std05-seed3-smooth2-mixed kyon-baseline-mixed go2w-ed-dc go2w-baseline-dc kyon-baseline-dc
+  kyon-ed-std05-smooth2-mixed kyon-ed-std05-seed3-smooth2-mixed kyon-baseline-mixed go2w-ed-dc go2w-baseline-dc kyon-baseline-dc
   kyon-dc-flat kyon-dc-mixed
 )
 runs=(
   go2w-default go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3
   go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05
-  kyon-ed-seed2-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline kyon-baseline-fixed-s23 kyon-dc
+  kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline
+  kyon-baseline-fixed-s23 kyon-dc
 )
 scratch=$(mktemp -d)
 "$uprise" report "${results[@]/#/results/}" "${runs[@]/#/policies/}" --out "$scratch/report"
