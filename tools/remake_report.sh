@@ -6,7 +6,7 @@
 # docs/report only when it is complete.
 # Usage: tools/remake_report.sh [OUT]   (from anywhere; OUT defaults to docs/report)
 # UPRISE names the binary (default: target/release/uprise, built if missing).
-# The first full run took 47 minutes on one core of a 2-core host, beside other work.
+# Its evaluations and report took 47 minutes on one core of a 2-core host, beside other work.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-docs/report}
