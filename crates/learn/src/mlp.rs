@@ -80,8 +80,11 @@ fn expm1_nonpositive(x: f32) -> f32 {
         + 0.166_666_65)
         * r
         + 0.5;
-    // e^x - 1 = 2^n (r + z p) + (2^n - 1): exact cancellation-free at n = 0.
-    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // e^x - 1 = 2^n (r + z p) + (2^n - 1): exact cancellation-free at n = 0. 2^n from the
+    // bits of `n + 1.5 * 2^23`, whose low mantissa bits hold the integer `n` (-126..=0):
+    // `n as i32` would saturate and test for NaN per element, which keeps the loop scalar.
+    let n_bits = (n + 12_582_912.0).to_bits().wrapping_sub(0x4B40_0000);
+    let two_n = f32::from_bits(n_bits.wrapping_add(127) << 23);
     (r + z * p) * two_n + (two_n - 1.0)
 }
 
@@ -420,7 +423,10 @@ fn sum_rows(m: &[f32], cols: usize, acc: &mut [f32]) {
     if parallel() && m.len() >= PAR_ELEMENTS && cols > BLOCK {
         acc.par_chunks_mut(BLOCK).enumerate().for_each(block);
     } else {
-        acc.chunks_mut(BLOCK).enumerate().for_each(block);
+        // One pass over the rows, all columns at once (each still summed in row order).
+        for row in m.chunks_exact(cols) {
+            acc.iter_mut().zip(row).for_each(|(a, v)| *a += v);
+        }
     }
 }
 
