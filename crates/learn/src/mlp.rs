@@ -423,10 +423,8 @@ fn sum_rows(m: &[f32], cols: usize, acc: &mut [f32]) {
     if parallel() && m.len() >= PAR_ELEMENTS && cols > BLOCK {
         acc.par_chunks_mut(BLOCK).enumerate().for_each(block);
     } else {
-        // One pass over the rows, all columns at once (each still summed in row order).
-        for row in m.chunks_exact(cols) {
-            acc.iter_mut().zip(row).for_each(|(a, v)| *a += v);
-        }
+        // One block of every column: one pass over the rows.
+        block((0, acc));
     }
 }
 
