@@ -14,46 +14,40 @@ uprise=${UPRISE:-target/release/uprise}
 [ -x "$uprise" ] || cargo build --release
 mkdir -p results
 
+results=()  # the report's results folders, in its order
 ev() {  # ev FOLDER EVAL-ARGS...
   local dir=results/$1
   shift
+  results+=("$dir")
   [ -f "$dir/metrics.json" ] && return 0
   rm -rf "$dir"
   echo "eval $dir"
   "$uprise" eval "$@" --out "$dir" | tail -n 1
 }
 
-for p in go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3 \
-  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05 \
-  kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline \
-  kyon-baseline-fixed-s23; do
-  ev "$p-flat" --policy "policies/$p" --episodes 2048
-done
 ev go2w-ed-flat --policy policies/go2w-default --episodes 2048
 ev go2w-baseline-flat --policy policies/go2w-baseline-1000 --episodes 2048
-ev kyon-dc-flat --policy policies/kyon-dc --episodes 2048
+for p in go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3 \
+  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3; do
+  ev "$p-flat" --policy "policies/$p" --episodes 2048
+done
 ev go2w-ed-mixed --policy policies/go2w-default --episodes 500 --terrain mixed
 ev go2w-baseline-mixed --policy policies/go2w-baseline-1000 --episodes 500 --terrain mixed
-for p in kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 \
-  kyon-ed-std05-seed3-smooth2 kyon-baseline kyon-dc; do
+ev go2w-ed-pushes --policy policies/go2w-default --episodes 256 --pushes 3 --push-speed 1.0 --push-interval 2
+kyon=(kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 kyon-ed-std05-seed3-smooth2)
+for p in "${kyon[@]}" kyon-baseline kyon-baseline-fixed-s23; do
+  ev "$p-flat" --policy "policies/$p" --episodes 2048
+done
+for p in "${kyon[@]}" kyon-baseline; do
   ev "$p-mixed" --policy "policies/$p" --episodes 500 --terrain mixed
 done
-ev go2w-ed-pushes --policy policies/go2w-default --episodes 256 --pushes 3 --push-speed 1.0 --push-interval 2
 # The policies on DC motors: Go2-W's on the DC settings, KYON's ideal-motor baseline on KYON's.
 ev go2w-ed-dc --policy policies/go2w-default --robot assets/robots/dc/go2w.toml --episodes 2048
 ev go2w-baseline-dc --policy policies/go2w-baseline-1000 --robot assets/robots/dc/go2w.toml --episodes 2048
 ev kyon-baseline-dc --policy policies/kyon-baseline --robot policies/kyon-dc/kyon.toml --episodes 2048
+ev kyon-dc-flat --policy policies/kyon-dc --episodes 2048
+ev kyon-dc-mixed --policy policies/kyon-dc --episodes 500 --terrain mixed
 
-results=(
-  go2w-ed-flat go2w-baseline-flat go2w-fixed-s22-flat go2w-baseline-fixed-s24-flat
-  go2w-driven-s24-seed3-flat go2w-fixed-s24-seed3-flat go2w-baseline-driven-s24-seed3-flat
-  go2w-baseline-fixed-s24-seed3-flat go2w-ed-mixed go2w-baseline-mixed go2w-ed-pushes
-  kyon-ed-default-flat kyon-ed-std05-flat kyon-ed-seed2-smooth2-flat kyon-ed-std05-smooth2-flat
-  kyon-ed-std05-seed3-smooth2-flat kyon-baseline-flat kyon-baseline-fixed-s23-flat
-  kyon-ed-default-mixed kyon-ed-std05-mixed kyon-ed-seed2-smooth2-mixed
-  kyon-ed-std05-smooth2-mixed kyon-ed-std05-seed3-smooth2-mixed kyon-baseline-mixed go2w-ed-dc go2w-baseline-dc kyon-baseline-dc
-  kyon-dc-flat kyon-dc-mixed
-)
 runs=(
   go2w-default go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3
   go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05
@@ -61,7 +55,7 @@ runs=(
   kyon-baseline-fixed-s23 kyon-dc
 )
 scratch=$(mktemp -d)
-"$uprise" report "${results[@]/#/results/}" "${runs[@]/#/policies/}" --out "$scratch/report"
+"$uprise" report "${results[@]}" "${runs[@]/#/policies/}" --out "$scratch/report"
 rm -rf "$out"
 mv "$scratch/report" "$out"
 rmdir "$scratch"
