@@ -12,7 +12,7 @@
 
 use glam::DVec3;
 
-use crate::crba::{self, for_each_ancestor};
+use crate::crba;
 use crate::data::{Contact, Data};
 use crate::model::{Model, SolverSpace};
 
@@ -119,38 +119,66 @@ fn add_limit_row(
 /// to the root, and so does its solve: the cost is the path's length squared, not `nv`
 /// times the tree's depth. Consecutive rows on the same path (a contact's three) are solved
 /// together.
+///
+/// The solve runs root-ward along the path in gather form: entry `m` of the path takes
+/// its subtractions from the entries below it in a register, `u_m = J_m - sum_(p < m)
+/// L_(p, m) u_p`, and is stored once (the scatter form, each entry pushing into all its
+/// ancestors, stored an entry per ancestor). The subtractions come in the same order, so
+/// the bits are the same.
 fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
     let nv = model.nv;
+    let Data {
+        efc_leaf,
+        efc_j,
+        efc_z,
+        qld,
+        qld_isqrt,
+        efc_path_u,
+        efc_path_row,
+        ..
+    } = data;
     let mut r = from;
     while r < to {
-        let leaf = data.efc_leaf[r];
-        if r + 3 <= to && data.efc_leaf[r + 1] == leaf && data.efc_leaf[r + 2] == leaf {
-            let (z0, rest) = data.efc_z[r * nv..(r + 3) * nv].split_at_mut(nv);
-            let (z1, z2) = rest.split_at_mut(nv);
-            z0.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
-            z1.copy_from_slice(&data.efc_j[(r + 1) * nv..(r + 2) * nv]);
-            z2.copy_from_slice(&data.efc_j[(r + 2) * nv..(r + 3) * nv]);
-            for &i in model.dof_path(leaf) {
-                let (a, b, c) = (z0[i], z1[i], z2[i]);
-                for_each_ancestor(model, &data.qld, i, |j, l| {
-                    z0[j] -= l * a;
-                    z1[j] -= l * b;
-                    z2[j] -= l * c;
-                });
-                let s = data.qld_isqrt[i];
-                (z0[i], z1[i], z2[i]) = (a * s, b * s, c * s);
+        let leaf = efc_leaf[r];
+        let path = model.dof_path(leaf);
+        // Where row `path[p]`'s entry for column `path[m]` sits: `row[p] + m`.
+        for (p, &i) in path.iter().enumerate() {
+            efc_path_row[p] = model.dof_path_adr[i] - p;
+        }
+        let rows = &efc_path_row[..path.len()];
+        let k = if r + 3 <= to && efc_leaf[r + 1] == leaf && efc_leaf[r + 2] == leaf {
+            3
+        } else {
+            1
+        };
+        let z = &mut efc_z[r * nv..(r + k) * nv];
+        z.iter_mut().for_each(|x| *x = 0.0);
+        let jr = &efc_j[r * nv..(r + k) * nv];
+        let u = &mut efc_path_u[..path.len()];
+        for (m, &i) in path.iter().enumerate() {
+            let s = qld_isqrt[i];
+            if k == 3 {
+                let mut acc = [jr[i], jr[nv + i], jr[2 * nv + i]];
+                for (up, &row) in u[..m].iter().zip(rows) {
+                    let l = qld[row + m];
+                    for q in 0..3 {
+                        acc[q] -= l * up[q];
+                    }
+                }
+                u[m] = acc;
+                for q in 0..3 {
+                    z[q * nv + i] = acc[q] * s;
+                }
+            } else {
+                let mut acc = jr[i];
+                for (up, &row) in u[..m].iter().zip(rows) {
+                    acc -= qld[row + m] * up[0];
+                }
+                u[m][0] = acc;
+                z[i] = acc * s;
             }
-            r += 3;
-            continue;
         }
-        let z = &mut data.efc_z[r * nv..(r + 1) * nv];
-        z.copy_from_slice(&data.efc_j[r * nv..(r + 1) * nv]);
-        for &i in model.dof_path(leaf) {
-            let zi = z[i];
-            for_each_ancestor(model, &data.qld, i, |j, l| z[j] -= l * zi);
-            z[i] = zi * data.qld_isqrt[i];
-        }
-        r += 1;
+        r += k;
     }
 }
 
@@ -215,16 +243,16 @@ fn prepare_rows(
     }
 }
 
-/// `D^-1/2 Z` transposed into `efc_zt` (dof-major, stride `n`) for rows `from..from + n`:
+/// `D^-1/2 Z` transposed into `efc_zt` (dof-major, stride `stride >= n`, zero past `n`) for rows `from..from + n`:
 /// the start of `W`'s root-down half.
-fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize) {
+fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize, stride: usize) {
     let nv = model.nv;
-    let zt = &mut data.efc_zt[..nv * n];
+    let zt = &mut data.efc_zt[..nv * stride];
     zt.iter_mut().for_each(|x| *x = 0.0);
     for r in 0..n {
         let row = from + r;
         for &k in model.dof_path(data.efc_leaf[row]) {
-            zt[k * n + r] = data.efc_z[row * nv + k] * data.qld_isqrt[k];
+            zt[k * stride + r] = data.efc_z[row * nv + k] * data.qld_isqrt[k];
         }
     }
 }
@@ -300,26 +328,41 @@ fn delassus(model: &Model, data: &mut Data, ncon: usize, nrow: usize) {
     }
 }
 
+/// Rows [`mobility_rows`] solves together (an AVX-512 register of `f64`).
+const LANES: usize = 8;
+
 /// `W_r = M^-1 J_r^T = L^-1 D^-1/2 z_r` for rows `from..nrow`: the root-down half of the
 /// solve, all rows at once (dof-major, so the inner loops run over rows and vectorise).
 fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
     let nv = model.nv;
     let n = nrow - from;
-    transpose_z(model, data, from, n);
-    let x = &mut data.efc_zt[..nv * n];
+    // Whole registers per dof: the padding rows are zero and stay so.
+    let stride = n.next_multiple_of(LANES);
+    transpose_z(model, data, from, n, stride);
+    let x = &mut data.efc_zt[..nv * stride];
     for i in 0..nv {
         let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
-        let (lo, hi) = x.split_at_mut(i * n);
-        let xi = &mut hi[..n];
-        for (l, &j) in row[1..].iter().zip(&model.dof_path(i)[1..]) {
-            for (xi, xj) in xi.iter_mut().zip(&lo[j * n..(j + 1) * n]) {
-                *xi -= l * xj;
+        let ancestors = row[1..].iter().zip(&model.dof_path(i)[1..]);
+        let (lo, hi) = x.split_at_mut(i * stride);
+        // Eight rows at a time, all of dof i's ancestors subtracted in registers before one
+        // store: a pass per ancestor stored each entry once per ancestor (the same
+        // subtractions in the same order, so the same bits).
+        for (c, chunk) in hi[..stride].chunks_exact_mut(LANES).enumerate() {
+            let k = c * LANES;
+            let mut acc: [f64; LANES] = (&*chunk).try_into().unwrap();
+            for (l, &j) in ancestors.clone() {
+                let at = j * stride + k;
+                let xj: &[f64; LANES] = lo[at..at + LANES].try_into().unwrap();
+                for t in 0..LANES {
+                    acc[t] -= l * xj[t];
+                }
             }
+            chunk.copy_from_slice(&acc);
         }
     }
     for r in 0..n {
         for d in 0..nv {
-            data.efc_w[(from + r) * nv + d] = x[d * n + r];
+            data.efc_w[(from + r) * nv + d] = x[d * stride + r];
         }
     }
 }

@@ -185,6 +185,12 @@ pub struct Data {
     pub efc_fric: Vec<[f64; 3]>,
     /// Constraint rows scratch: `1 / diag` `[rows]`.
     pub efc_inv_diag: Vec<f64>,
+    /// Constraint rows scratch: one path's solve, up to three rows at once, by path entry
+    /// `[nv]`.
+    pub efc_path_u: Vec<[f64; 3]>,
+    /// Constraint rows scratch: where each path entry's row of `qld` starts, less its place
+    /// on the path `[nv]`.
+    pub efc_path_row: Vec<usize>,
     /// Whether each dof's friction loss was applied as a sliding force this step, `[nv]`.
     pub dof_sliding: Vec<bool>,
     /// Each actuator's torque range `[lo, hi]` this step (the effort limit, narrowed by the
@@ -270,7 +276,8 @@ impl Data {
             efc_j: vec![0.0; rows * nv],
             efc_z: vec![0.0; rows * nv],
             efc_w: vec![0.0; rows * nv],
-            efc_zt: vec![0.0; rows * nv],
+            // Rows padded to whole registers (see `constraint::mobility_rows`).
+            efc_zt: vec![0.0; (rows + 8) * nv],
             efc_leaf: vec![0; rows],
             // The automatic solver space builds A for at most nv rows; limits joining after
             // the sweeps, or a forced constraint space, can grow it (rarely, and only to a
@@ -285,6 +292,8 @@ impl Data {
             efc_dof: vec![(0, 0.0); rows],
             efc_hi: vec![0.0; rows],
             efc_t12: vec![0.0; MAX_CONTACTS],
+            efc_path_u: vec![[0.0; 3]; nv],
+            efc_path_row: vec![0; nv],
             efc_fric: vec![[0.0; 3]; MAX_CONTACTS],
             efc_inv_diag: vec![0.0; rows],
             limit_rows: vec![0; nv],
