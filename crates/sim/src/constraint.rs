@@ -125,18 +125,25 @@ fn add_limit_row(
 /// L_(p, m) u_p`, and is stored once (the scatter form, each entry pushing into all its
 /// ancestors, stored an entry per ancestor). The subtractions come in the same order, so
 /// the bits are the same.
-fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
+///
+/// With `stride`, the rows' `D^-1/2 z_r` also go dof-major into `efc_zt` (row `r` at
+/// column `r - from`, zero elsewhere): the start of [`mobility_rows`].
+fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize, stride: Option<usize>) {
     let nv = model.nv;
     let Data {
         efc_leaf,
         efc_j,
         efc_z,
+        efc_zt,
         qld,
         qld_isqrt,
         efc_path_u,
         efc_path_row,
         ..
     } = data;
+    if let Some(stride) = stride {
+        efc_zt[..nv * stride].iter_mut().for_each(|x| *x = 0.0);
+    }
     let mut r = from;
     while r < to {
         let leaf = efc_leaf[r];
@@ -169,6 +176,11 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
                 for q in 0..3 {
                     z[q * nv + i] = acc[q] * s;
                 }
+                if let Some(stride) = stride {
+                    for q in 0..3 {
+                        efc_zt[i * stride + r - from + q] = acc[q] * s * s;
+                    }
+                }
             } else {
                 let mut acc = jr[i];
                 for (up, &row) in u[..m].iter().zip(rows) {
@@ -176,6 +188,9 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize) {
                 }
                 u[m][0] = acc;
                 z[i] = acc * s;
+                if let Some(stride) = stride {
+                    efc_zt[i * stride + r - from] = acc * s * s;
+                }
             }
         }
         r += k;
@@ -217,7 +232,8 @@ fn prepare_rows(
     nrow: usize,
 ) {
     let nv = model.nv;
-    factor_rows(model, data, from, nrow);
+    let stride = (space == Space::Velocity).then(|| (nrow - from).next_multiple_of(LANES));
+    factor_rows(model, data, from, nrow, stride);
     let reg = 1.0 + model.opt.regularization;
     for r in from..nrow {
         let m = data.efc_leaf[r] + 1;
@@ -240,20 +256,6 @@ fn prepare_rows(
     match space {
         Space::Constraint => delassus(model, data, ncon, nrow),
         Space::Velocity => mobility_rows(model, data, from, nrow),
-    }
-}
-
-/// `D^-1/2 Z` transposed into `efc_zt` (dof-major, stride `stride >= n`, zero past `n`) for rows `from..from + n`:
-/// the start of `W`'s root-down half.
-fn transpose_z(model: &Model, data: &mut Data, from: usize, n: usize, stride: usize) {
-    let nv = model.nv;
-    let zt = &mut data.efc_zt[..nv * stride];
-    zt.iter_mut().for_each(|x| *x = 0.0);
-    for r in 0..n {
-        let row = from + r;
-        for &k in model.dof_path(data.efc_leaf[row]) {
-            zt[k * stride + r] = data.efc_z[row * nv + k] * data.qld_isqrt[k];
-        }
     }
 }
 
@@ -336,9 +338,9 @@ const LANES: usize = 8;
 fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
     let nv = model.nv;
     let n = nrow - from;
-    // Whole registers per dof: the padding rows are zero and stay so.
+    // Whole registers per dof: the padding rows are zero and stay so. `factor_rows` left
+    // `D^-1/2 Z` there, dof-major.
     let stride = n.next_multiple_of(LANES);
-    transpose_z(model, data, from, n, stride);
     let x = &mut data.efc_zt[..nv * stride];
     for i in 0..nv {
         let row = &data.qld[model.dof_path_adr[i]..model.dof_path_adr[i + 1]];
