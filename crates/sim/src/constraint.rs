@@ -148,9 +148,10 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize, stride: O
     while r < to {
         let leaf = efc_leaf[r];
         let path = model.dof_path(leaf);
-        // Where row `path[p]`'s entry for column `path[m]` sits: `row[p] + m`.
+        // Where row `path[p]`'s entry for column `path[m]` (m > p) sits: `row[p] + m`, with
+        // `row[p] = adr - p` in wrapping arithmetic (it may go below zero; the sum does not).
         for (p, &i) in path.iter().enumerate() {
-            efc_path_row[p] = model.dof_path_adr[i] - p;
+            efc_path_row[p] = model.dof_path_adr[i].wrapping_sub(p);
         }
         let rows = &efc_path_row[..path.len()];
         let k = if r + 3 <= to && efc_leaf[r + 1] == leaf && efc_leaf[r + 2] == leaf {
@@ -167,7 +168,7 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize, stride: O
             if k == 3 {
                 let mut acc = [jr[i], jr[nv + i], jr[2 * nv + i]];
                 for (up, &row) in u[..m].iter().zip(rows) {
-                    let l = qld[row + m];
+                    let l = qld[row.wrapping_add(m)];
                     for q in 0..3 {
                         acc[q] -= l * up[q];
                     }
@@ -184,7 +185,7 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize, stride: O
             } else {
                 let mut acc = jr[i];
                 for (up, &row) in u[..m].iter().zip(rows) {
-                    acc -= qld[row + m] * up[0];
+                    acc -= qld[row.wrapping_add(m)] * up[0];
                 }
                 u[m][0] = acc;
                 z[i] = acc * s;
