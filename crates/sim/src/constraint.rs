@@ -332,7 +332,7 @@ fn delassus(model: &Model, data: &mut Data, ncon: usize, nrow: usize) {
 }
 
 /// Rows [`mobility_rows`] solves together (an AVX-512 register of `f64`).
-const LANES: usize = 8;
+pub(crate) const LANES: usize = 8;
 
 /// `W_r = M^-1 J_r^T = L^-1 D^-1/2 z_r` for rows `from..nrow`: the root-down half of the
 /// solve, all rows at once (dof-major, so the inner loops run over rows and vectorise).

@@ -152,8 +152,8 @@ pub struct Data {
     pub efc_z: Vec<f64>,
     /// Constraint rows scratch: `W = M^-1 J^T` by rows `[rows * nv]` (velocity-space sweeps).
     pub efc_w: Vec<f64>,
-    /// `D^-1/2 Z` transposed (velocity-space sweeps), dof-major with a row count as stride
-    /// `[nv * rows]`.
+    /// `D^-1/2 Z` transposed (velocity-space sweeps), dof-major with the row count rounded
+    /// up to whole registers as stride `[nv * (rows + LANES)]`.
     pub efc_zt: Vec<f64>,
     /// Constraint rows scratch: the deepest dof each row's Jacobian reaches; the row is
     /// non-zero only on that dof's path to the root `[rows]`.
@@ -276,8 +276,7 @@ impl Data {
             efc_j: vec![0.0; rows * nv],
             efc_z: vec![0.0; rows * nv],
             efc_w: vec![0.0; rows * nv],
-            // Rows padded to whole registers (see `constraint::mobility_rows`).
-            efc_zt: vec![0.0; (rows + 8) * nv],
+            efc_zt: vec![0.0; (rows + crate::constraint::LANES) * nv],
             efc_leaf: vec![0; rows],
             // The automatic solver space builds A for at most nv rows; limits joining after
             // the sweeps, or a forced constraint space, can grow it (rarely, and only to a
