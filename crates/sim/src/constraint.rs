@@ -163,38 +163,50 @@ fn factor_rows(model: &Model, data: &mut Data, from: usize, to: usize, stride: O
         z.iter_mut().for_each(|x| *x = 0.0);
         let jr = &efc_j[r * nv..(r + k) * nv];
         let u = &mut efc_path_u[..path.len()];
-        for (m, &i) in path.iter().enumerate() {
-            let s = qld_isqrt[i];
-            if k == 3 {
-                let mut acc = [jr[i], jr[nv + i], jr[2 * nv + i]];
-                for (up, &row) in u[..m].iter().zip(rows) {
-                    let l = qld[row.wrapping_add(m)];
-                    for q in 0..3 {
-                        acc[q] -= l * up[q];
-                    }
-                }
-                u[m] = acc;
-                for q in 0..3 {
-                    z[q * nv + i] = acc[q] * s;
-                }
-                if let Some(stride) = stride {
-                    for q in 0..3 {
-                        efc_zt[i * stride + r - from + q] = acc[q] * s * s;
-                    }
-                }
-            } else {
-                let mut acc = jr[i];
-                for (up, &row) in u[..m].iter().zip(rows) {
-                    acc -= qld[row.wrapping_add(m)] * up[0];
-                }
-                u[m][0] = acc;
-                z[i] = acc * s;
-                if let Some(stride) = stride {
-                    efc_zt[i * stride + r - from] = acc * s * s;
-                }
-            }
+        let zt = stride.map(|stride| (&mut efc_zt[..], stride, r - from));
+        if k == 3 {
+            solve_path::<3>(path, rows, qld, qld_isqrt, (jr, nv), u, z, zt);
+        } else {
+            solve_path::<1>(path, rows, qld, qld_isqrt, (jr, nv), u, z, zt);
         }
         r += k;
+    }
+}
+
+/// [`factor_rows`]' solve of `K` rows on one path: `jr` holds their Jacobians (stride
+/// `nv`), `z` receives `D^-1/2 u` by rows, and `zt = (efc_zt, stride, column)` the
+/// dof-major `D^-1 u`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn solve_path<const K: usize>(
+    path: &[usize],
+    rows: &[usize],
+    qld: &[f64],
+    qld_isqrt: &[f64],
+    (jr, nv): (&[f64], usize),
+    u: &mut [[f64; 3]],
+    z: &mut [f64],
+    zt: Option<(&mut [f64], usize, usize)>,
+) {
+    let mut zt = zt;
+    for (m, &i) in path.iter().enumerate() {
+        let s = qld_isqrt[i];
+        let mut acc: [f64; K] = std::array::from_fn(|q| jr[q * nv + i]);
+        for (up, &row) in u[..m].iter().zip(rows) {
+            let l = qld[row.wrapping_add(m)];
+            for q in 0..K {
+                acc[q] -= l * up[q];
+            }
+        }
+        u[m][..K].copy_from_slice(&acc);
+        for q in 0..K {
+            z[q * nv + i] = acc[q] * s;
+        }
+        if let Some((zt, stride, column)) = zt.as_mut() {
+            for q in 0..K {
+                zt[i * *stride + *column + q] = acc[q] * s * s;
+            }
+        }
     }
 }
 
