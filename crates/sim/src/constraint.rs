@@ -252,7 +252,13 @@ fn prepare_rows(
         let m = data.efc_leaf[r] + 1;
         let z = &data.efc_z[r * nv..r * nv + m];
         data.efc_diag[r] = dot(z, z) * reg + 1e-14;
-        data.efc_inv_diag[r] = 1.0 / data.efc_diag[r];
+    }
+    // Apart from the dots, so that the divisions go four to a register.
+    for (inv, diag) in data.efc_inv_diag[from..nrow]
+        .iter_mut()
+        .zip(&data.efc_diag[from..nrow])
+    {
+        *inv = 1.0 / diag;
     }
     for ci in (from.div_ceil(3))..ncon {
         // Largest eigenvalue of the friction block [[a11, a12], [a12, a22]].
@@ -375,9 +381,41 @@ fn mobility_rows(model: &Model, data: &mut Data, from: usize, nrow: usize) {
             chunk.copy_from_slice(&acc);
         }
     }
-    for r in 0..n {
+    transpose_into(
+        x,
+        stride,
+        n,
+        nv,
+        &mut data.efc_w[from * nv..(from + n) * nv],
+    );
+}
+
+/// `w[r * nv + d] = x[d * stride + r]` for `r < n`, `d < nv`: the dof-major rows back into
+/// row-major order. Four-by-four tiles, each read as four rows of `x` and written as four of
+/// `w`: element by element, every read of `x` fell on another cache line and the copy
+/// held a quarter of standing's row preparation.
+#[inline]
+fn transpose_into(x: &[f64], stride: usize, n: usize, nv: usize, w: &mut [f64]) {
+    const T: usize = 4;
+    let (n4, nv4) = (n - n % T, nv - nv % T);
+    for r in (0..n4).step_by(T) {
+        for d in (0..nv4).step_by(T) {
+            let tile: [[f64; T]; T] =
+                std::array::from_fn(|i| x[(d + i) * stride + r..][..T].try_into().unwrap());
+            for j in 0..T {
+                let out: &mut [f64; T] = (&mut w[(r + j) * nv + d..][..T]).try_into().unwrap();
+                *out = std::array::from_fn(|i| tile[i][j]);
+            }
+        }
+        for d in nv4..nv {
+            for j in 0..T {
+                w[(r + j) * nv + d] = x[d * stride + r + j];
+            }
+        }
+    }
+    for r in n4..n {
         for d in 0..nv {
-            data.efc_w[(from + r) * nv + d] = x[d * stride + r];
+            w[r * nv + d] = x[d * stride + r];
         }
     }
 }
@@ -869,8 +907,10 @@ fn solve_included(model: &Model, data: &mut Data, ncon: usize) {
 
     // --- rows factored; the Delassus matrix (constraint space) or W (velocity space) --------
     for d in 0..nv {
-        data.qld_isqrt[d] = 1.0 / data.qld[model.dof_path_adr[d]].sqrt();
+        data.qld_isqrt[d] = data.qld[model.dof_path_adr[d]];
     }
+    // A pass of its own, so that the roots and divisions go four to a register.
+    data.qld_isqrt.iter_mut().for_each(|x| *x = 1.0 / x.sqrt());
     let space = Space::for_rows(opt.solver_space, nrow, nv);
     prepare_rows(model, data, space, ncon, 0, nrow);
 
@@ -946,5 +986,30 @@ fn solve_included(model: &Model, data: &mut Data, ncon: usize) {
     for r in 3 * ncon..nrow {
         let (d, _) = data.efc_dof[r];
         data.dof_impulse[d][data.efc_slot[r] as usize] = data.efc_lambda[r];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::transpose_into;
+
+    /// The tiles and both tails (rows and dofs not multiples of four) against the plain
+    /// element-by-element transpose.
+    #[test]
+    fn tiled_transpose_matches_plain() {
+        for (n, nv, stride) in [(0, 5, 3), (3, 3, 3), (4, 4, 4), (9, 18, 11), (13, 22, 16)] {
+            let x: Vec<f64> = (0..nv * stride).map(|i| i as f64 * 0.5 - 3.0).collect();
+            let mut w = vec![f64::NAN; n * nv];
+            transpose_into(&x, stride, n, nv, &mut w);
+            for r in 0..n {
+                for d in 0..nv {
+                    assert_eq!(
+                        w[r * nv + d],
+                        x[d * stride + r],
+                        "n {n} nv {nv} r {r} d {d}"
+                    );
+                }
+            }
+        }
     }
 }
