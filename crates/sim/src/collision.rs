@@ -244,6 +244,11 @@ impl Ground for Plane {
     #[inline]
     fn height_normal(&self, x: f64, y: f64) -> (f64, DVec3) {
         let n = self.normal;
+        // Level ground, the common case, without the division (the same value: every
+        // term but the offset is zero, and the divisor one).
+        if n == DVec3::Z {
+            return (self.offset, n);
+        }
         ((self.offset - n.x * x - n.y * y) / n.z, n)
     }
 
@@ -570,8 +575,12 @@ impl Sink<'_> {
             // speed (for a wheel's lowest point, plus a share of its speed in any direction:
             // an impact elsewhere can whip a swinging wheel into the ground within the step).
             let d = p_next - p;
-            let sideways = if rim.is_some() { SIDEWAYS } else { 0.0 };
-            let speed = ((-d.dot(n)).max(0.0) + sideways * d.length()) / self.dt + self.gravity_dv;
+            let mut approach = (-d.dot(n)).max(0.0);
+            // Only a rim pays for the root (a box's corners are most of the points offered).
+            if rim.is_some() {
+                approach += SIDEWAYS * d.length();
+            }
+            let speed = approach / self.dt + self.gravity_dv;
             if gap >= self.margin + self.horizon * speed {
                 return;
             }
