@@ -570,20 +570,11 @@ impl Sink<'_> {
             };
         }
         let advance = n.dot(p_next - p);
-        if gap >= self.margin && gap + advance >= self.margin {
-            // Not touching: keep it only if it could touch within two steps at its approach
-            // speed (for a wheel's lowest point, plus a share of its speed in any direction:
-            // an impact elsewhere can whip a swinging wheel into the ground within the step).
-            let d = p_next - p;
-            let mut approach = (-d.dot(n)).max(0.0);
-            // Only a rim pays for the root (a box's corners are most of the points offered).
-            if rim.is_some() {
-                approach += SIDEWAYS * d.length();
-            }
-            let speed = approach / self.dt + self.gravity_dv;
-            if gap >= self.margin + self.horizon * speed {
-                return;
-            }
+        // For a wheel's lowest point, a share of its speed in any direction: an impact
+        // elsewhere can whip a swinging wheel into the ground within the step.
+        let sideways = || SIDEWAYS * (p_next - p).length();
+        if self.clear(gap, advance, rim.is_some().then(sideways)) {
+            return;
         }
         let (t1, t2) = tangents(n);
         self.offer(Contact {
@@ -601,6 +592,34 @@ impl Sink<'_> {
             advance: Some(advance),
             second_pass: self.second_pass,
         });
+    }
+
+    /// A point at `gap` that the step moves by `advance` along the normal is not touching,
+    /// and could not touch within two steps at its approach speed (plus `sideways`, m per
+    /// step): it makes no contact.
+    #[inline(always)]
+    fn clear(&self, gap: f64, advance: f64, sideways: Option<f64>) -> bool {
+        if gap < self.margin || gap + advance < self.margin {
+            return false;
+        }
+        let mut approach = (-advance).max(0.0);
+        if let Some(s) = sideways {
+            approach += s;
+        }
+        let speed = approach / self.dt + self.gravity_dv;
+        gap >= self.margin + self.horizon * speed
+    }
+
+    /// [`Sink::push`]'s answer for a shape point on a planar ground, without the call: the
+    /// point makes no contact. Most of a box's corners are such (the same test, so the same
+    /// contacts).
+    #[inline(always)]
+    fn clear_of_plane<G: Ground + ?Sized>(&self, ground: &G, p: DVec3, p_next: DVec3) -> bool {
+        if !self.planar {
+            return false;
+        }
+        let (gap, n) = gap_at(ground, p);
+        self.clear(gap, n.dot(p_next - p), None)
     }
 
     /// Keeps the `keep` contacts of smallest gap among those added from index `start` on
@@ -863,6 +882,9 @@ fn collide_pass<G: Ground + ?Sized>(
                     let corner = DVec3::new(sx * half.x, sy * half.y, sz * half.z);
                     let p = c + rot * corner;
                     let p_next = c_next + rot_next * corner;
+                    if sink.clear_of_plane(ground, p, p_next) {
+                        continue;
+                    }
                     sink.push(ground, b, gi, k, p, p_next, None, None);
                 }
             }
@@ -913,6 +935,9 @@ fn collide_pass<G: Ground + ?Sized>(
                     for (k, (cos, sin)) in RIM_SIX.into_iter().enumerate() {
                         let local = DVec3::new(radius * cos, radius * sin, s * half_length);
                         let (p, p_next) = (c + rot * local, c_next + rot_next * local);
+                        if sink.clear_of_plane(ground, p, p_next) {
+                            continue;
+                        }
                         sink.push(ground, b, gi, 2 + k, p, p_next, None, None);
                     }
                 }
