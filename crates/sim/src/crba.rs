@@ -16,7 +16,7 @@ use crate::spatial::Motion;
 pub fn common_frame(model: &Model, data: &mut Data) {
     let origin = data.xpos[0];
     for b in 0..model.nbody() {
-        data.cinert[b] = data.body_inertia[b].in_frame(data.xrot[b], data.xpos[b] - origin);
+        data.cinert[b] = data.body_inertia[b].in_frame_at(&data.xrot[b], &data.xpos[b], &origin);
     }
     // A floating base's dofs, at the origin: translations along the world axes (0-2),
     // turns about its own axes (3-5).

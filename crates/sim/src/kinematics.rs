@@ -9,7 +9,7 @@ use crate::spatial::{Motion, Transform};
 /// `base * R(axis, angle)` from the angle's sine and cosine. About a coordinate axis (nearly
 /// every URDF joint) it mixes two of `base`'s columns: 12 products instead of a Rodrigues
 /// matrix and a 3x3 product.
-#[inline]
+#[inline(always)]
 fn rotate_about(base: DMat3, axis: DVec3, s: f64, c: f64) -> DMat3 {
     let (b0, b1, b2) = (base.x_axis, base.y_axis, base.z_axis);
     // Columns (u, v) turn as u' = c u + s v, v' = c v - s u.
@@ -58,7 +58,9 @@ fn sin_cos_ahead((s, c): (f64, f64), d: f64) -> (f64, f64) {
 }
 
 /// Revolute body `b`'s pose relative to its parent, its joint angle given by sine and cosine.
-#[inline]
+// Always inlined, as are `joint_pose` and `place`: a pose handed through memory was read
+// back before its stores had landed (a stalled load was a third of `place`'s samples).
+#[inline(always)]
 fn revolute_pose(model: &Model, b: usize, axis: DVec3, (s, c): (f64, f64)) -> (DMat3, DVec3) {
     (
         rotate_about(model.body_rot[b], axis, s, c),
@@ -68,7 +70,7 @@ fn revolute_pose(model: &Model, b: usize, axis: DVec3, (s, c): (f64, f64)) -> (D
 
 /// A body's pose relative to its parent at joint coordinates `q` (the body's slice of
 /// `qpos`).
-#[inline]
+#[inline(always)]
 fn joint_pose(model: &Model, b: usize, q: &[f64]) -> (DMat3, DVec3) {
     match model.body_joint[b] {
         JointKind::Free => {
@@ -83,7 +85,7 @@ fn joint_pose(model: &Model, b: usize, q: &[f64]) -> (DMat3, DVec3) {
 }
 
 /// World pose of body `b` from its parent's (already placed) and its pose relative to it.
-#[inline]
+#[inline(always)]
 fn place(
     xrot: &mut [DMat3],
     xpos: &mut [DVec3],

@@ -316,9 +316,16 @@ impl RigidInertia {
     /// matrix transposed. Not inlined: inside a loop over bodies the
     /// compiler vectorised four bodies at once with gather loads, which made the
     /// common-frame stage 9% of a step.
-    #[inline(never)]
     pub fn in_frame(&self, rot: DMat3, pos: DVec3) -> RigidInertia {
-        let r = pos;
+        self.in_frame_at(&rot, &pos, &DVec3::ZERO)
+    }
+
+    /// [`RigidInertia::in_frame`] with B's origin at `pos - origin`. By reference: a pose
+    /// the caller had just stored for the call was read back before the stores landed (a
+    /// stalled load was a fifth of its samples).
+    #[inline(never)]
+    pub fn in_frame_at(&self, rot: &DMat3, pos: &DVec3, origin: &DVec3) -> RigidInertia {
+        let (rot, r) = (*rot, *pos - *origin);
         let h_rot = rot * self.h;
         // rot io rot^T, column j = sum_l (rot io)_l rot_jl.
         let t = rot * self.io;
