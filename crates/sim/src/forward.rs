@@ -35,9 +35,10 @@ pub fn step<G: Ground + ?Sized>(model: &Model, data: &mut Data, ground: &G) {
             fwd_constraint(model, data);
         }
     }
-    for d in 0..model.nv {
-        // Smooth acceleration plus the constraint's velocity change.
-        data.qacc[d] += (data.qvel[d] - data.qvel_free[d]) / dt;
+    // Smooth acceleration plus the constraint's velocity change (zipped, so that the
+    // divisions go a register at a time).
+    for ((a, v), v_free) in data.qacc.iter_mut().zip(&data.qvel).zip(&data.qvel_free) {
+        *a += (v - v_free) / dt;
     }
     actuator_readout(model, data);
     integrate(model, data);
