@@ -98,7 +98,8 @@ pub trait Ground: Sync {
     fn height_normal(&self, x: f64, y: f64) -> (f64, DVec3);
 
     /// Calls `f(id, point)` for the ground's convex vertices within `radius` of `(x, y)` in
-    /// increasing `id` (a heightfield's edge and peak samples; a plane has none). Sharp ground
+    /// increasing `id` (a heightfield's edge and peak samples, and every ridge's ends, where
+    /// a ridge's own search stops; a plane has none). Sharp ground
     /// features reach into shapes between the shapes' candidate points; these catch them.
     fn for_each_vertex_near(
         &self,

@@ -32,7 +32,7 @@ pub struct Heightfield {
     /// Heights, row-major `[j * nx + i]` (m); see [`Heightfield::heights`].
     heights: Vec<f64>,
     /// Per sample `(i, j)`: bits 0, 1, 2 mark its x edge, y edge and cell diagonal as
-    /// ridges, bit 3 a convex vertex (see [`Ground::for_each_edge_near`] and
+    /// ridges, bit 3 a feature vertex: convex, or a ridge's end (see [`Ground::for_each_edge_near`] and
     /// [`Ground::for_each_vertex_near`]). Found once from the heights, so that the queries
     /// visit those few instead of testing every edge near a shape at every step.
     features: Vec<u8>,
@@ -135,8 +135,9 @@ impl Heightfield {
                     bits |= DIAGONAL;
                 }
                 // Only convex vertices (above the mean of their four neighbours: the top of an
-                // edge, a peak) can reach into a shape between its candidate points; flat and
-                // planar regions are covered by the shapes' own points.
+                // edge, a peak) and ridges' ends (below) can reach into a shape between its
+                // candidate points; flat and planar regions are covered by the shapes' own
+                // points.
                 let (ii, jj) = (i as isize, j as isize);
                 let mean = 0.25
                     * (self.sample(ii - 1, jj)
@@ -147,6 +148,29 @@ impl Heightfield {
                     bits |= CONVEX;
                 }
                 features[j * nx + i] = bits;
+            }
+        }
+        // A ridge's ends are vertices too. Where two ridges meet at a pit's corner (the rim
+        // of an inverted stair), all four neighbours lie on the rim, so the test above
+        // misses the corner; yet a box pressed onto it has the corner for its deepest ground
+        // point, which neither ridge's search reports (its ends are left to the vertices).
+        // A Go2-W base sank 13.4 mm onto one so.
+        for j in 0..ny {
+            for i in 0..nx {
+                let bits = features[j * nx + i];
+                let mut mark = |i: usize, j: usize| features[j * nx + i] |= CONVEX;
+                if bits & X_EDGE != 0 {
+                    mark(i, j);
+                    mark(i + 1, j);
+                }
+                if bits & Y_EDGE != 0 {
+                    mark(i, j);
+                    mark(i, j + 1);
+                }
+                if bits & DIAGONAL != 0 {
+                    mark(i, j);
+                    mark(i + 1, j + 1);
+                }
             }
         }
         features
@@ -822,6 +846,19 @@ mod tests {
                 assert_eq!(got, want, "{kind:?} edges near ({x}, {y}), {r}");
                 let mut got = Vec::new();
                 f.for_each_vertex_near(x, y, r, &mut |id, q| got.push((id, q)));
+                // Ridges by kind (x, y, diagonal) from sample (i, j), tested afresh.
+                let (n, m) = (f.nx as isize, f.ny as isize);
+                let ridge = |i: isize, j: isize, kind: usize| {
+                    let q = |di: isize, dj: isize| p((i + di) as usize, (j + dj) as usize);
+                    let inside = |i0: isize, i1: isize, j0: isize, j1: isize| {
+                        i + i0 >= 0 && i + i1 < n && j + j0 >= 0 && j + j1 < m
+                    };
+                    match kind {
+                        0 => inside(0, 1, -1, 1) && is_ridge(q(0, 0), q(1, 0), q(1, 1), q(0, -1)),
+                        1 => inside(-1, 1, 0, 1) && is_ridge(q(0, 0), q(0, 1), q(1, 1), q(-1, 0)),
+                        _ => inside(0, 1, 0, 1) && is_ridge(q(0, 0), q(1, 1), q(1, 0), q(0, 1)),
+                    }
+                };
                 let mut want = Vec::new();
                 for j in 0..f.ny {
                     for i in 0..f.nx {
@@ -832,7 +869,15 @@ mod tests {
                                 + f.sample(ii + 1, jj)
                                 + f.sample(ii, jj - 1)
                                 + f.sample(ii, jj + 1));
-                        if (q.x - x).powi(2) + (q.y - y).powi(2) <= r * r && q.z - mean > 0.002 {
+                        let ridge_end = ridge(ii, jj, 0)
+                            || ridge(ii - 1, jj, 0)
+                            || ridge(ii, jj, 1)
+                            || ridge(ii, jj - 1, 1)
+                            || ridge(ii, jj, 2)
+                            || ridge(ii - 1, jj - 1, 2);
+                        if (q.x - x).powi(2) + (q.y - y).powi(2) <= r * r
+                            && (q.z - mean > 0.002 || ridge_end)
+                        {
                             want.push((j * f.nx + i, q));
                         }
                     }
@@ -846,6 +891,39 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A pit's corner: every neighbour of the corner sample lies on the rim, so it is no
+    /// higher than their mean, but two ridges end there and it is the ground point a box
+    /// pressed onto the corner meets first.
+    #[test]
+    fn a_pit_corner_where_two_ridges_meet_is_a_vertex() {
+        // 0.1 m deep for x < 1 and y < 1; the rim's corner is the sample (10, 10).
+        let mut heights = vec![0.0; 21 * 21];
+        for j in 0..10 {
+            for i in 0..10 {
+                heights[j * 21 + i] = -0.1;
+            }
+        }
+        let f = Heightfield::from_heights(0.0, 0.0, 0.1, 21, 21, heights);
+        let mut ridges = Vec::new();
+        f.for_each_edge_near(1.0, 1.0, 0.05, &mut |_, a, b| ridges.push((a, b)));
+        assert!(
+            ridges
+                .iter()
+                .any(|(a, b)| *b == DVec3::new(1.0, 1.0, 0.0) && a.x == 1.0)
+                && ridges
+                    .iter()
+                    .any(|(a, b)| *b == DVec3::new(1.0, 1.0, 0.0) && a.y == 1.0),
+            "the rim's two ridges end at the corner: {ridges:?}"
+        );
+        let mut vertices = Vec::new();
+        f.for_each_vertex_near(1.0, 1.0, 0.05, &mut |id, v| vertices.push((id, v)));
+        assert_eq!(vertices, vec![(10 * 21 + 10, DVec3::new(1.0, 1.0, 0.0))]);
+        // Flat ground away from the pit has none.
+        let mut none = 0;
+        f.for_each_vertex_near(1.6, 1.6, 0.3, &mut |_, _| none += 1);
+        assert_eq!(none, 0);
     }
 
     /// A step of 0.14 m whose riser spans the cell x in [1.0, 1.1].
