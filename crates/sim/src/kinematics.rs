@@ -5,6 +5,7 @@ use glam::{DMat3, DQuat, DVec3};
 use crate::data::Data;
 use crate::model::{JointKind, Model, WORLD};
 use crate::spatial::{Motion, Transform};
+use crate::trig::{sin_cos_lanes, LANES};
 
 /// `base * R(axis, angle)` from the angle's sine and cosine. About a coordinate axis (nearly
 /// every URDF joint) it mixes two of `base`'s columns: 12 products instead of a Rodrigues
@@ -103,15 +104,36 @@ fn place(
     }
 }
 
+/// `joint_sincos` of every revolute joint's angle, [`LANES`] joints at a time.
+fn joint_sin_cos(model: &Model, data: &mut Data) {
+    let nbody = model.nbody();
+    let mut angle = [0.0; LANES];
+    let mut body = [0; LANES];
+    let mut n = 0;
+    for b in 0..=nbody {
+        if b < nbody && matches!(model.body_joint[b], JointKind::Revolute { .. }) {
+            angle[n] = data.qpos[model.body_qposadr[b]];
+            body[n] = b;
+            n += 1;
+        }
+        // Unused lanes keep an earlier chunk's (finite) angles.
+        if n == LANES || (b == nbody && n > 0) {
+            let (s, c) = sin_cos_lanes(&angle);
+            for i in 0..n {
+                data.joint_sincos[body[i]] = (s[i], c[i]);
+            }
+            n = 0;
+        }
+    }
+}
+
 /// Position stage: `qpos` => `x_parent`, `xrot`, `xpos`, `dof_axis`, `dof_lin`.
 pub fn fwd_position(model: &Model, data: &mut Data) {
+    joint_sin_cos(model, data);
     for b in 0..model.nbody() {
         let qa = model.body_qposadr[b];
         let (rot_rel, pos_rel) = match model.body_joint[b] {
-            JointKind::Revolute { axis } => {
-                data.joint_sincos[b] = data.qpos[qa].sin_cos();
-                revolute_pose(model, b, axis, data.joint_sincos[b])
-            }
+            JointKind::Revolute { axis } => revolute_pose(model, b, axis, data.joint_sincos[b]),
             _ => joint_pose(model, b, &data.qpos[qa..]),
         };
         data.x_parent[b] = Transform::from_pose(rot_rel, pos_rel);

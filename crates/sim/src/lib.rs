@@ -37,6 +37,7 @@ pub mod rnea;
 pub mod spatial;
 pub mod state;
 pub mod terrain;
+mod trig;
 
 pub use batch::Batch;
 pub use collision::{Ground, Plane};
