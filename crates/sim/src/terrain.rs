@@ -32,16 +32,17 @@ pub struct Heightfield {
     /// Heights, row-major `[j * nx + i]` (m); see [`Heightfield::heights`].
     heights: Vec<f64>,
     /// Per sample `(i, j)`: bits 0, 1, 2 mark its x edge, y edge and cell diagonal as
-    /// ridges, bit 3 a feature vertex: convex, or a ridge's end (see [`Ground::for_each_edge_near`] and
-    /// [`Ground::for_each_vertex_near`]). Found once from the heights, so that the queries
-    /// visit those few instead of testing every edge near a shape at every step.
+    /// ridges, bit 3 a feature vertex, convex or a ridge's end (see
+    /// [`Ground::for_each_edge_near`] and [`Ground::for_each_vertex_near`]). Found once from
+    /// the heights, so that the queries visit those few instead of testing every edge near a
+    /// shape at every step.
     features: Vec<u8>,
 }
 
 const X_EDGE: u8 = 1;
 const Y_EDGE: u8 = 2;
 const DIAGONAL: u8 = 4;
-const CONVEX: u8 = 8;
+const VERTEX: u8 = 8;
 
 impl Heightfield {
     /// A field of `nx * ny` samples (`nx, ny >= 2`), row-major `[j * nx + i]`.
@@ -145,7 +146,7 @@ impl Heightfield {
                         + self.sample(ii, jj - 1)
                         + self.sample(ii, jj + 1));
                 if a.z - mean > 0.002 {
-                    bits |= CONVEX;
+                    bits |= VERTEX;
                 }
                 features[j * nx + i] = bits;
             }
@@ -158,7 +159,7 @@ impl Heightfield {
         for j in 0..ny {
             for i in 0..nx {
                 let bits = features[j * nx + i];
-                let mut mark = |i: usize, j: usize| features[j * nx + i] |= CONVEX;
+                let mut mark = |i: usize, j: usize| features[j * nx + i] |= VERTEX;
                 if bits & X_EDGE != 0 {
                     mark(i, j);
                     mark(i + 1, j);
@@ -392,7 +393,7 @@ impl Ground for Heightfield {
         }
         for j in j0..=j1 as usize {
             for i in i0..=i1 as usize {
-                if self.features[j * self.nx + i] & CONVEX == 0 {
+                if self.features[j * self.nx + i] & VERTEX == 0 {
                     continue;
                 }
                 let p = self.point(i, j);
