@@ -425,6 +425,8 @@ fn faces_under<G: Ground + ?Sized>(
 
 struct Sink<'a> {
     out: &'a mut Vec<Contact>,
+    /// How many of `out` each geom holds.
+    per_geom: &'a mut [u16],
     /// On a second pass, the first pass's contacts (sorted by geom and feature), which it
     /// keeps (re-aiming those the solved motion takes deeper, [`Sink::offer`]): it adds what
     /// they miss.
@@ -631,6 +633,9 @@ impl Sink<'_> {
             return;
         }
         self.out[start..].select_nth_unstable_by(keep, |a, b| a.gap.total_cmp(&b.gap));
+        for o in &self.out[start + keep..] {
+            self.per_geom[o.geom] -= 1;
+        }
         self.out.truncate(start + keep);
         self.added -= n - (start + keep);
     }
@@ -684,27 +689,31 @@ impl Sink<'_> {
 
     /// Adds `c`; when the list is full, `c` replaces the least urgent contact if it is more
     /// urgent itself (a robot tangled on rough ground keeps its deepest points, and a wheel
-    /// about to hit keeps its place among contacts that merely rest).
+    /// about to hit keeps its place among contacts that merely rest). A geom's last contact
+    /// in the list does not give way, and a geom with none there yet always gets one in: a
+    /// KYON wheel falling at 7 m/s onto rough ground lost all of its contacts to 32 of the
+    /// base's and sank 9.9 mm within two steps.
     #[inline]
     fn add(&mut self, c: Contact) {
         if self.out.len() < MAX_CONTACTS {
+            self.per_geom[c.geom] += 1;
             self.out.push(c);
             self.added += 1;
             return;
         }
-        let (k, widest) =
-            self.out
-                .iter()
-                .enumerate()
-                .fold((0, f64::NEG_INFINITY), |best, (k, o)| {
-                    let u = urgency(o);
-                    if u > best.1 {
-                        (k, u)
-                    } else {
-                        best
-                    }
-                });
-        if urgency(&c) < widest {
+        let mut victim: Option<(usize, f64)> = None;
+        for (k, o) in self.out.iter().enumerate() {
+            let u = urgency(o);
+            if self.per_geom[o.geom] > 1 && victim.is_none_or(|(_, widest)| u > widest) {
+                victim = Some((k, u));
+            }
+        }
+        let Some((k, widest)) = victim else {
+            return;
+        };
+        if self.per_geom[c.geom] == 0 || urgency(&c) < widest {
+            self.per_geom[self.out[k].geom] -= 1;
+            self.per_geom[c.geom] += 1;
             self.out[k] = c;
             self.added += 1;
         }
@@ -778,9 +787,14 @@ fn collide_pass<G: Ground + ?Sized>(
     if !again {
         data.contacts.clear();
     }
+    data.geom_contacts.iter_mut().for_each(|n| *n = 0);
+    for c in &data.contacts {
+        data.geom_contacts[c.geom] += 1;
+    }
     let dt = model.opt.dt;
     let mut sink = Sink {
         out: &mut data.contacts,
+        per_geom: &mut data.geom_contacts,
         found: &data.contacts_prev,
         second_pass: again,
         added: 0,
@@ -1102,4 +1116,72 @@ fn collide_pass<G: Ground + ?Sized>(
     // Warm starting matches contacts by (geom, feature) in sorted order.
     data.contacts.sort_unstable_by_key(|c| (c.geom, c.feature));
     added
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn contact(geom: usize, feature: usize, gap: f64) -> Contact {
+        Contact {
+            geom,
+            feature,
+            gap,
+            advance: Some(0.0),
+            ..Contact::default()
+        }
+    }
+
+    /// A full list: a geom with no contact in it gets its point in even when less urgent
+    /// than the rest, and keeps that last point against any number of more urgent ones.
+    #[test]
+    fn a_full_list_keeps_every_geoms_most_urgent_contact() {
+        let mut out = Vec::new();
+        let mut per_geom = vec![0u16; 3];
+        let found = Vec::new();
+        let mut sink = Sink {
+            out: &mut out,
+            per_geom: &mut per_geom,
+            found: &found,
+            second_pass: false,
+            added: 0,
+            margin: 1e-3,
+            friction: 1.0,
+            horizon: 0.01,
+            dt: 0.005,
+            gravity_dv: 0.05,
+            planar: false,
+            w: DVec3::ZERO,
+            v: DVec3::ZERO,
+            origin: DVec3::ZERO,
+        };
+        // Geom 1 fills the list, 1 to 32 mm deep.
+        for k in 0..MAX_CONTACTS {
+            sink.add(contact(1, k, -1e-3 * (k + 1) as f64));
+        }
+        // Geom 0, 5 mm clear: less urgent than all of them, but its only point.
+        sink.add(contact(0, 0, 5e-3));
+        // Geom 1's least urgent point (1 mm) gave way.
+        assert!(sink.out.iter().any(|c| c.geom == 0));
+        assert!(!sink.out.iter().any(|c| c.geom == 1 && c.feature == 0));
+        // More urgent points of geom 2 replace geom 1's, never geom 0's last.
+        for k in 0..2 * MAX_CONTACTS {
+            sink.add(contact(2, k, -0.1 - 1e-3 * k as f64));
+        }
+        assert_eq!(sink.out.len(), MAX_CONTACTS);
+        let count = |out: &[Contact], g: usize| out.iter().filter(|c| c.geom == g).count();
+        assert_eq!(
+            (count(sink.out, 0), count(sink.out, 1), count(sink.out, 2)),
+            (1, 1, MAX_CONTACTS - 2)
+        );
+        // Geom 1 keeps its deepest point; the counts follow the list.
+        assert!(sink
+            .out
+            .iter()
+            .any(|c| c.geom == 1 && c.feature == MAX_CONTACTS - 1));
+        assert_eq!(sink.per_geom, &[1, 1, MAX_CONTACTS as u16 - 2]);
+        // A less urgent second point of geom 0 does not get in.
+        sink.add(contact(0, 1, 1e-2));
+        assert_eq!(count(sink.out, 0), 1);
+    }
 }

@@ -97,6 +97,9 @@ pub struct Data {
     /// Which geoms the first solve moved by the contact margin or more against the free
     /// step: the ones a second contact pass looks at again, `[ngeom]`.
     pub geom_moved: Vec<bool>,
+    /// Collision scratch: how many of the contacts being collected belong to each geom
+    /// (a full list keeps every geom's most urgent one), `[ngeom]`.
+    pub geom_contacts: Vec<u16>,
     /// Spatial acceleration scratch: common frame in the RNEA, body frame in the ABA,
     /// `[nbody]`.
     pub cacc: Vec<Motion>,
@@ -253,6 +256,7 @@ impl Data {
             cvel_w: vec![Motion::ZERO; nb],
             body_dvel: vec![Motion::ZERO; nb],
             geom_moved: vec![false; model.geoms.len()],
+            geom_contacts: vec![0; model.geoms.len()],
             cacc: vec![Motion::ZERO; nb],
             cfrc: vec![Force::ZERO; nb],
             cinert: vec![RigidInertia::default(); nb],
