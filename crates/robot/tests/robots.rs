@@ -306,12 +306,12 @@ fn sampled_depth(model: &Model, data: &Data, ground: &(impl Ground + ?Sized)) ->
 }
 
 /// The paper drops for 2 s "so that the robot fully collapses". Measured over 1000 falls
-/// per robot (docs/physics.md has the table): on flat ground 4-7% of limp robots are still
-/// folding at 2 s and under 2% still at 3 s, and no point goes 1 cm deep; on the terrains,
-/// impacts at stair and box edges still reach 1-1.5 cm for a step or two. The test asserts
-/// finite states everywhere, issue 3's 1 cm on flat ground and at rest on every terrain (by
-/// the contacts and by sampling the shapes' surfaces), and a regression bound (2.5 cm) on the
-/// terrains' impacts (two wrong versions of the second contact pass read 2.9 and 3.5 cm).
+/// per robot and terrain (docs/physics.md has the table): on flat ground 4-7% of limp
+/// robots are still folding at 2 s and under 1% still at 3 s, and no contact goes 1 cm deep
+/// on any terrain (worst 9.81 mm, Go2-W on stairs). The test asserts finite states
+/// everywhere, issue 3's 1 cm at every step and at rest on every terrain (by the contacts,
+/// and at rest also by sampling the shapes' surfaces), a bound on the energy a step gains,
+/// and rest by 3 s on flat ground.
 #[test]
 fn random_falls_settle_on_every_terrain() {
     let falls: usize = std::env::var("UPRISE_FALLS")
