@@ -813,40 +813,7 @@ mod tests {
             for _ in 0..200 {
                 let (x, y) = (8.4 * rng.uniform() - 4.2, 8.4 * rng.uniform() - 4.2);
                 let r = 0.05 + 0.3 * rng.uniform();
-                let mut got = Vec::new();
-                f.for_each_edge_near(x, y, r, &mut |id, a, b| got.push((id, a, b)));
-                let mut want = Vec::new();
-                let (i0, i1, j0, j1) = f.span(x, y, r, f.nx - 1, f.ny - 1);
                 let p = |i: usize, j: usize| f.point(i, j);
-                for j in j0..=j1 {
-                    for i in i0..=i1 {
-                        let id = 3 * (j * f.nx + i);
-                        let (n, m) = (f.nx, f.ny);
-                        if i + 1 < n
-                            && j >= 1
-                            && j + 1 < m
-                            && is_ridge(p(i, j), p(i + 1, j), p(i + 1, j + 1), p(i, j - 1))
-                        {
-                            want.push((id, p(i, j), p(i + 1, j)));
-                        }
-                        if j + 1 < m
-                            && i >= 1
-                            && i + 1 < n
-                            && is_ridge(p(i, j), p(i, j + 1), p(i + 1, j + 1), p(i - 1, j))
-                        {
-                            want.push((id + 1, p(i, j), p(i, j + 1)));
-                        }
-                        if i + 1 < n
-                            && j + 1 < m
-                            && is_ridge(p(i, j), p(i + 1, j + 1), p(i + 1, j), p(i, j + 1))
-                        {
-                            want.push((id + 2, p(i, j), p(i + 1, j + 1)));
-                        }
-                    }
-                }
-                assert_eq!(got, want, "{kind:?} edges near ({x}, {y}), {r}");
-                let mut got = Vec::new();
-                f.for_each_vertex_near(x, y, r, &mut |id, q| got.push((id, q)));
                 // Ridges by kind (x, y, diagonal) from sample (i, j), tested afresh.
                 let (n, m) = (f.nx as isize, f.ny as isize);
                 let ridge = |i: isize, j: isize, kind: usize| {
@@ -860,6 +827,24 @@ mod tests {
                         _ => inside(0, 1, 0, 1) && is_ridge(q(0, 0), q(1, 1), q(1, 0), q(0, 1)),
                     }
                 };
+                let mut got = Vec::new();
+                f.for_each_edge_near(x, y, r, &mut |id, a, b| got.push((id, a, b)));
+                let mut want = Vec::new();
+                let (i0, i1, j0, j1) = f.span(x, y, r, f.nx - 1, f.ny - 1);
+                for j in j0..=j1 {
+                    for i in i0..=i1 {
+                        let id = 3 * (j * f.nx + i);
+                        let ends = [(i + 1, j), (i, j + 1), (i + 1, j + 1)];
+                        for (k, &(ei, ej)) in ends.iter().enumerate() {
+                            if ridge(i as isize, j as isize, k) {
+                                want.push((id + k, p(i, j), p(ei, ej)));
+                            }
+                        }
+                    }
+                }
+                assert_eq!(got, want, "{kind:?} edges near ({x}, {y}), {r}");
+                let mut got = Vec::new();
+                f.for_each_vertex_near(x, y, r, &mut |id, q| got.push((id, q)));
                 let mut want = Vec::new();
                 for j in 0..f.ny {
                     for i in 0..f.nx {
