@@ -278,10 +278,22 @@ struct Batch {
     d_mu: Vec<f32>,
     d_v: Vec<f32>,
     index: Vec<usize>,
-    /// Per action: the std now, at the rollout, and the log of their ratio.
+    /// The samples' actions, rollout means and (gSDE) rollout stds `[rows][actions]`, and
+    /// their scalars.
+    actions: Vec<f32>,
+    old_mu: Vec<f32>,
+    old_std_rows: Vec<f32>,
+    samples: Vec<Sample>,
+    /// Per action: the std (sampling), `1 / std` and `1 / std^2` now; the variance now and
+    /// at the rollout, and the log of the stds' ratio (the loss).
     std: Vec<f32>,
-    old_std: Vec<f32>,
+    inv_std: Vec<f32>,
+    inv_var: Vec<f32>,
+    std_var: Vec<f32>,
+    old_var: Vec<f32>,
     log_std_ratio: Vec<f32>,
+    /// The log-std gradient of each half of the loss (see [`loss_rows`]).
+    g_log_std: [Vec<f32>; 2],
     /// gSDE scratch: squared features `[rows][h]`, action variances and the log-std
     /// gradient's coefficients `[rows][actions]`, and `s^2 / h` `[h][actions]`.
     feat2: Vec<f32>,
@@ -354,12 +366,14 @@ fn normalize(norm: &Option<Normalizer>, v: f32) -> f32 {
     }
 }
 
+/// Rows per task of the minibatch gathers.
+const GATHER_ROWS: usize = 256;
+
 /// `dst[r] = src[ids[r]]`, rows of `width` floats, copied on the thread pool.
 fn gather_rows(dst: &mut [f32], src: &[f32], ids: &[usize], width: usize) {
-    const ROWS: usize = 256;
     dst[..ids.len() * width]
-        .par_chunks_mut(ROWS * width)
-        .zip(ids.par_chunks(ROWS))
+        .par_chunks_mut(GATHER_ROWS * width)
+        .zip(ids.par_chunks(GATHER_ROWS))
         .for_each(|(d, ids)| {
             for (d, &i) in d.chunks_exact_mut(width).zip(ids) {
                 d.copy_from_slice(&src[i * width..(i + 1) * width]);
@@ -388,6 +402,211 @@ fn normalized<'a>(
 }
 
 const LOG_2PI: f32 = 1.837_877;
+
+/// A sample's scalars the loss reads, gathered with its rows.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sample {
+    log_prob: f32,
+    advantage: f32,
+    /// Value at the rollout and return, normalised as the critic's outputs are.
+    value: f32,
+    ret: f32,
+}
+
+/// What [`loss_rows`] needs besides the rows: the config's coefficients and the per-action
+/// terms of the state-independent std.
+struct LossConsts<'a> {
+    na: usize,
+    sde: bool,
+    clip: f32,
+    inv_b: f32,
+    entropy_coef: f32,
+    value_coef: f32,
+    clip_value_loss: bool,
+    /// `sum log s + na/2 log 2 pi`.
+    log_norm: f32,
+    inv_std: &'a [f32],
+    inv_var: &'a [f32],
+    /// `s^2`, `s_old^2` and `log(s / s_old)` (the KL's terms).
+    var: &'a [f32],
+    old_var: &'a [f32],
+    log_std_ratio: &'a [f32],
+}
+
+/// A minibatch's rows, contiguous: actions, rollout means, rollout stds and current variances
+/// (gSDE only, else empty) `[rows][na]`; the samples; the current means and values.
+struct LossRows<'a> {
+    actions: &'a [f32],
+    old_mu: &'a [f32],
+    old_std: &'a [f32],
+    var: &'a [f32],
+    samples: &'a [Sample],
+    mu: &'a [f32],
+    v: &'a [f32],
+}
+
+/// Where [`loss_rows`] writes: `d L / d mu`, `d L / d v` and gSDE's variance coefficients
+/// (else empty).
+struct LossOut<'a> {
+    d_mu: &'a mut [f32],
+    d_v: &'a mut [f32],
+    coef: &'a mut [f32],
+}
+
+/// `s.split_at(k)`, or two empty halves of an empty slice.
+fn cut<T>(s: &[T], k: usize) -> (&[T], &[T]) {
+    s.split_at(k.min(s.len()))
+}
+
+fn cut_mut<T>(s: &mut [T], k: usize) -> (&mut [T], &mut [T]) {
+    s.split_at_mut(k.min(s.len()))
+}
+
+impl<'a> LossRows<'a> {
+    /// Rows `..k` and `k..`.
+    fn split(self, k: usize, na: usize) -> (LossRows<'a>, LossRows<'a>) {
+        let (a0, a1) = cut(self.actions, k * na);
+        let (m0, m1) = cut(self.old_mu, k * na);
+        let (s0, s1) = cut(self.old_std, k * na);
+        let (w0, w1) = cut(self.var, k * na);
+        let (p0, p1) = cut(self.samples, k);
+        let (u0, u1) = cut(self.mu, k * na);
+        let (v0, v1) = cut(self.v, k);
+        let half = |actions, old_mu, old_std, var, samples, mu, v| LossRows {
+            actions,
+            old_mu,
+            old_std,
+            var,
+            samples,
+            mu,
+            v,
+        };
+        (
+            half(a0, m0, s0, w0, p0, u0, v0),
+            half(a1, m1, s1, w1, p1, u1, v1),
+        )
+    }
+}
+
+impl<'a> LossOut<'a> {
+    /// Rows `..k` and `k..`.
+    fn split(self, k: usize, na: usize) -> (LossOut<'a>, LossOut<'a>) {
+        let (d0, d1) = cut_mut(self.d_mu, k * na);
+        let (v0, v1) = cut_mut(self.d_v, k);
+        let (c0, c1) = cut_mut(self.coef, k * na);
+        let half = |d_mu, d_v, coef| LossOut { d_mu, d_v, coef };
+        (half(d0, v0, c0), half(d1, v1, c1))
+    }
+}
+
+/// Sums of one half of a minibatch's loss terms.
+#[derive(Clone, Copy, Debug, Default)]
+struct LossSums {
+    surrogate: f32,
+    value_loss: f32,
+    kl: f32,
+    clipped: f32,
+}
+
+/// The clipped surrogate, the (clipped) value loss and the KL to the rollout's policy over
+/// `rows`, and their gradients with respect to the means, the values and (without gSDE) the
+/// log-std, written into `g_log_std`. Runs on two halves of a minibatch side by side.
+fn loss_rows(k: &LossConsts, rows: LossRows, out: LossOut, g_log_std: &mut [f32]) -> LossSums {
+    let (na, clip, inv_b) = (k.na, k.clip, k.inv_b);
+    g_log_std.iter_mut().for_each(|g| *g = 0.0);
+    let mut sums = LossSums::default();
+    for (r, smp) in rows.samples.iter().enumerate() {
+        let span = r * na..(r + 1) * na;
+        let (a, mu, mo) = (
+            &rows.actions[span.clone()],
+            &rows.mu[span.clone()],
+            &rows.old_mu[span.clone()],
+        );
+        // log pi(a|s) under the current parameters.
+        let lp = if k.sde {
+            let var = &rows.var[span.clone()];
+            let mut lp = -0.5 * na as f32 * LOG_2PI;
+            for j in 0..na {
+                let d = a[j] - mu[j];
+                lp -= 0.5 * (d * d / var[j] + var[j].ln());
+            }
+            lp
+        } else {
+            let mut quad = 0.0;
+            for j in 0..na {
+                let z = (a[j] - mu[j]) * k.inv_std[j];
+                quad += z * z;
+            }
+            -0.5 * quad - k.log_norm
+        };
+        let ratio = (lp - smp.log_prob).exp();
+        let adv = smp.advantage;
+        // L = -min(r A, clip(r) A); the gradient flows only where r A is the min.
+        let unclipped = ratio * adv;
+        let clipped_r = ratio.clamp(1.0 - clip, 1.0 + clip) * adv;
+        sums.surrogate += -unclipped.min(clipped_r);
+        let active = unclipped <= clipped_r;
+        if (ratio - 1.0).abs() > clip {
+            sums.clipped += 1.0;
+        }
+        // dL/d lp = -A r (active) ; d lp / d mu_j = (a - mu) / s^2 ; d lp / d log s_j = z^2 - 1.
+        let dlp = if active { -adv * ratio * inv_b } else { 0.0 };
+        let d_mu = &mut out.d_mu[span.clone()];
+        if k.sde {
+            // coef = 2 dL/d var: d lp / d var = (d^2 / var - 1) / (2 var), and the entropy
+            // bonus -c / mb * log(var) / 2 per row adds -c / (2 mb var).
+            let entropy = k.entropy_coef * inv_b;
+            let (var, coef) = (&rows.var[span.clone()], &mut out.coef[span.clone()]);
+            for j in 0..na {
+                let diff = a[j] - mu[j];
+                d_mu[j] = dlp * diff / var[j];
+                coef[j] = (dlp * (diff * diff / var[j] - 1.0) - entropy) / var[j];
+            }
+        } else {
+            for j in 0..na {
+                let diff = a[j] - mu[j];
+                d_mu[j] = dlp * diff * k.inv_var[j];
+                g_log_std[j] += dlp * (diff * diff * k.inv_var[j] - 1.0);
+            }
+        }
+        // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2), or plain (v - R)^2.
+        let (v, vo, ret) = (rows.v[r], smp.value, smp.ret);
+        let dv = (v - vo).clamp(-clip, clip);
+        let vc = vo + dv;
+        let l1 = (v - ret).powi(2);
+        let l2 = if k.clip_value_loss {
+            (vc - ret).powi(2)
+        } else {
+            0.0
+        };
+        sums.value_loss += l1.max(l2);
+        let dloss = if l1 >= l2 {
+            2.0 * (v - ret)
+        } else if (v - vo).abs() < clip {
+            2.0 * (vc - ret)
+        } else {
+            0.0
+        };
+        out.d_v[r] = k.value_coef * dloss * inv_b;
+        // KL(old || new) of diagonal Gaussians with the rollout's means.
+        if k.sde {
+            let (so, var) = (&rows.old_std[span.clone()], &rows.var[span]);
+            for j in 0..na {
+                let (vo, vn) = (so[j] * so[j], var[j]);
+                sums.kl += 0.5 * (vn / vo).ln() + (vo + (mo[j] - mu[j]).powi(2)) / (2.0 * vn) - 0.5;
+            }
+        } else {
+            // rsl_rl's form, term by term: at the rollout's own parameters every term is
+            // exactly 0 (a sum of the means' part apart would leave rounding, and the
+            // adaptive learning rate reads `kl > 0`).
+            for j in 0..na {
+                let d2 = (mo[j] - mu[j]).powi(2);
+                sums.kl += k.log_std_ratio[j] + (k.old_var[j] + d2) / (2.0 * k.var[j]) - 0.5;
+            }
+        }
+    }
+    sums
+}
 
 /// gSDE: `s_ij^2 / h` of every entry of the log-std matrix `[h][actions]`, into `std2`.
 fn sde_scaled_var(log_std: &[f32], h: usize, std2: &mut [f32]) {
@@ -526,9 +745,17 @@ impl Ppo {
             d_mu: vec![0.0; actor_rows * n_act],
             d_v: vec![0.0; mb],
             index: (0..total).collect(),
+            actions: vec![0.0; mb * n_act],
+            old_mu: vec![0.0; mb * n_act],
+            old_std_rows: vec![0.0; if sde_h > 0 { mb * n_act } else { 0 }],
+            samples: vec![Sample::default(); mb],
             std: vec![0.0; n_act],
-            old_std: vec![0.0; n_act],
+            inv_std: vec![0.0; n_act],
+            inv_var: vec![0.0; n_act],
+            std_var: vec![0.0; n_act],
+            old_var: vec![0.0; n_act],
             log_std_ratio: vec![0.0; n_act],
+            g_log_std: [vec![0.0; n_act], vec![0.0; n_act]],
             feat2: vec![0.0; sde_rows * sde_h],
             var: vec![0.0; sde_rows * n_act],
             coef: vec![0.0; sde_rows * n_act],
@@ -853,6 +1080,25 @@ impl Ppo {
                 let s = &self.storage;
                 gather_rows(&mut self.batch.obs, &s.obs, ids, n_obs);
                 gather_rows(&mut self.batch.critic_obs, &s.critic_obs, ids, n_critic);
+                gather_rows(&mut self.batch.actions, &s.actions, ids, na);
+                gather_rows(&mut self.batch.old_mu, &s.mu, ids, na);
+                if self.sde_h > 0 {
+                    gather_rows(&mut self.batch.old_std_rows, &s.std, ids, na);
+                }
+                let value_norm = &self.value_norm;
+                let samples = self.batch.samples[..mb].par_chunks_mut(GATHER_ROWS);
+                samples
+                    .zip(ids.par_chunks(GATHER_ROWS))
+                    .for_each(|(d, ids)| {
+                        for (d, &i) in d.iter_mut().zip(ids) {
+                            *d = Sample {
+                                log_prob: s.log_prob[i],
+                                advantage: s.advantages[i],
+                                value: normalize(value_norm, s.values[i]),
+                                ret: normalize(value_norm, s.returns[i]),
+                            };
+                        }
+                    });
                 if smooth {
                     // A sample's successor is the same env's next step, unless its episode
                     // ended there (the next observation is a new fall's) or the rollout did;
@@ -891,111 +1137,67 @@ impl Ppo {
                     let (feat2, var) = (&mut self.batch.feat2, &mut self.batch.var);
                     sde_variance(z, &self.batch.std2, mb, h, na, feat2, var);
                 }
-                let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
                 self.grads
                     .iter_mut()
                     .for_each(|g| g.iter_mut().for_each(|x| *x = 0.0));
-                let (clip, inv_b) = (self.cfg.clip, 1.0 / mb as f32);
-                let (mut surr_sum, mut vl_sum, mut kl_sum, mut clipped) =
-                    (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+                // Per action (the std is state-independent without gSDE).
+                let log_norm: f32 = self.log_std.iter().sum::<f32>() + 0.5 * na as f32 * LOG_2PI;
                 for j in 0..na {
                     let (now, then) = (self.log_std[j].exp(), self.rollout_log_std[j].exp());
-                    self.batch.std[j] = now;
-                    self.batch.old_std[j] = then;
-                    self.batch.log_std_ratio[j] = (now / then).ln();
+                    let b = &mut self.batch;
+                    (b.inv_std[j], b.inv_var[j]) = (1.0 / now, 1.0 / (now * now));
+                    (b.std_var[j], b.old_var[j]) = (now * now, then * then);
+                    b.log_std_ratio[j] = (now / then).ln();
                 }
-                let (std, old_std) = (&self.batch.std, &self.batch.old_std);
-                let log_std_ratio = &self.batch.log_std_ratio;
-                for (r, &i) in ids.iter().enumerate() {
-                    // log pi(a|s) under the current parameters.
-                    let lp = if sde {
-                        let var = &self.batch.var[r * na..(r + 1) * na];
-                        let mut lp = -0.5 * na as f32 * LOG_2PI;
-                        for j in 0..na {
-                            let d = s.actions[i * na + j] - mu[r * na + j];
-                            lp -= 0.5 * (d * d / var[j] + var[j].ln());
-                        }
-                        lp
-                    } else {
-                        let mut quad = 0.0;
-                        for j in 0..na {
-                            let z = (s.actions[i * na + j] - mu[r * na + j]) / std[j];
-                            quad += z * z;
-                        }
-                        -0.5 * quad - log_norm
-                    };
-                    let ratio = (lp - s.log_prob[i]).exp();
-                    let adv = s.advantages[i];
-                    // L = -min(r A, clip(r) A); the gradient flows only where r A is the min.
-                    let unclipped = ratio * adv;
-                    let clipped_r = ratio.clamp(1.0 - clip, 1.0 + clip) * adv;
-                    surr_sum += -unclipped.min(clipped_r);
-                    let active = unclipped <= clipped_r;
-                    if (ratio - 1.0).abs() > clip {
-                        clipped += 1.0;
-                    }
-                    // dL/d lp = -A r (active) ; d lp / d mu_j = (a - mu) / s^2 ; d lp / d log s_j = z^2 - 1.
-                    let dlp = if active { -adv * ratio * inv_b } else { 0.0 };
-                    if sde {
-                        // coef = 2 dL/d var: d lp / d var = (d^2 / var - 1) / (2 var), and the
-                        // entropy bonus -c / mb * log(var) / 2 per row adds -c / (2 mb var).
-                        let entropy = self.cfg.entropy_coef * inv_b;
-                        for j in 0..na {
-                            let k = r * na + j;
-                            let var = self.batch.var[k];
-                            let diff = s.actions[i * na + j] - mu[k];
-                            self.batch.d_mu[k] = dlp * diff / var;
-                            self.batch.coef[k] = (dlp * (diff * diff / var - 1.0) - entropy) / var;
-                        }
-                    } else {
-                        for j in 0..na {
-                            let diff = s.actions[i * na + j] - mu[r * na + j];
-                            self.batch.d_mu[r * na + j] = dlp * diff / (std[j] * std[j]);
-                            self.grads[2][j] += dlp * (diff * diff / (std[j] * std[j]) - 1.0);
-                        }
-                    }
-                    // Value: max((v - R)^2, (v_old + clip(v - v_old) - R)^2), or plain (v - R)^2.
-                    let (vo, ret) = (
-                        normalize(&self.value_norm, s.values[i]),
-                        normalize(&self.value_norm, s.returns[i]),
-                    );
-                    let dv = (v[r] - vo).clamp(-clip, clip);
-                    let vc = vo + dv;
-                    let l1 = (v[r] - ret).powi(2);
-                    let l2 = if self.cfg.clip_value_loss {
-                        (vc - ret).powi(2)
-                    } else {
-                        0.0
-                    };
-                    vl_sum += l1.max(l2);
-                    let dloss = if l1 >= l2 {
-                        2.0 * (v[r] - ret)
-                    } else if (v[r] - vo).abs() < clip {
-                        2.0 * (vc - ret)
-                    } else {
-                        0.0
-                    };
-                    self.batch.d_v[r] = self.cfg.value_coef * dloss * inv_b;
-                    // KL(old || new) of diagonal Gaussians with the rollout's means.
-                    if sde {
-                        for j in 0..na {
-                            let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
-                            let vo = s.std[i * na + j] * s.std[i * na + j];
-                            let vn = self.batch.var[r * na + j];
-                            kl_sum += 0.5 * (vn / vo).ln()
-                                + (vo + (mo - mn) * (mo - mn)) / (2.0 * vn)
-                                - 0.5;
-                        }
-                    } else {
-                        for j in 0..na {
-                            let (mo, mn) = (s.mu[i * na + j], mu[r * na + j]);
-                            kl_sum += log_std_ratio[j]
-                                + (old_std[j] * old_std[j] + (mo - mn) * (mo - mn))
-                                    / (2.0 * std[j] * std[j])
-                                - 0.5;
-                        }
-                    }
+                let b = &mut self.batch;
+                let consts = LossConsts {
+                    na,
+                    sde,
+                    clip: self.cfg.clip,
+                    inv_b: 1.0 / mb as f32,
+                    entropy_coef: self.cfg.entropy_coef,
+                    value_coef: self.cfg.value_coef,
+                    clip_value_loss: self.cfg.clip_value_loss,
+                    log_norm,
+                    inv_std: &b.inv_std,
+                    inv_var: &b.inv_var,
+                    var: &b.std_var,
+                    old_var: &b.old_var,
+                    log_std_ratio: &b.log_std_ratio,
+                };
+                let rows = LossRows {
+                    actions: &b.actions[..mb * na],
+                    old_mu: &b.old_mu[..mb * na],
+                    old_std: &b.old_std_rows[..if sde { mb * na } else { 0 }],
+                    var: &b.var[..if sde { mb * na } else { 0 }],
+                    samples: &b.samples[..mb],
+                    mu: &mu[..mb * na],
+                    v,
+                };
+                let [g0, g1] = &mut b.g_log_std;
+                let out = LossOut {
+                    d_mu: &mut b.d_mu[..mb * na],
+                    d_v: &mut b.d_v[..mb],
+                    coef: &mut b.coef[..if sde { mb * na } else { 0 }],
+                };
+                // Two fixed halves, whatever the thread count, so the sums keep their bits.
+                let (rows0, rows1) = rows.split(mb / 2, na);
+                let (out0, out1) = out.split(mb / 2, na);
+                let (s0, s1) = rayon::join(
+                    || loss_rows(&consts, rows0, out0, g0),
+                    || loss_rows(&consts, rows1, out1, g1),
+                );
+                if !sde {
+                    let g = self.grads[2].iter_mut().zip(g0.iter().zip(g1.iter()));
+                    g.for_each(|(g, (a, b))| *g += a + b);
                 }
+                let (surr_sum, vl_sum, kl_sum, clipped) = (
+                    s0.surrogate + s1.surrogate,
+                    s0.value_loss + s1.value_loss,
+                    s0.kl + s1.kl,
+                    s0.clipped + s1.clipped,
+                );
+                let inv_b = 1.0 / mb as f32;
                 if smooth && order == 1 {
                     // L_s = coef / mb * sum over pairs |mu - mu_next|^2, on both ends of a pair.
                     let (d_now, d_next) = self.batch.d_mu[..2 * mb * na].split_at_mut(mb * na);
