@@ -199,6 +199,13 @@ pub fn matmul<T: Real>(
 /// Element-wise passes over at least this many entries run on the thread pool.
 const PAR_ELEMENTS: usize = 1 << 15;
 
+/// Rows a pass takes through every layer before the next rows: 256 rows of a 128-wide layer
+/// are 128 KiB, so a block's inputs, outputs and gradients stay in a core's L2 cache. A
+/// training minibatch (24,576 rows) went through whole, each layer's output written out to
+/// memory and read back by the activation and the next product: forward and backward of
+/// both Go2-W networks took 76.2 ms; by blocks of 128-512 rows, 55-60 ms.
+pub const CHUNK_ROWS: usize = 256;
+
 /// Rows per task of the parallel element-wise passes (a task per 128-wide row costs more
 /// to schedule than the row takes).
 const ROWS_PER_TASK: usize = 64;
@@ -289,38 +296,44 @@ impl Mlp {
         );
         assert_eq!(x.len(), batch * self.sizes[0], "input: wrong length");
         let last = self.layers() - 1;
-        for l in 0..self.layers() {
-            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
-            let off = self.offset(l);
-            let w = &self.params[off..off + i * o];
-            let b = &self.params[off + i * o..off + i * o + o];
-            let (prev, rest) = cache.y.split_at_mut(l);
-            let input: &[f32] = if l == 0 { x } else { &prev[l - 1][..batch * i] };
-            let y = &mut rest[0][..batch * o];
-            matmul(
-                batch,
-                o,
-                i,
-                y,
-                false,
-                input,
-                (i as isize, 1),
-                w,
-                (o as isize, 1),
-            );
-            let act = self.activation;
-            let rows = |yr: &mut [f32]| {
-                yr.iter_mut().zip(b).for_each(|(y, b)| *y += b);
-                if l != last {
-                    act.apply_in_place(yr);
+        // A block of rows through every layer, then the next: each layer's output is still
+        // in the core's cache when the activation and the next product read it.
+        for r0 in (0..batch).step_by(CHUNK_ROWS) {
+            let rows = CHUNK_ROWS.min(batch - r0);
+            for l in 0..self.layers() {
+                let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+                let off = self.offset(l);
+                let w = &self.params[off..off + i * o];
+                let b = &self.params[off + i * o..off + i * o + o];
+                let (prev, rest) = cache.y.split_at_mut(l);
+                let input: &[f32] = if l == 0 { x } else { &prev[l - 1] };
+                let input = &input[r0 * i..(r0 + rows) * i];
+                let y = &mut rest[0][r0 * o..(r0 + rows) * o];
+                matmul(
+                    rows,
+                    o,
+                    i,
+                    y,
+                    false,
+                    input,
+                    (i as isize, 1),
+                    w,
+                    (o as isize, 1),
+                );
+                let act = self.activation;
+                let bias_act = |yr: &mut [f32]| {
+                    yr.iter_mut().zip(b).for_each(|(y, b)| *y += b);
+                    if l != last {
+                        act.apply_in_place(yr);
+                    }
+                };
+                // Element-wise, so the split over threads cannot change a bit.
+                if parallel() && rows * o >= PAR_ELEMENTS {
+                    y.par_chunks_mut(ROWS_PER_TASK * o)
+                        .for_each(|c| c.chunks_mut(o).for_each(bias_act));
+                } else {
+                    y.chunks_mut(o).for_each(bias_act);
                 }
-            };
-            // Element-wise, so the split over threads cannot change a bit.
-            if parallel() && batch * o >= PAR_ELEMENTS {
-                y.par_chunks_mut(ROWS_PER_TASK * o)
-                    .for_each(|c| c.chunks_mut(o).for_each(rows));
-            } else {
-                y.chunks_mut(o).for_each(rows);
             }
         }
     }
@@ -353,55 +366,60 @@ impl Mlp {
         let out = self.io().1;
         let MlpCache { y, g, .. } = cache;
         let [ga, gb] = g;
-        ga[..batch * out].copy_from_slice(&d_out[..batch * out]);
-        for l in (0..n).rev() {
-            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
-            // dz = dy * act'(z) on hidden layers (the output layer is linear).
-            let dz = &mut ga[..batch * o];
-            if l != n - 1 {
-                let yl = &y[l][..batch * o];
-                let act = self.activation;
-                if parallel() && batch * o >= PAR_ELEMENTS {
-                    let chunk = ROWS_PER_TASK * o;
-                    dz.par_chunks_mut(chunk)
-                        .zip(yl.par_chunks(chunk))
-                        .for_each(|(d, yr)| act.grad_slice(yr, d));
-                } else {
-                    act.grad_slice(yl, dz);
+        // By blocks of rows, as in `forward`; the weights' gradients add up block by block.
+        for r0 in (0..batch).step_by(CHUNK_ROWS) {
+            let rows = CHUNK_ROWS.min(batch - r0);
+            ga[..rows * out].copy_from_slice(&d_out[r0 * out..(r0 + rows) * out]);
+            for l in (0..n).rev() {
+                let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+                // dz = dy * act'(z) on hidden layers (the output layer is linear).
+                let dz = &mut ga[..rows * o];
+                if l != n - 1 {
+                    let yl = &y[l][r0 * o..(r0 + rows) * o];
+                    let act = self.activation;
+                    if parallel() && rows * o >= PAR_ELEMENTS {
+                        let chunk = ROWS_PER_TASK * o;
+                        dz.par_chunks_mut(chunk)
+                            .zip(yl.par_chunks(chunk))
+                            .for_each(|(d, yr)| act.grad_slice(yr, d));
+                    } else {
+                        act.grad_slice(yl, dz);
+                    }
                 }
-            }
-            let off = self.offset(l);
-            let input: &[f32] = if l == 0 { x } else { &y[l - 1][..batch * i] };
-            // dW += input^T dz ; db += sum over the batch of dz.
-            let (gw, gbias) = grad[off..off + i * o + o].split_at_mut(i * o);
-            matmul(
-                i,
-                o,
-                batch,
-                gw,
-                true,
-                input,
-                (1, i as isize),
-                dz,
-                (o as isize, 1),
-            );
-            sum_rows(dz, o, gbias);
-            if l > 0 {
-                // d input = dz W^T.
-                let w = &self.params[off..off + i * o];
-                let dx = &mut gb[..batch * i];
+                let off = self.offset(l);
+                let input: &[f32] = if l == 0 { x } else { &y[l - 1] };
+                let input = &input[r0 * i..(r0 + rows) * i];
+                // dW += input^T dz ; db += sum over the rows of dz.
+                let (gw, gbias) = grad[off..off + i * o + o].split_at_mut(i * o);
                 matmul(
-                    batch,
                     i,
                     o,
-                    dx,
-                    false,
+                    rows,
+                    gw,
+                    true,
+                    input,
+                    (1, i as isize),
                     dz,
                     (o as isize, 1),
-                    w,
-                    (1, o as isize),
                 );
-                std::mem::swap(ga, gb);
+                sum_rows(dz, o, gbias);
+                if l > 0 {
+                    // d input = dz W^T.
+                    let w = &self.params[off..off + i * o];
+                    let dx = &mut gb[..rows * i];
+                    matmul(
+                        rows,
+                        i,
+                        o,
+                        dx,
+                        false,
+                        dz,
+                        (o as isize, 1),
+                        w,
+                        (1, o as isize),
+                    );
+                    std::mem::swap(ga, gb);
+                }
             }
         }
     }

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use uprise_learn::mlp::{matmul, serial, Mlp};
+use uprise_learn::mlp::{matmul, serial, Mlp, CHUNK_ROWS};
 use uprise_learn::ppo::Ppo;
 use uprise_robot::Robot;
 use uprise_sim::model::Options;
@@ -27,7 +27,8 @@ fn train_flops(net: &Mlp, batch: usize) -> f64 {
 }
 
 /// The matrix products alone of a forward and backward pass of `net` on `batch` rows,
-/// `reps` times, through the same kernel the networks use.
+/// `reps` times, through the same kernel the networks use and, as they do, by blocks of
+/// [`CHUNK_ROWS`] rows.
 fn products(net: &Mlp, batch: usize, reps: usize) {
     let widest = *net.sizes.iter().max().expect("layers");
     let a = vec![0.5f32; batch * widest];
@@ -35,13 +36,21 @@ fn products(net: &Mlp, batch: usize, reps: usize) {
     let mut out = vec![0.0f32; batch * widest];
     let mut gw = vec![0.0f32; widest * widest];
     for _ in 0..reps {
-        for l in 0..net.layers() {
-            let (i, o) = (net.sizes[l], net.sizes[l + 1]);
-            let (ii, oo) = (i as isize, o as isize);
-            matmul(batch, o, i, &mut out, false, &a, (ii, 1), &w, (oo, 1));
-            matmul(i, o, batch, &mut gw, true, &a, (1, ii), &out, (oo, 1));
-            if l > 0 {
-                matmul(batch, i, o, &mut out, false, &a, (oo, 1), &w, (1, oo));
+        for r0 in (0..batch).step_by(CHUNK_ROWS) {
+            let rows = CHUNK_ROWS.min(batch - r0);
+            let (a, out) = (&a[r0 * widest..], &mut out[r0 * widest..]);
+            for l in 0..net.layers() {
+                let (i, o) = (net.sizes[l], net.sizes[l + 1]);
+                let (ii, oo) = (i as isize, o as isize);
+                matmul(rows, o, i, out, false, a, (ii, 1), &w, (oo, 1));
+            }
+            for l in (0..net.layers()).rev() {
+                let (i, o) = (net.sizes[l], net.sizes[l + 1]);
+                let (ii, oo) = (i as isize, o as isize);
+                matmul(i, o, rows, &mut gw, true, a, (1, ii), out, (oo, 1));
+                if l > 0 {
+                    matmul(rows, i, o, out, false, a, (oo, 1), &w, (1, oo));
+                }
             }
         }
     }
