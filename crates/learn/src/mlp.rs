@@ -297,9 +297,16 @@ impl Mlp {
         assert_eq!(x.len(), batch * self.sizes[0], "input: wrong length");
         let last = self.layers() - 1;
         // A block of rows through every layer, then the next: each layer's output is still
-        // in the core's cache when the activation and the next product read it.
-        for r0 in (0..batch).step_by(CHUNK_ROWS) {
-            let rows = CHUNK_ROWS.min(batch - r0);
+        // in the core's cache when the activation and the next product read it. A product
+        // split over the pool gets a block per thread (a row's output does not depend on the
+        // block it is computed in).
+        let block = if parallel() {
+            CHUNK_ROWS * rayon::current_num_threads()
+        } else {
+            CHUNK_ROWS
+        };
+        for r0 in (0..batch).step_by(block) {
+            let rows = block.min(batch - r0);
             for l in 0..self.layers() {
                 let (i, o) = (self.sizes[l], self.sizes[l + 1]);
                 let off = self.offset(l);
