@@ -16,6 +16,9 @@ pub struct Normalizer {
 /// Added to the std so constant entries do not blow up.
 const EPS: f64 = 1e-2;
 
+/// Columns [`Normalizer::update`] and [`Normalizer::apply`] take in one pass over the rows.
+const BLOCK: usize = 32;
+
 impl Normalizer {
     /// Statistics of nothing yet: mean 0, variance 1.
     pub fn new(dim: usize) -> Normalizer {
@@ -39,22 +42,28 @@ impl Normalizer {
         }
         let (na, nb) = (self.count, n as f64);
         let total = na + nb;
-        for j in 0..dim {
-            let mut m = 0.0;
-            for r in 0..n {
-                m += x[r * dim + j] as f64;
+        // By blocks of columns, each summed in row order: a pass down one column at a time
+        // strode across the rows and waited on every add (2.5 ms of a 4096-env step).
+        for c0 in (0..dim).step_by(BLOCK) {
+            let w = BLOCK.min(dim - c0);
+            let rows = || x[..n * dim].chunks_exact(dim).map(|row| &row[c0..c0 + w]);
+            let mut m = [0.0f64; BLOCK];
+            for row in rows() {
+                m.iter_mut().zip(row).for_each(|(m, &x)| *m += x as f64);
             }
-            m /= nb;
-            let mut v = 0.0;
-            for r in 0..n {
-                let d = x[r * dim + j] as f64 - m;
-                v += d * d;
+            m.iter_mut().for_each(|m| *m /= nb);
+            let mut v = [0.0f64; BLOCK];
+            for row in rows() {
+                let cols = v.iter_mut().zip(row).zip(&m);
+                cols.for_each(|((v, &x), m)| *v += (x as f64 - m) * (x as f64 - m));
             }
-            v /= nb;
-            let delta = m - self.mean[j];
-            let prior_var = if na > 0.0 { self.var[j] } else { 0.0 };
-            self.mean[j] += delta * nb / total;
-            self.var[j] = (prior_var * na + v * nb + delta * delta * na * nb / total) / total;
+            for k in 0..w {
+                let (j, v) = (c0 + k, v[k] / nb);
+                let delta = m[k] - self.mean[j];
+                let prior_var = if na > 0.0 { self.var[j] } else { 0.0 };
+                self.mean[j] += delta * nb / total;
+                self.var[j] = (prior_var * na + v * nb + delta * delta * na * nb / total) / total;
+            }
         }
         self.count = total;
     }
@@ -62,10 +71,20 @@ impl Normalizer {
     /// Normalises the `n` vectors of `x` into `out`.
     pub fn apply(&self, x: &[f32], n: usize, out: &mut [f32]) {
         let dim = self.dim();
-        for r in 0..n {
-            for j in 0..dim {
-                let s = self.var[j].sqrt() + EPS;
-                out[r * dim + j] = ((x[r * dim + j] as f64 - self.mean[j]) / s) as f32;
+        for c0 in (0..dim).step_by(BLOCK) {
+            let w = BLOCK.min(dim - c0);
+            let mut s = [1.0f64; BLOCK];
+            s.iter_mut()
+                .zip(&self.var[c0..c0 + w])
+                .for_each(|(s, v)| *s = v.sqrt() + EPS);
+            let mean = &self.mean[c0..c0 + w];
+            let rows = x[..n * dim]
+                .chunks_exact(dim)
+                .zip(out.chunks_exact_mut(dim));
+            for (xr, or) in rows {
+                let cols = or[c0..c0 + w].iter_mut().zip(&xr[c0..c0 + w]);
+                cols.zip(mean.iter().zip(&s))
+                    .for_each(|((o, &x), (m, s))| *o = ((x as f64 - m) / s) as f32);
             }
         }
     }

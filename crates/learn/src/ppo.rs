@@ -862,11 +862,12 @@ impl Ppo {
             "rollout storage full: call returns() and update()"
         );
         if let (Some(a), Some(c)) = (&mut self.obs_norm, &mut self.critic_norm) {
-            a.update(obs, n);
-            c.update(critic_obs, n);
+            rayon::join(|| a.update(obs, n), || c.update(critic_obs, n));
         }
-        let obs = normalized(&self.obs_norm, obs, n, &mut self.norm_obs);
-        let critic_obs = normalized(&self.critic_norm, critic_obs, n, &mut self.norm_critic);
+        let (obs, critic_obs) = rayon::join(
+            || normalized(&self.obs_norm, obs, n, &mut self.norm_obs),
+            || normalized(&self.critic_norm, critic_obs, n, &mut self.norm_critic),
+        );
         // The two networks side by side, one per core (see `mlp::serial`).
         let (actor, critic) = (&self.actor, &self.critic);
         let (ca, cc) = (&mut self.actor_cache, &mut self.critic_cache);
