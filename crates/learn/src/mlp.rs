@@ -227,7 +227,8 @@ pub struct MlpCache {
     batch: usize,
     /// Outputs per layer `[batch][out]` (the last is the network's output).
     y: Vec<Vec<f32>>,
-    /// Gradient scratch, two buffers of the widest layer.
+    /// Gradient scratch, two buffers of the widest layer for a block of rows (the backward
+    /// pass goes by blocks of [`CHUNK_ROWS`]).
     g: [Vec<f32>; 2],
 }
 
@@ -282,7 +283,7 @@ impl Mlp {
             y: (1..self.sizes.len())
                 .map(|l| vec![0.0; batch * self.sizes[l]])
                 .collect(),
-            g: [vec![0.0; batch * widest], vec![0.0; batch * widest]],
+            g: [0, 1].map(|_| vec![0.0; batch.min(CHUNK_ROWS) * widest]),
         }
     }
 
@@ -528,6 +529,47 @@ mod tests {
     #[test]
     fn a_pass_on_one_thread_gives_the_bits_of_a_pass_split_over_two() {
         assert!(pass_bits(true) == pass_bits(false));
+    }
+
+    #[test]
+    fn a_batch_of_many_blocks_has_the_summed_gradient_of_its_rows() {
+        // Blocks of `CHUNK_ROWS` rows, the last one partial: the batch's gradient is the sum
+        // of each row's gradient alone, and so is its output row by row.
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let net = Mlp::new(&[9, 16, 12, 3], Activation::Elu, 1.0, &mut rng);
+        let batch = 2 * CHUNK_ROWS + 37;
+        let x: Vec<f32> = (0..batch * 9)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let d: Vec<f32> = (0..batch * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut cache = net.cache(batch);
+        let mut grad = vec![0.0; net.params.len()];
+        net.forward(&x, batch, &mut cache);
+        net.backward(&x, batch, &mut cache, &d, &mut grad);
+        let out = net.output(&cache, batch).to_vec();
+        let (mut sum, mut one) = (vec![0.0f64; grad.len()], net.cache(1));
+        for r in 0..batch {
+            let mut g = vec![0.0; grad.len()];
+            net.forward(&x[r * 9..(r + 1) * 9], 1, &mut one);
+            assert_eq!(net.output(&one, 1), &out[r * 3..(r + 1) * 3], "row {r}");
+            net.backward(
+                &x[r * 9..(r + 1) * 9],
+                1,
+                &mut one,
+                &d[r * 3..(r + 1) * 3],
+                &mut g,
+            );
+            sum.iter_mut().zip(&g).for_each(|(s, g)| *s += *g as f64);
+        }
+        let scale = sum.iter().fold(0.0f64, |m, s| m.max(s.abs()));
+        for (p, (g, s)) in grad.iter().zip(&sum).enumerate() {
+            assert!(
+                (*g as f64 - s).abs() < 1e-4 * scale,
+                "parameter {p}: {g} against the rows' sum {s}"
+            );
+        }
     }
 
     #[test]
