@@ -480,6 +480,11 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
+    /// `n` numbers drawn uniformly from [-1, 1).
+    fn uniform(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
     /// Loss = sum of w_k * output_k, with fixed random w: its gradient is exact to compare.
     fn loss(net: &Mlp, x: &[f32], batch: usize, w: &[f32]) -> f64 {
         let mut cache = net.cache(batch);
@@ -502,12 +507,8 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(3);
             let net = Mlp::new(&[70, 128, 128, 16], Activation::Elu, 1.0, &mut rng);
             let batch = 3000;
-            let x: Vec<f32> = (0..batch * 70)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
-            let d: Vec<f32> = (0..batch * 16)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
+            let x = uniform(&mut rng, batch * 70);
+            let d = uniform(&mut rng, batch * 16);
             let mut cache = net.cache(batch);
             let mut grad = vec![0.0; net.params.len()];
             let mut pass = || {
@@ -538,12 +539,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let net = Mlp::new(&[9, 16, 12, 3], Activation::Elu, 1.0, &mut rng);
         let batch = 2 * CHUNK_ROWS + 37;
-        let x: Vec<f32> = (0..batch * 9)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-        let d: Vec<f32> = (0..batch * 3)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
+        let x = uniform(&mut rng, batch * 9);
+        let d = uniform(&mut rng, batch * 3);
         let mut cache = net.cache(batch);
         let mut grad = vec![0.0; net.params.len()];
         net.forward(&x, batch, &mut cache);
@@ -578,12 +575,8 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let mut net = Mlp::new(&[5, 7, 6, 3], act, 1.0, &mut rng);
             let batch = 4;
-            let x: Vec<f32> = (0..batch * 5)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
-            let w: Vec<f32> = (0..batch * 3)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
+            let x = uniform(&mut rng, batch * 5);
+            let w = uniform(&mut rng, batch * 3);
             let mut cache = net.cache(batch);
             net.forward(&x, batch, &mut cache);
             let mut grad = vec![0.0; net.params.len()];
