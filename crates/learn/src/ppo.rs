@@ -861,12 +861,17 @@ impl Ppo {
             t < self.cfg.num_steps,
             "rollout storage full: call returns() and update()"
         );
-        if let (Some(a), Some(c)) = (&mut self.obs_norm, &mut self.critic_norm) {
-            rayon::join(|| a.update(obs, n), || c.update(critic_obs, n));
-        }
+        // Each normaliser takes in the step and then applies itself, the two side by side
+        // (both exist or neither: `ppo.obs_normalization` makes them).
+        let merged = |norm: &mut Option<Normalizer>, x, buf| {
+            if let Some(nm) = norm {
+                nm.update(x, n);
+            }
+            normalized(norm, x, n, buf)
+        };
         let (obs, critic_obs) = rayon::join(
-            || normalized(&self.obs_norm, obs, n, &mut self.norm_obs),
-            || normalized(&self.critic_norm, critic_obs, n, &mut self.norm_critic),
+            || merged(&mut self.obs_norm, obs, &mut self.norm_obs),
+            || merged(&mut self.critic_norm, critic_obs, &mut self.norm_critic),
         );
         // The two networks side by side, one per core (see `mlp::serial`).
         let (actor, critic) = (&self.actor, &self.critic);
