@@ -157,3 +157,37 @@ fn batch_is_bitwise_deterministic_across_thread_counts() {
     }
     assert!(moved > 0.1, "nothing moved");
 }
+
+/// Two constraint rows' Delassus entry is a dot product up to `dof_meet` of their leaf
+/// dofs: that must reach every dof the two paths share. On Go2-W, dofs of two legs meet at
+/// the free base's six, and a leg's dofs at the shallower one.
+#[test]
+fn dof_paths_meet_at_their_deepest_shared_dof() {
+    let m = robot("go2w.urdf");
+    let nv = m.nv;
+    // A leg dof's leg: the first dof after the base on its path from the root.
+    let leg = |d: usize| (d >= 6).then(|| m.dof_path(d)[m.dof_path(d).len() - 7]);
+    for a in 0..nv {
+        for b in 0..nv {
+            let shared: Vec<usize> = m
+                .dof_path(a)
+                .iter()
+                .copied()
+                .filter(|k| m.dof_path(b).contains(k))
+                .collect();
+            let meet = m.dof_meet[a * nv + b];
+            assert_eq!(
+                meet,
+                shared.iter().max().map_or(0, |k| k + 1),
+                "dofs {a} and {b}"
+            );
+            if let (Some(la), Some(lb)) = (leg(a), leg(b)) {
+                if la != lb {
+                    assert_eq!(meet, 6, "dofs {a} and {b} (legs {la} and {lb})");
+                } else if m.dof_path(a.max(b)).contains(&a.min(b)) {
+                    assert_eq!(meet, a.min(b) + 1, "dofs {a} and {b} (one leg)");
+                }
+            }
+        }
+    }
+}

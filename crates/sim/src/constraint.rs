@@ -315,9 +315,10 @@ fn delassus(model: &Model, data: &mut Data, ncon: usize, nrow: usize) {
         efc_a,
         ..
     } = data;
-    // `z_r` is zero past its leaf dof, so `A_rs` is a contiguous dot product up to the
-    // nearer of the two leaves.
-    let len = |r: usize, s: usize| (efc_leaf[r].min(efc_leaf[s])) + 1;
+    // `z_r` is zero off its leaf dof's path, so `A_rs` is a contiguous dot product up to
+    // the deepest dof the two paths share (rows on two legs meet at the base). The
+    // entries left out are products with zero.
+    let len = |r: usize, s: usize| model.dof_meet[efc_leaf[r] * nv + efc_leaf[s]];
     let mut put = |r: usize, s: usize, v: f64| {
         efc_a[r * nrow + s] = v;
         efc_a[s * nrow + r] = v;

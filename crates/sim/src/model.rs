@@ -365,6 +365,9 @@ pub struct Model {
     /// floating tree as `[5, 4, 3, 2, 1, 0]` (the whole path where it does not end so): the
     /// factor and solves handle that fixed tail with fixed-size code, `[nv]`.
     pub dof_path_branch: Vec<usize>,
+    /// `nv x nv`: for dofs `a` and `b`, one past the deepest dof on both paths to the root
+    /// (0 if none). Two rows whose Jacobians live on those paths overlap only there.
+    pub dof_meet: Vec<usize>,
     /// Last dof on the path from each body to the root (`usize::MAX` if none), `[nbody]`.
     pub body_lastdof: Vec<usize>,
     /// Motion subspace column of each dof in its body frame, `[nv]` (for a free joint's
@@ -409,6 +412,7 @@ impl Model {
             dof_path_list: Vec::new(),
             dof_path_adr: Vec::new(),
             dof_path_branch: Vec::new(),
+            dof_meet: Vec::new(),
             dof_motion: Vec::new(),
             body_lastdof: Vec::with_capacity(n),
             dof: Vec::new(),
@@ -489,6 +493,13 @@ impl Model {
             let on_base = floating && n > FREE_DOFS && path[n - FREE_DOFS..] == [5, 4, 3, 2, 1, 0];
             m.dof_path_branch
                 .push(if on_base { n - FREE_DOFS } else { n });
+        }
+        for a in 0..m.nv {
+            for b in 0..m.nv {
+                // Paths run leaf to root: the first of a's dofs on b's path is the deepest.
+                let meet = m.dof_path(a).iter().find(|k| m.dof_path(b).contains(k));
+                m.dof_meet.push(meet.map_or(0, |k| k + 1));
+            }
         }
         m
     }
