@@ -365,8 +365,8 @@ pub struct Model {
     /// floating tree as `[5, 4, 3, 2, 1, 0]` (the whole path where it does not end so): the
     /// factor and solves handle that fixed tail with fixed-size code, `[nv]`.
     pub dof_path_branch: Vec<usize>,
-    /// `nv x nv`: for dofs `a` and `b`, one past the deepest dof on both paths to the root
-    /// (0 if none). Two rows whose Jacobians live on those paths overlap only there.
+    /// `nv x nv`: for dofs `a` and `b`, one past the last dof on both paths to the root (0 if
+    /// none). Two rows whose Jacobians live on those paths overlap only below it.
     pub dof_meet: Vec<usize>,
     /// Last dof on the path from each body to the root (`usize::MAX` if none), `[nbody]`.
     pub body_lastdof: Vec<usize>,
@@ -496,9 +496,8 @@ impl Model {
         }
         for a in 0..m.nv {
             for b in 0..m.nv {
-                // Paths run leaf to root: the first of a's dofs on b's path is the deepest.
-                let meet = m.dof_path(a).iter().find(|k| m.dof_path(b).contains(k));
-                m.dof_meet.push(meet.map_or(0, |k| k + 1));
+                let shared = m.dof_path(a).iter().filter(|k| m.dof_path(b).contains(k));
+                m.dof_meet.push(shared.max().map_or(0, |k| k + 1));
             }
         }
         m
