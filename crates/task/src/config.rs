@@ -139,8 +139,9 @@ pub struct RewardConfig {
     pub dt_scaled: bool,
     /// Episode factor on (the paper's ED) or off (its baseline: ed = 1).
     pub episode_factor: bool,
-    /// `a` of `ed = (a t / T)^k` (seconds, T/2 of a 5 s episode).
-    pub ed_a: f64,
+    /// `a` of `ed = (a t / T)^k` (seconds); unset, `T / 2` (2.5 s for the 5 s episode), so
+    /// that `ed` reaches 1 at 2 s whatever the episode's length.
+    pub ed_a: Option<f64>,
     /// `k` of `ed = (a t / T)^k`.
     pub ed_k: f64,
     /// Initial curriculum weight.
@@ -166,7 +167,7 @@ impl Default for RewardConfig {
             wheel_vel: -2e-2,
             dt_scaled: true,
             episode_factor: true,
-            ed_a: 2.5,
+            ed_a: None,
             ed_k: 3.0,
             cw0: 0.3,
             cw_beta: 0.968,
@@ -286,7 +287,7 @@ impl TaskConfig {
             ("episode.drop_height", e.drop_height),
             ("reward.sigma_joint_pos", r.sigma_joint_pos),
             ("reward.sigma_base_height", r.sigma_base_height),
-            ("reward.ed_a", r.ed_a),
+            ("reward.ed_a", r.ed_a.unwrap_or(1.0)),
             ("reward.cw0", r.cw0),
             ("reward.cw_beta", r.cw_beta),
             ("success.joint_deviation", s.joint_deviation),
@@ -358,6 +359,27 @@ impl TaskConfig {
             e.drop_max_s,
         )?;
         require(e.substeps >= 1, "task.episode.substeps", ">= 1", e.substeps)?;
+        // The simulator's step is fixed; the control period must be whole steps of it.
+        let dt = uprise_sim::model::Options::default().dt;
+        require(
+            (e.control_dt - e.substeps as f64 * dt).abs() < 1e-9,
+            "task.episode.control_dt",
+            &format!("task.episode.substeps x the physics step ({dt} s)"),
+            e.control_dt,
+        )?;
+        // Readings are taken every `k` physics steps of each control period (0: every one).
+        let k = (o.history_spacing_s / dt).round();
+        require(
+            o.history_spacing_s == 0.0
+                || ((o.history_spacing_s - k * dt).abs() < 1e-9
+                    && k >= 1.0
+                    && e.substeps % k as usize == 0),
+            "task.observation.history_spacing_s",
+            &format!(
+                "0 or a multiple of the physics step ({dt} s) that divides task.episode.control_dt"
+            ),
+            o.history_spacing_s,
+        )?;
         // Higher, the robot would still be falling when the episode starts.
         require(
             e.drop_height <= 100.0,

@@ -189,8 +189,8 @@ pub struct RecoveryEnv {
     /// Whether to add action noise and randomise (training) or not (evaluation).
     pub training: bool,
     envs: Vec<EnvState>,
-    /// Pre-dropped fallen states `(qpos, qvel)`, one slot per environment.
-    pool: Vec<(Vec<f64>, Vec<f64>)>,
+    /// Pre-dropped fallen states, one slot per environment.
+    pool: Vec<Fall>,
     pool_rng: Vec<ChaCha8Rng>,
     /// Episodes started from each pool slot since it was last dropped.
     uses: Vec<usize>,
@@ -285,7 +285,7 @@ impl RecoveryEnv {
             world,
             training: true,
             envs,
-            pool: vec![(Vec::new(), Vec::new()); n],
+            pool: vec![Fall::default(); n],
             pool_rng,
             uses: vec![usize::MAX; n],
             reading_len,
@@ -314,7 +314,11 @@ impl RecoveryEnv {
     ) -> Result<RecoveryEnv, String> {
         let env = RecoveryEnv::new(cfg, robot, world, n, seed);
         let finite = |x: &[f64]| x.iter().all(|v| v.is_finite());
-        if env.pool.iter().any(|(q, v)| !finite(q) || !finite(v)) {
+        if env
+            .pool
+            .iter()
+            .any(|f| !finite(&f.qpos) || !finite(&f.qvel))
+        {
             return Err(unstable_robot(&env.robot));
         }
         Ok(env)
@@ -456,7 +460,8 @@ impl RecoveryEnv {
 
     /// Takes pool slot `k` into environment `k`, with a fresh randomisation.
     fn start_episode(&mut self, k: usize) {
-        let (qpos, qvel) = &self.pool[k];
+        let fall = &self.pool[k];
+        let (qpos, qvel) = (&fall.qpos, &fall.qvel);
         self.uses[k] = self.uses[k].saturating_add(1);
         let robot = &*self.robot;
         let cfg = &self.cfg;
@@ -472,8 +477,13 @@ impl RecoveryEnv {
         d.body_inertia.copy_from_slice(&model.body_inertia);
         d.dof_actuator.copy_from_slice(&model.dof_actuator);
         d.friction = model.opt.friction;
+        // The solver starts cold, as it does for the first episode, so that no episode
+        // depends on the one before it in this slot; the critic's first contact forces are
+        // those the fall ended with.
         d.contacts.clear();
         d.contacts_prev.clear();
+        d.dof_impulse.iter_mut().for_each(|i| *i = [0.0; 3]);
+        d.body_contact_force.copy_from_slice(&fall.contact_force);
         e.data.ctrl.copy_from_slice(&robot.default_ctrl());
         e.step = 0;
         e.ret = 0.0;
@@ -631,6 +641,14 @@ fn scale_inertia(
     }
 }
 
+/// A pre-dropped fallen state: where the fall ended, and the contact forces of its last step.
+#[derive(Clone, Debug, Default)]
+struct Fall {
+    qpos: Vec<f64>,
+    qvel: Vec<f64>,
+    contact_force: Vec<DVec3>,
+}
+
 /// Drops pool slot `slot` again if it has started `reuse` episodes: random orientation and
 /// joint angles, zero torque, from the configured height, for the configured time.
 #[allow(clippy::too_many_arguments)]
@@ -640,7 +658,7 @@ fn refill_slot(
     cfg: &TaskConfig,
     reuse: usize,
     origin: (f64, f64),
-    slot: &mut (Vec<f64>, Vec<f64>),
+    slot: &mut Fall,
     rng: &mut ChaCha8Rng,
     uses: &mut usize,
 ) {
@@ -648,7 +666,11 @@ fn refill_slot(
         return;
     }
     let d = drop_robot(robot, world, cfg, origin, rng, &mut |_, _| {});
-    *slot = (d.qpos, d.qvel);
+    *slot = Fall {
+        qpos: d.qpos,
+        qvel: d.qvel,
+        contact_force: d.body_contact_force,
+    };
     *uses = 0;
 }
 
@@ -1108,8 +1130,9 @@ pub fn read_rng(r: &mut StateReader, what: &str) -> Result<ChaCha8Rng, StateErro
     Ok(rng)
 }
 
-/// First bytes of an environment snapshot.
-const SNAPSHOT_MAGIC: &[u8] = b"uprise-env-1";
+/// First bytes of an environment snapshot; the last is its version (1 had no pool contact
+/// forces: they read as zero).
+const SNAPSHOT_MAGIC: &[u8] = b"uprise-env-2";
 
 impl RecoveryEnv {
     /// Everything that carries this batch from one step to the next (simulator states, RNGs,
@@ -1135,9 +1158,10 @@ impl RecoveryEnv {
             let fin = e.finished.map(|r| [1.0, r.success as u8 as f64, r.ret]);
             w.f64s(&fin.unwrap_or([0.0; 3]));
         }
-        for (k, (qpos, qvel)) in self.pool.iter().enumerate() {
-            w.f64s(qpos);
-            w.f64s(qvel);
+        for (k, fall) in self.pool.iter().enumerate() {
+            w.f64s(&fall.qpos);
+            w.f64s(&fall.qvel);
+            fall.contact_force.iter().for_each(|f| w.vec3(*f));
             write_rng(&mut w, &self.pool_rng[k]);
             w.u64(self.uses[k] as u64);
         }
@@ -1154,9 +1178,12 @@ impl RecoveryEnv {
     /// robot, configuration and size. Nothing changes unless the whole snapshot reads.
     pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), StateError> {
         let mut r = StateReader::new(bytes);
-        if r.raw(SNAPSHOT_MAGIC.len(), "header").ok() != Some(SNAPSHOT_MAGIC) {
-            return Err(StateError("not an uprise environment snapshot".into()));
-        }
+        let header = r.raw(SNAPSHOT_MAGIC.len(), "header").ok();
+        let version = match header {
+            Some(b"uprise-env-1") => 1,
+            Some(h) if h == SNAPSHOT_MAGIC => 2,
+            _ => return Err(StateError("not an uprise environment snapshot".into())),
+        };
         let n = r.u64("environment count")? as usize;
         if n != self.envs.len() {
             return Err(StateError(format!(
@@ -1198,8 +1225,18 @@ impl RecoveryEnv {
         let mut pool_rng = self.pool_rng.clone();
         let mut uses = self.uses.clone();
         for k in 0..n {
-            r.f64s(&mut pool[k].0, "pool qpos")?;
-            r.f64s(&mut pool[k].1, "pool qvel")?;
+            r.f64s(&mut pool[k].qpos, "pool qpos")?;
+            r.f64s(&mut pool[k].qvel, "pool qvel")?;
+            if version >= 2 {
+                for f in pool[k].contact_force.iter_mut() {
+                    *f = r.vec3("pool contact force")?;
+                }
+            } else {
+                pool[k]
+                    .contact_force
+                    .iter_mut()
+                    .for_each(|f| *f = DVec3::ZERO);
+            }
             pool_rng[k] = read_rng(&mut r, "pool rng")?;
             uses[k] = r.u64("pool slot uses")? as usize;
         }

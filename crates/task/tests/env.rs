@@ -314,6 +314,50 @@ fn same_seed_same_trajectory_with_one_or_two_threads() {
     assert!(r1.iter().any(|r| *r != 0.0));
 }
 
+/// An episode starts as its fall ended: the critic's first contact forces hold the robot up
+/// (the first episode's too), and no solver warm start carries over from the episode before
+/// it in the same slot.
+#[test]
+fn an_episode_starts_with_its_falls_contact_forces_and_a_cold_solver() {
+    let robot = go2w();
+    let n = 16;
+    let mut env = RecoveryEnv::new(TaskConfig::default(), robot.clone(), flat(), n, 4);
+    env.reset();
+    let weight: f64 = robot.model.body_inertia.iter().map(|i| i.mass).sum::<f64>() * 9.81;
+    let support = |env: &RecoveryEnv, k: usize| -> f64 {
+        env.data(k).body_contact_force.iter().map(|f| f.z).sum()
+    };
+    for k in 0..n {
+        let up = support(&env, k);
+        assert!(
+            up > 0.5 * weight && up < 2.0 * weight,
+            "env {k}: the contacts hold up {up:.1} N of the robot's {weight:.1} N"
+        );
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut restarted = 0;
+    for _ in 0..300 {
+        let actions: Vec<f32> = (0..n * env.num_actions)
+            .map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0))
+            .collect();
+        env.step(&actions);
+        for k in 0..n {
+            if env.dones[k] {
+                restarted += 1;
+                let d = env.data(k);
+                assert!(
+                    d.dof_impulse.iter().all(|i| *i == [0.0; 3]),
+                    "env {k}: joint impulses carried over into a new episode"
+                );
+                assert!(d.contacts.is_empty() && d.contacts_prev.is_empty());
+                let up = support(&env, k);
+                assert!(up > 0.5 * weight, "env {k}: {up:.1} N after a reset");
+            }
+        }
+    }
+    assert!(restarted >= n, "only {restarted} episodes restarted");
+}
+
 #[test]
 fn config_defaults_are_the_papers_and_unknown_keys_fail() {
     let cfg = TaskConfig::default();
@@ -340,6 +384,45 @@ fn config_defaults_are_the_papers_and_unknown_keys_fail() {
         err.contains("t.toml") && err.contains("episode_factr"),
         "{err}"
     );
+    // Settings the physics cannot run as written are refused by name.
+    for (text, key) in [
+        ("[episode]\ncontrol_dt = 0.01\n", "task.episode.control_dt"),
+        (
+            "[observation]\nhistory_spacing_s = 0.03\n",
+            "task.observation.history_spacing_s",
+        ),
+        (
+            "[observation]\nhistory_spacing_s = 0.015\n",
+            "task.observation.history_spacing_s",
+        ),
+        (
+            "[observation]\nhistory_spacing_s = 0.007\n",
+            "task.observation.history_spacing_s",
+        ),
+    ] {
+        let err = TaskConfig::parse(text, "t.toml").unwrap_err().to_string();
+        assert!(err.contains("t.toml") && err.contains(key), "{text}: {err}");
+    }
+    for text in [
+        "[episode]\ncontrol_dt = 0.01\nsubsteps = 2\n",
+        "[observation]\nhistory_spacing_s = 0.02\n",
+        "[observation]\nhistory_spacing_s = 0.005\n",
+    ] {
+        TaskConfig::parse(text, "t.toml").unwrap();
+    }
+    // ed's `a` follows the episode length unless set: T / 2.
+    let long = TaskConfig::parse("[episode]\nepisode_s = 10.0\n", "t.toml").unwrap();
+    let ed = |cfg: &TaskConfig, t: f64| {
+        uprise_task::reward::episode_factor(&cfg.reward, t, cfg.episode.episode_s)
+    };
+    assert_eq!(ed(&long, 2.0), 1.0);
+    assert_eq!(ed(&cfg, 2.0), 1.0);
+    let set = TaskConfig::parse(
+        "[episode]\nepisode_s = 10.0\n[reward]\ned_a = 2.5\n",
+        "t.toml",
+    )
+    .unwrap();
+    assert_eq!(ed(&set, 4.0), 1.0);
 }
 
 #[test]
