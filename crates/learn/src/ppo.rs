@@ -32,7 +32,11 @@ pub struct PpoConfig {
     pub lambda: f32,
     /// Surrogate (and value) clip range.
     pub clip: f32,
-    /// Value loss coefficient.
+    /// Value loss coefficient (rsl_rl's `value_loss_coef`). The critic has its own Adam and
+    /// its own gradient-norm clip here, and Adam's steps do not depend on a constant scale
+    /// of the gradient, so this changes training only through Adam's epsilon and whether
+    /// the clip engages; it does not trade the critic against the actor as in one shared
+    /// optimiser.
     pub value_coef: f32,
     /// Clip the value loss as rsl_rl does (the value may move by at most `clip` from its
     /// rollout estimate per update; with returns in the thousands that stalls the critic).

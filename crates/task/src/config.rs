@@ -139,9 +139,9 @@ pub struct RewardConfig {
     pub dt_scaled: bool,
     /// Episode factor on (the paper's ED) or off (its baseline: ed = 1).
     pub episode_factor: bool,
-    /// `a` of `ed = (a t / T)^k` (seconds); unset, `T / 2` (2.5 s for the 5 s episode), so
-    /// that `ed` reaches 1 at 2 s whatever the episode's length.
-    pub ed_a: Option<f64>,
+    /// `a` of `ed = (a t / T)^k` (seconds): T/2 of the 5 s episode. It does not follow
+    /// `episode.episode_s`: a longer episode needs its own `a`.
+    pub ed_a: f64,
     /// `k` of `ed = (a t / T)^k`.
     pub ed_k: f64,
     /// Initial curriculum weight.
@@ -167,7 +167,7 @@ impl Default for RewardConfig {
             wheel_vel: -2e-2,
             dt_scaled: true,
             episode_factor: true,
-            ed_a: None,
+            ed_a: 2.5,
             ed_k: 3.0,
             cw0: 0.3,
             cw_beta: 0.968,
@@ -287,7 +287,7 @@ impl TaskConfig {
             ("episode.drop_height", e.drop_height),
             ("reward.sigma_joint_pos", r.sigma_joint_pos),
             ("reward.sigma_base_height", r.sigma_base_height),
-            ("reward.ed_a", r.ed_a.unwrap_or(1.0)),
+            ("reward.ed_a", r.ed_a),
             ("reward.cw0", r.cw0),
             ("reward.cw_beta", r.cw_beta),
             ("success.joint_deviation", s.joint_deviation),

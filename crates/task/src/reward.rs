@@ -9,8 +9,7 @@ use crate::config::RewardConfig;
 /// `T / a` = 2 s, 15.6 at 5 s); 1 when the factor is switched off (the paper's baseline).
 pub fn episode_factor(cfg: &RewardConfig, t: f64, episode_s: f64) -> f64 {
     if cfg.episode_factor {
-        let a = cfg.ed_a.unwrap_or(0.5 * episode_s);
-        (a * t / episode_s).powf(cfg.ed_k)
+        (cfg.ed_a * t / episode_s).powf(cfg.ed_k)
     } else {
         1.0
     }

@@ -410,19 +410,6 @@ fn config_defaults_are_the_papers_and_unknown_keys_fail() {
     ] {
         TaskConfig::parse(text, "t.toml").unwrap();
     }
-    // ed's `a` follows the episode length unless set: T / 2.
-    let long = TaskConfig::parse("[episode]\nepisode_s = 10.0\n", "t.toml").unwrap();
-    let ed = |cfg: &TaskConfig, t: f64| {
-        uprise_task::reward::episode_factor(&cfg.reward, t, cfg.episode.episode_s)
-    };
-    assert_eq!(ed(&long, 2.0), 1.0);
-    assert_eq!(ed(&cfg, 2.0), 1.0);
-    let set = TaskConfig::parse(
-        "[episode]\nepisode_s = 10.0\n[reward]\ned_a = 2.5\n",
-        "t.toml",
-    )
-    .unwrap();
-    assert_eq!(ed(&set, 4.0), 1.0);
 }
 
 #[test]
