@@ -1526,16 +1526,41 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     let _ = writeln!(w.md, "\n## 5. PCA of the action sequences (Fig. \"pca\")\n");
     let _ = writeln!(w.md, "Each episode's mean actions over the recovery phase, flattened (steps x actions), one sample per episode; PCA by subspace iteration (the leading two eigenpairs), variances normalised by n - 1. \"own\": PCA of that folder alone (the paper's per-policy figures); \"joint\": the variance of its projections on the PCs fitted to all folders of the robot together (the scatter). Paper (KYON, 2048 episodes): ED PC1 20.91, PC2 9.72; baseline PC1 17.33, PC2 5.22.\n");
     for r in &robots {
+        // Pushed folders repeat their flat twin's falls and add pushes: not the recovery's
+        // actions alone.
         let group: Vec<&&Input> = flat
             .iter()
-            .filter(|i| &i.res.metrics.robot == r && i.res.metrics.episodes >= 2)
+            .filter(|i| {
+                let m = &i.res.metrics;
+                let pushed = m.pushes.as_ref().is_some_and(|p| p.spec.count > 0);
+                &m.robot == r && m.episodes >= 2 && !pushed
+            })
             .collect();
         if group.is_empty() {
             continue;
         }
+        // One action count per PCA: the most common, the larger on a tie (fixed wheels have
+        // fewer actions; the paper's PCA is of driven ones).
+        let dims: Vec<usize> = group.iter().map(|i| i.res.action_len).collect();
+        let dim = *dims
+            .iter()
+            .max_by_key(|d| (dims.iter().filter(|x| x == d).count(), **d))
+            .unwrap();
+        let left_out: Vec<String> = group
+            .iter()
+            .filter(|i| i.res.action_len != dim)
+            .map(|i| i.desc.clone())
+            .collect();
+        if !left_out.is_empty() {
+            let _ = writeln!(
+                w.md,
+                "{}: left out, with another number of actions than the rest: {}.\n",
+                robot_title(r),
+                left_out.join(", ")
+            );
+        }
         let _ = writeln!(w.md, "| results | samples x dims | ours own: var PC1 | var PC2 | PC1+PC2 share of total | ours joint: var PC1 | var PC2 | paper: var PC1 | var PC2 |");
         let _ = writeln!(w.md, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
-        let dim = group[0].res.action_len;
         let group: Vec<&&&Input> = group.iter().filter(|i| i.res.action_len == dim).collect();
         let mut pooled: Vec<f32> = Vec::new();
         let mut counts = Vec::new();
@@ -1558,7 +1583,11 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 let m = proj.iter().map(|p| p[c]).sum::<f64>() / n as f64;
                 proj.iter().map(|p| (p[c] - m).powi(2)).sum::<f64>() / (n - 1) as f64
             };
-            let paper = PAPER_PCA.iter().find(|p| p.0 == i.res.metrics.label);
+            // The paper's PCA is of KYON's policies with driven wheels.
+            let m = &i.res.metrics;
+            let paper = PAPER_PCA.iter().find(|p| {
+                p.0 == m.label && paper_robot(&m.robot) == Some("kyon") && m.wheels == "active"
+            });
             let k = own.variances.len();
             let _ = writeln!(
                 w.md,
@@ -1631,9 +1660,15 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         let mut kinds: Vec<String> = Vec::new();
         for i in &terr {
             let m = &i.res.metrics;
+            // The paper's figure is KYON's, driven wheels, over the five terrains together.
             let paper = PAPER_TERRAIN
                 .iter()
-                .find(|p| p.0 == m.label && paper_robot(&m.robot) == Some("kyon"))
+                .find(|p| {
+                    p.0 == m.label
+                        && paper_robot(&m.robot) == Some("kyon")
+                        && m.wheels == "active"
+                        && m.terrain == "mixed"
+                })
                 .map(|p| num(p.1, 1))
                 .unwrap_or("-".into());
             for t in &m.by_terrain {
@@ -2276,6 +2311,27 @@ mod tests {
             .find(|l| l.starts_with("| Go2-W | ED | go2w ED active (ed-flat) / go2w ED fixed | "))
             .expect("Go2-W's ED torque row");
         assert!(!ed_row.contains("needs both"), "{ed_row}");
+        // The PCA: without the pushed folder, the fixed-wheel one named as left out, and no
+        // paper figures beside Go2-W's (the paper's PCA is KYON's).
+        let pca = md.split("## 5. PCA").nth(1).unwrap();
+        let pca = pca.split("## 6.").next().unwrap();
+        assert!(
+            pca.contains("left out") && pca.contains("go2w ED fixed"),
+            "{pca}"
+        );
+        let rows: Vec<&str> = pca.lines().filter(|l| l.starts_with("| go2w")).collect();
+        assert!(
+            rows.iter()
+                .any(|l| l.starts_with("| go2w ED active (ed-flat) |")),
+            "{pca}"
+        );
+        for l in &rows {
+            assert!(
+                !l.starts_with("| go2w ED active (ed) |"),
+                "a pushed folder: {l}"
+            );
+            assert!(l.ends_with("| - | - |"), "a paper figure beside Go2-W: {l}");
+        }
         // A second report replaces the first; a bad input leaves the old one untouched.
         run_report(&folders[..2], &out);
         let md2 = std::fs::read_to_string(out.join("report.md")).unwrap();
