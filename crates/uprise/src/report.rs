@@ -851,6 +851,11 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
     Ok((inputs, runs))
 }
 
+/// Whether an evaluation pushed its robots (then its falls repeat a flat folder's).
+fn pushed(m: &crate::eval::Metrics) -> bool {
+    m.pushes.as_ref().is_some_and(|p| p.spec.count > 0)
+}
+
 /// The flat-ground inputs of one robot, strategy and wheel mode without pushes, in the
 /// order given.
 fn of_kind<'a>(flat: &[&'a Input], robot: &str, label: &str, wheels: &str) -> Vec<&'a Input> {
@@ -858,8 +863,7 @@ fn of_kind<'a>(flat: &[&'a Input], robot: &str, label: &str, wheels: &str) -> Ve
         .copied()
         .filter(|i| {
             let m = &i.res.metrics;
-            let pushed = m.pushes.as_ref().is_some_and(|p| p.spec.count > 0);
-            m.robot == robot && m.label == label && m.wheels == wheels && !pushed
+            m.robot == robot && m.label == label && m.wheels == wheels && !pushed(m)
         })
         .collect()
 }
@@ -1532,8 +1536,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             .iter()
             .filter(|i| {
                 let m = &i.res.metrics;
-                let pushed = m.pushes.as_ref().is_some_and(|p| p.spec.count > 0);
-                &m.robot == r && m.episodes >= 2 && !pushed
+                &m.robot == r && m.episodes >= 2 && !pushed(m)
             })
             .collect();
         if group.is_empty() {
