@@ -318,6 +318,14 @@ impl Data {
         }
     }
 
+    /// Forgets what the next solve would warm-start from (the last contacts and the joint
+    /// rows' impulses): for a state set from outside, which they do not belong to.
+    pub fn clear_warm_start(&mut self) {
+        self.contacts.clear();
+        self.contacts_prev.clear();
+        self.dof_impulse.iter_mut().for_each(|i| *i = [0.0; 3]);
+    }
+
     /// Whether every position and velocity is finite.
     pub fn is_finite(&self) -> bool {
         self.qpos

@@ -480,9 +480,7 @@ impl RecoveryEnv {
         // The solver starts cold, as it does for the first episode, so that no episode
         // depends on the one before it in this slot; the critic's first contact forces are
         // those the fall ended with.
-        d.contacts.clear();
-        d.contacts_prev.clear();
-        d.dof_impulse.iter_mut().for_each(|i| *i = [0.0; 3]);
+        d.clear_warm_start();
         d.body_contact_force.copy_from_slice(&fall.contact_force);
         e.data.ctrl.copy_from_slice(&robot.default_ctrl());
         e.step = 0;

@@ -647,8 +647,7 @@ fn standing_on_welded_wheels_is_a_support_state_not_a_body_collision() {
     d.qpos.copy_from_slice(&robot.standing_qpos());
     d.qpos[2] += 0.002;
     d.qvel.iter_mut().for_each(|v| *v = 0.0);
-    d.contacts.clear();
-    d.contacts_prev.clear();
+    d.clear_warm_start();
     env.sync_readings(0);
     let zero = vec![0.0f32; env.num_actions];
     for _ in 0..25 {

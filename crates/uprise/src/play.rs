@@ -226,8 +226,7 @@ pub fn record_episode(
         let d = env.data_mut(0);
         d.qpos.copy_from_slice(&data.qpos);
         d.qvel.copy_from_slice(&data.qvel);
-        d.contacts.clear();
-        d.contacts_prev.clear();
+        d.clear_warm_start();
         fwd_position(model, d);
         fwd_velocity(model, d);
     }
