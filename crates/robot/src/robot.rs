@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{DQuat, DVec3};
 use uprise_sim::kinematics::fwd_position;
-use uprise_sim::model::{set_free_pose, Actuator, Model, Options};
+use uprise_sim::model::{set_free_pose, Actuator, JointKind, Model, Options};
 use uprise_sim::{step, Data, Plane};
 
 use crate::settings::{glob_match, RobotSettings, SettingsError};
@@ -202,6 +202,33 @@ impl Robot {
                 .into());
             }
         }
+        // Every moving joint is driven (legs by PD, wheels by velocity control), and both
+        // controllers clamp to the URDF's limits: infinite ones would hide a missing <limit>.
+        for (d, dof) in free.dof.iter().enumerate() {
+            let b = free.dof_body[d];
+            if free.body_joint[b] == JointKind::Free {
+                continue;
+            }
+            if !(dof.effort.is_finite() && dof.velocity.is_finite()) {
+                let name = &free.joint_name[b];
+                // The joint's line, for the message (the model keeps no lines).
+                let line = urdf
+                    .lines()
+                    .position(|l| {
+                        l.contains("<joint")
+                            && (l.contains(&format!("name=\"{name}\""))
+                                || l.contains(&format!("name='{name}'")))
+                    })
+                    .map_or(0, |i| i as u32 + 1);
+                return Err(UrdfError {
+                    file: urdf_file.to_path_buf(),
+                    line,
+                    element: format!("joint '{}' <limit>", free.joint_name[b]),
+                    message: "a driven joint needs finite effort and velocity limits (its controller clamps to them)".into(),
+                }
+                .into());
+            }
+        }
         let mut model = if locked.is_empty() {
             free
         } else {
@@ -290,9 +317,15 @@ impl Robot {
                 continue;
             }
             let Some(&q0) = settings.default_pose.get(&jname) else {
+                // A continuous joint is most likely a wheel left out of wheel_joints.
+                let hint = if model.dof[d].range.is_none() {
+                    " (it is continuous: if it turns a wheel, list it in wheel_joints)"
+                } else {
+                    ""
+                };
                 return Err(err(
                     "default_pose",
-                    format!("leg joint '{jname}' has no default angle"),
+                    format!("leg joint '{jname}' has no default angle{hint}"),
                 )
                 .into());
             };
@@ -328,7 +361,17 @@ impl Robot {
             leg_action_scale.push(scale);
         }
         let mut collision_bodies = Vec::new();
-        for b in &settings.collision_bodies {
+        for (k, b) in settings.collision_bodies.iter().enumerate() {
+            if settings.collision_bodies[..k].contains(b) {
+                return Err(err("collision_bodies", format!("'{b}' is listed twice")).into());
+            }
+            if wheel_links.contains(b) {
+                return Err(err(
+                    "collision_bodies",
+                    format!("'{b}' is a wheel: its ground contact is its job, not a collision to penalise"),
+                )
+                .into());
+            }
             let id = model.body_id(b).ok_or_else(|| {
                 err(
                     "collision_bodies",

@@ -141,6 +141,17 @@ impl RobotSettings {
     }
 
     fn parse_fields(text: &str, file: &Path) -> Result<RobotSettings, SettingsError> {
+        // A syntax error has no key: it is named by its line.
+        if let Err(e) = text.parse::<toml::Table>() {
+            let line = e
+                .span()
+                .map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            return Err(SettingsError {
+                file: file.to_path_buf(),
+                key: format!("line {line}"),
+                message: e.message().trim_end().to_string(),
+            });
+        }
         serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
             // The key path ("legs.kp"), toml's message ("unknown field `x`", "missing field
             // `y`", "invalid type") and the line, on one line.

@@ -391,7 +391,9 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
     });
     stack.push((root, 0, DVec3::ZERO, DMat3::IDENTITY));
     let mut visited = vec![false; links.len()];
-    // Depth-first in file order: push children reversed so the first is handled first.
+    // Depth-first: children are pushed in reverse so the first in the file is walked first.
+    // Bodies are numbered as they are pushed, so a link's moving children are numbered in
+    // reverse file order (Go2-W's hips: RR, RL, FR, FL), and saved policies depend on it.
     while let Some((li, body, pos, rot)) = stack.pop() {
         visited[li] = true;
         // A link that starts a moving body must carry mass; merged links and a welded root may not.
@@ -484,7 +486,9 @@ pub fn parse_urdf(text: &str, file: &Path, opts: &LoadOptions) -> Result<Model, 
             return Err(cx.err(
                 links[li].node,
                 format!("link '{}'", spec.name),
-                format!("body {b} moves but has no mass (add an <inertial>)"),
+                format!(
+                    "body {b} moves but has no mass (give it an <inertial> with a positive <mass>)"
+                ),
             ));
         }
     }

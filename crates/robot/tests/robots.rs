@@ -489,6 +489,8 @@ fn settings_errors_name_the_file_and_key() {
     assert!(e.contains("legs.kp: must be >= 0"), "{e}");
     let e = settings_error(|t| t.replace("[legs]\n", "[legs]\nsaturation_effort = 0.0\n"));
     assert!(e.contains("legs.saturation_effort: must be > 0"), "{e}");
+    let e = settings_error(|t| t.replace("[legs]\n", "[legs\n"));
+    assert!(e.contains("broken.toml: line ") && !e.contains("line 0"), "{e}");
     let e = settings_error(|t| t.replace("kp = 25.0", "kp = \"x\""));
     assert!(e.contains("legs.kp: invalid type"), "{e}");
     // Gains on wheel joints alone would do nothing.
@@ -505,6 +507,14 @@ fn settings_errors_name_the_file_and_key() {
     );
     let e = settings_error(|t| t.replace("\"FL_foot_joint\"", "\"FL_wheel\""));
     assert!(e.contains("wheel_joints") && e.contains("FL_wheel"), "{e}");
+    let e = settings_error(|t| t.replace("\"FR_thigh\",", "\"FL_thigh\","));
+    assert!(
+        e.contains("collision_bodies: 'FL_thigh' is listed twice"),
+        "{e}"
+    );
+    // A wheel's ground contact is not a collision, with wheels driven or fixed.
+    let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_foot\","));
+    assert!(e.contains("collision_bodies: 'FL_foot' is a wheel"), "{e}");
     let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_shin\","));
     assert!(
         e.contains("collision_bodies") && e.contains("FL_shin"),
@@ -567,6 +577,18 @@ fn settings_errors_name_the_file_and_key() {
     let e = load(dir.join("go2w.toml").to_str().unwrap());
     assert!(
         e.contains("wheel_joints") && e.contains("'FL_foot', which has no collision shape"),
+        "{e}"
+    );
+    // A driven joint without effort and velocity limits: its controller has nothing to
+    // clamp to.
+    let limit = "<limit effort=\"23.7\" velocity=\"30.1\"/>";
+    let at = text.find("name=\"FL_foot_joint\"").unwrap();
+    let cut = at + text[at..].find(limit).unwrap();
+    let unlimited = format!("{}{}", &text[..cut], &text[cut + limit.len()..]);
+    std::fs::write(dir.join("go2w.urdf"), unlimited).unwrap();
+    let e = load(dir.join("go2w.toml").to_str().unwrap());
+    assert!(
+        e.contains("go2w.urdf:") && e.contains("joint 'FL_foot_joint' <limit>: a driven joint needs finite effort and velocity limits"),
         "{e}"
     );
     std::fs::remove_dir_all(&dir).ok();

@@ -83,7 +83,8 @@ pub struct EvalArgs {
     /// Results folder (must not exist); default runs/eval-ROBOT-TERRAIN-WHEELS-SECONDS.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Environments stepped together (episodes run in batches of this many).
+    /// Environments stepped together (episodes run in batches of this many, at most
+    /// --episodes). The falls depend on it: the same seed and batch give the same falls.
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
     /// Episode length in seconds; default: the policy's task (the paper's 5 s).
@@ -149,7 +150,7 @@ pub fn policy_robot(
     wheels: WheelMode,
 ) -> Result<Robot, String> {
     let name = given.unwrap_or(&policy.meta.robot);
-    Robot::load(name, wheels, Options::default()).map_err(|e| match (given, &e) {
+    let robot = Robot::load(name, wheels, Options::default()).map_err(|e| match (given, &e) {
         (None, uprise_robot::RobotError::Missing(..)) => {
             // A kept policy carries its settings file beside it (policies/*/kyon.toml).
             let beside = Path::new(&policy.meta.robot)
@@ -172,7 +173,29 @@ pub fn policy_robot(
         ),
         (Some(_), uprise_robot::RobotError::Unknown(..)) => format!("--robot: {e}"),
         _ => e.to_string(),
-    })
+    })?;
+    // Another robot with the same sizes runs silently otherwise (another motor model of
+    // the same robot is a fair use, so this is a note, not an error).
+    let trained = trained_robot_name(&policy.meta.robot);
+    if given.is_some() && trained != robot.name {
+        println!(
+            "note: {} was trained on robot '{trained}' ({}); running it as '{}'",
+            policy_path.display(),
+            policy.meta.robot,
+            robot.name
+        );
+    }
+    Ok(robot)
+}
+
+/// The robot name a policy's recorded robot entry loads as: a built-in name, or the
+/// settings file's stem (as `Robot::load` names it).
+pub fn trained_robot_name(entry: &str) -> String {
+    Path::new(entry)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or(entry)
+        .to_string()
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1947,13 +1970,13 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
 
     // --- the evaluation ---------------------------------------------------------------------
     eprintln!(
-        "uprise eval: {} ({}) on {} ({} wheels, {} terrain), {} episodes of {:.1} s{}, batches of {}",
+        "uprise eval: {} ({}) on {} ({} wheels, {} terrain), {} of {:.1} s{}, batches of {}",
         policy_path.display(),
         label,
         robot.name,
         wheel_name(wheels),
         args.terrain,
-        args.episodes,
+        crate::count_of(args.episodes, "episode"),
         spec.task.episode.episode_s,
         if args.pushes > 0 {
             format!(" + {} pushes every {} s", args.pushes, args.push_interval)

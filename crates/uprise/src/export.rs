@@ -26,8 +26,8 @@ pub struct ExportArgs {
     /// trained from a settings file this checkout lacks).
     #[arg(long)]
     robot: Option<String>,
-    /// Also write this many observations and the policy's actions for them as JSON (for
-    /// checking the ONNX model in another runtime: tools/check_onnx.py).
+    /// Also write eight observations and the policy's actions for them to this JSON file
+    /// (for checking the ONNX model in another runtime: tools/check_onnx.py).
     #[arg(long, value_name = "FILE")]
     samples: Option<PathBuf>,
 }
@@ -84,6 +84,10 @@ fn metadata(policy: &Policy, robot: &Robot) -> Vec<(String, String)> {
     };
     vec![
         ("robot".into(), robot.name.clone()),
+        (
+            "trained_on".into(),
+            crate::eval::trained_robot_name(&policy.meta.robot),
+        ),
         ("wheels".into(), wheels.into()),
         ("iteration".into(), policy.meta.iteration.to_string()),
         ("control_dt".into(), task.episode.control_dt.to_string()),
@@ -208,6 +212,12 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         crate::check_replaceable(path, "--samples", "an export's samples", is_samples)?;
     }
     let bytes = to_onnx(&policy, &metadata(&policy, &robot));
+    // Folders are made as eval, play and train make theirs.
+    for path in std::iter::once(&args.out).chain(&args.samples) {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        }
+    }
     // The samples first: a samples path that cannot be written leaves no model behind.
     if let Some(path) = &args.samples {
         crate::write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
@@ -250,7 +260,8 @@ mod tests {
     #[test]
     fn exports_a_policy_and_refuses_a_broken_one_without_writing() {
         let (dir, policy_path) = scratch_policy("uprise-export");
-        let out = dir.join("p.onnx");
+        // Into a folder not there yet, as eval, play and train write theirs.
+        let out = dir.join("new").join("p.onnx");
         run(ExportArgs {
             policy: policy_path.clone(),
             out: out.clone(),
@@ -263,6 +274,7 @@ mod tests {
         let text = String::from_utf8_lossy(&bytes);
         assert!(text.contains("FL_hip_joint") && text.contains("leg_action_scale"));
         assert!(text.contains("leg_velocity_limit") && text.contains("motors"));
+        assert!(text.contains("trained_on"));
         let s: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("s.json")).unwrap()).unwrap();
         assert_eq!(s["obs"][0].as_array().unwrap().len(), 90);

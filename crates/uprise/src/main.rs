@@ -50,7 +50,7 @@ pub fn check_replaceable(
     };
     if meta.is_dir() {
         return Err(format!(
-            "{flag} {}: is a folder; give the {kind} a file name",
+            "{flag} {}: is a folder; give a file name for {kind}",
             path.display()
         ));
     }
@@ -66,6 +66,15 @@ pub fn check_replaceable(
          output of its own kind (remove the file or choose another path)",
         path.display()
     ))
+}
+
+/// `n` and a noun, plural unless `n` is 1 ("1 episode", "2 episodes").
+pub fn count_of(n: usize, noun: &str) -> String {
+    if n == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{n} {noun}s")
+    }
 }
 
 /// A PNG image's first bytes (its signature).

@@ -293,7 +293,7 @@ fn distinct_folders(paths: Vec<PathBuf>) -> Vec<PathBuf> {
 }
 
 // ------------------------------------------------------------------------------------------
-// The paper's published numbers (shared/reference/paper-learning-to-recover.tex, Sec. IV)
+// The paper's published numbers (Deng et al., Learning to Recover, Sec. IV)
 // ------------------------------------------------------------------------------------------
 
 /// Table "Comparison of Recovery Success Rates" (`table suc rate`), 2048 falls: robot,
@@ -1039,7 +1039,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     );
     let _ = writeln!(
         w.md,
-        "Every number under \"ours\" was measured by `uprise eval` on the folders below; every number under \"paper\" is quoted from the paper (shared/reference/paper-learning-to-recover.tex), with its table or figure. The paper's numbers come from Isaac Sim with its own robots' training; ours from this repository's simulator and policies, so the comparison is of outcomes, not a reproduction check. Intervals are Wilson 95% score intervals.\n"
+        "Every number under \"ours\" was measured by `uprise eval` on the folders below; every number under \"paper\" is quoted from the paper (Deng et al., *Learning to Recover: Dynamic Reward Shaping with Wheel-Leg Coordination for Fallen Robots*), with its table or figure. The paper's numbers come from Isaac Sim with its own robots' training; ours from this repository's simulator and policies, so the comparison is of outcomes, not a reproduction check. Intervals are Wilson 95% score intervals.\n"
     );
     let _ = writeln!(w.md, "## Inputs\n");
     let _ = writeln!(w.md, "| name | folder | robot | strategy | wheels | training seed | terrain | episodes | policy (iteration) | episode (s) | pushes | training settings off the defaults |");
@@ -2105,9 +2105,9 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     staging.write("report.md", report.markdown.as_bytes())?;
     staging.commit_replacing(&out)?;
     println!(
-        "report of {} results folders and {} runs: {}/report.md and {} figures ({:.1} s)",
-        inputs.len(),
-        runs.len(),
+        "report of {} and {}: {}/report.md and {} figures ({:.1} s)",
+        crate::count_of(inputs.len(), "results folder"),
+        crate::count_of(runs.len(), "run"),
         out.display(),
         report.figures.len(),
         t0.elapsed().as_secs_f64()

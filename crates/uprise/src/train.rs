@@ -96,13 +96,16 @@ impl Default for TrainConfig {
 /// Arguments of `uprise train`.
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Robot (built-in name or settings file).
+    /// Robot (built-in name or settings file; a file is recorded by its absolute path).
     #[arg(long)]
     robot: Option<String>,
-    /// A TOML file of `TrainConfig` (any subset of its keys).
+    /// A TOML file of `TrainConfig` (any subset of its keys; a relative `robot` path in it
+    /// is looked for beside it first).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Override one key, e.g. `--set task.reward.episode_factor=false`.
+    /// Override one key, e.g. `--set task.reward.episode_factor=false`. Later inputs win:
+    /// the defaults, then --config, then each --set in order, then the flags (--robot,
+    /// --envs, --iterations, --seed, --terrain, --difficulty).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// Parallel environments.
@@ -272,6 +275,13 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
             format!("{source}: {key}: {msg}")
         }
     };
+    // A flag replaces its key's value from every other input, so that value is not read
+    // (nor blamed on the flag when it is bad).
+    for (key, _, given) in flags {
+        if given {
+            table.remove(key);
+        }
+    }
     let mut cfg: TrainConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
         .map_err(|e| {
             let key = e.path().to_string();
@@ -295,6 +305,11 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     }
     if let Some(d) = args.difficulty {
         cfg.terrain_difficulty = d;
+        if cfg.terrain == "flat" {
+            println!(
+                "note: --difficulty has no effect on flat ground (pick a ground with --terrain)"
+            );
+        }
     }
     if let Some((file, meta)) = &init {
         // A fine-tune goes on from where the policy's own run left its exploration and its
@@ -328,9 +343,27 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         let (key, msg) = e.split_once(": ").unwrap_or(("", &e));
         say(key, msg)
     })?;
-    // Inputs named by path or name, checked here where their source is known.
+    // Inputs named by path or name, checked here where their source is known. A robot
+    // settings file an input names is recorded by its absolute path, so that the run and its
+    // policies work from any folder; one named in a config file is found from that file's
+    // folder first. A resumed run's own value stays as it was saved.
+    let robot_source = given("robot");
+    if let Some(source) = &robot_source {
+        cfg.robot = settings_path(
+            &cfg.robot,
+            args.config
+                .as_deref()
+                .filter(|c| source == &c.display().to_string()),
+        );
+    }
     if let Err(e @ (RobotError::Unknown(..) | RobotError::Missing(..))) = Robot::find(&cfg.robot) {
-        return Err(say("robot", &e.to_string()));
+        return Err(match (&robot_source, &args.resume) {
+            (None, Some(dir)) => format!(
+                "{}: robot: {e}; a path saved relative to the folder the run was started from needs that folder, or --robot with the file",
+                dir.join("config.toml").display()
+            ),
+            _ => say("robot", &e.to_string()),
+        });
     }
     if let (None, None, Some(p)) = (&args.resume, &init, &cfg.init) {
         if !Path::new(p).is_file() {
@@ -347,6 +380,37 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         ));
     }
     Ok(cfg)
+}
+
+/// `robot` as a run records it: a built-in name as it is, a settings file by its absolute
+/// path. A relative path from the config file `config` is looked for beside that file first,
+/// then in the current folder.
+fn settings_path(robot: &str, config: Option<&Path>) -> String {
+    if !matches!(Robot::find(robot), Ok(None) | Err(RobotError::Missing(..))) {
+        return robot.to_string();
+    }
+    let path = Path::new(robot);
+    let beside_config = config
+        .filter(|_| path.is_relative())
+        .map(|c| c.parent().unwrap_or(Path::new("")).join(path))
+        .filter(|p| p.is_file());
+    match beside_config
+        .unwrap_or_else(|| path.to_path_buf())
+        .canonicalize()
+    {
+        Ok(p) => p.display().to_string(),
+        // Not there: kept as written, for the error that names it.
+        Err(_) => robot.to_string(),
+    }
+}
+
+/// Whether two robot entries name the same robot: equal, or paths to the same file.
+pub(crate) fn same_robot(a: &str, b: &str) -> bool {
+    a == b
+        || matches!(
+            (Path::new(a).canonicalize(), Path::new(b).canonicalize()),
+            (Ok(x), Ok(y)) if x == y
+        )
 }
 
 /// The action std and curriculum weight at `iteration` in a run's `metrics.csv`, `log`;
@@ -591,6 +655,15 @@ fn put(t: &mut toml::Table, key: &str, value: toml::Value) {
 fn resumed_config(dir: &Path) -> Result<(TrainConfig, TrainConfig), String> {
     let path = dir.join("config.toml");
     let ckpt = dir.join("checkpoint.safetensors");
+    if !dir.is_dir() {
+        return Err(format!("--resume {}: no such run folder", dir.display()));
+    }
+    if !ckpt.exists() {
+        return Err(format!(
+            "--resume {}: no checkpoint.safetensors there, so nothing to continue (a run writes its first at iteration checkpoint_every, 50 by default); to start over, remove the folder or choose another --out",
+            dir.display()
+        ));
+    }
     let file = std::fs::read_to_string(&path)
         .map_err(|e| format!("{}: {e}", path.display()))
         .and_then(|text| {
@@ -732,10 +805,27 @@ fn resumed_log(path: &Path, start: usize) -> Result<(String, f64), String> {
                 k + 2
             ));
         }
-        if iteration.is_some_and(|it| it <= start) {
+        if let Some(it) = iteration.filter(|&it| it <= start) {
+            // One row per iteration from the first: the trainer writes each before the
+            // checkpoint that follows it.
+            if it != kept.len() {
+                return Err(format!(
+                    "{}: line {} is iteration {it} where iteration {} belongs; mend or move the file aside to resume",
+                    path.display(),
+                    k + 2,
+                    kept.len()
+                ));
+            }
             kept.push(row);
             wall = parts[2].parse().unwrap_or(0.0);
         }
+    }
+    if kept.len() <= start {
+        return Err(format!(
+            "{}: ends at iteration {} but the checkpoint is at {start}; mend or move the file aside to resume",
+            path.display(),
+            kept.len() - 1
+        ));
     }
     Ok((kept.join("\n") + "\n", wall))
 }
@@ -781,9 +871,15 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     // A resume may change settings (a fine-tune, by flags, `--set` or an edited
     // config.toml); the changes are printed and the config the checkpoint was trained with
     // is kept beside the new one.
-    let changed = trained_cfg
+    let changed: Vec<_> = trained_cfg
         .as_ref()
-        .map(|before| changed_keys(before, &cfg))
+        .map(|before| {
+            // The same settings file named another way (from another folder) is no change.
+            changed_keys(before, &cfg)
+                .into_iter()
+                .filter(|(k, ..)| !(k == "robot" && same_robot(&before.robot, &cfg.robot)))
+                .collect()
+        })
         .unwrap_or_default();
     let robot = Arc::new(Robot::load(&cfg.robot, cfg.wheels, Options::default())?);
     let dir = match (&args.resume, &args.out) {
@@ -809,9 +905,13 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             "config.toml",
         ];
         if let Some(f) = held.iter().find(|f| dir.join(f).exists()) {
+            let how = if dir.join("checkpoint.safetensors").exists() {
+                format!("continue it with --resume {}", dir.display())
+            } else {
+                "it has no checkpoint to continue from; remove the folder to start over".into()
+            };
             return Err(format!(
-                "{}: already holds a run ({f}); continue it with --resume {}, or choose another --out",
-                dir.display(),
+                "{}: already holds a run ({f}); {how}, or choose another --out",
                 dir.display()
             )
             .into());
@@ -871,11 +971,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         t => format!(", {t} terrain at difficulty {}", cfg.terrain_difficulty),
     };
     println!(
-        "uprise train: {} ({:?} wheels{ground}), {} envs, {} iterations -> {}",
+        "uprise train: {} ({} wheels{ground}), {}, {} -> {}",
         robot.name,
-        cfg.wheels,
-        cfg.envs,
-        cfg.iterations,
+        crate::trajectory::wheel_name(cfg.wheels),
+        crate::count_of(cfg.envs, "env"),
+        crate::count_of(cfg.iterations, "iteration"),
         dir.display()
     );
     let t_setup = Instant::now();
@@ -1363,9 +1463,20 @@ mod tests {
             e
         };
         let e = refused(tiny(&whole, 4, false), "a refused new run");
-        assert!(e.contains("already holds a run"), "{e}");
+        assert!(
+            e.contains("already holds a run") && e.contains("--resume"),
+            "{e}"
+        );
         let ckpt = whole.join("checkpoint.safetensors");
         let bytes = std::fs::read(&ckpt).unwrap();
+        // A run stopped before its first checkpoint: neither continued nor written over,
+        // and neither error sends the user to the other.
+        std::fs::remove_file(&ckpt).unwrap();
+        let e = refused(tiny(&whole, 6, true), "a resume without a checkpoint");
+        assert!(e.contains("no checkpoint.safetensors there"), "{e}");
+        let e = refused(tiny(&whole, 4, false), "a new run over a stopped one");
+        assert!(e.contains("no checkpoint to continue from"), "{e}");
+        std::fs::write(&ckpt, &bytes).unwrap();
         std::fs::write(&ckpt, &bytes[..bytes.len() / 3]).unwrap();
         let e = refused(tiny(&whole, 6, true), "a failed resume");
         assert!(e.contains("checkpoint.safetensors"), "{e}");
@@ -1737,6 +1848,38 @@ mod tests {
         );
         let e = resolve(&args(&["robot=\"spot\""]), None).unwrap_err();
         assert!(e.starts_with("--set robot: unknown robot 'spot'"), "{e}");
+        // A flag replaces the file's value unread: a bad one there is not the flag's fault.
+        std::fs::write(&file, "envs = 16.5\n").unwrap();
+        let mut a = args(&[]);
+        a.config = Some(file.clone());
+        a.envs = Some(16);
+        assert_eq!(resolve(&a, None).unwrap().envs, 16);
+        a.envs = None;
+        let e = resolve(&a, None).unwrap_err();
+        assert!(
+            e.starts_with(&format!("{}: envs: invalid type", file.display())),
+            "{e}"
+        );
+        // A settings file is recorded by its absolute path; a config file's relative one is
+        // found beside that file.
+        let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots");
+        for f in ["kyon.toml", "kyon.urdf"] {
+            std::fs::copy(assets.join(f), dir.join(f)).unwrap();
+        }
+        std::fs::write(&file, "robot = \"kyon.toml\"\n").unwrap();
+        let cfg = resolve(&a, None).unwrap();
+        let want = dir.join("kyon.toml").canonicalize().unwrap();
+        assert_eq!(Path::new(&cfg.robot), want);
+        let mut a = args(&[]);
+        a.robot = Some(dir.join("kyon.toml").display().to_string());
+        assert_eq!(Path::new(&resolve(&a, None).unwrap().robot), want);
+        assert!(same_robot(
+            &cfg.robot,
+            &dir.join(".").join("kyon.toml").display().to_string()
+        ));
+        // Built-in names stay names.
+        a.robot = Some("kyon".into());
+        assert_eq!(resolve(&a, None).unwrap().robot, "kyon");
         // A resumed run's bad value is its config.toml's.
         let mut a = args(&[]);
         a.resume = Some(dir.clone());
@@ -1802,11 +1945,19 @@ mod tests {
             format!("{header}\n{}\n1,zz\n{}\n", row(1, 1.5), row(2, 3.0)),
             format!("a,b\n{}\n", row(1, 1.5)),
             format!("{header}\n{}\n{}\n", row(1, 1.5), &row(2, 3.0)[..20]),
+            format!("{header}\n{}\n{}\n", row(2, 3.0), row(3, 4.5)),
+            format!("{header}\n{}\n{}\n", row(1, 1.5), row(1, 1.5)),
         ] {
             std::fs::write(&path, &broken).unwrap();
             let e = resumed_log(&path, 2).unwrap_err();
             assert!(e.starts_with(&format!("{}: line ", path.display())), "{e}");
         }
+        std::fs::write(&path, format!("{header}\n{}\n", row(1, 1.5))).unwrap();
+        let e = resumed_log(&path, 2).unwrap_err();
+        assert!(
+            e.contains("ends at iteration 1 but the checkpoint is at 2"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 
