@@ -16,6 +16,12 @@ use crate::normalizer::Normalizer;
 use crate::policy::Policy;
 use crate::VecEnv;
 
+/// Writes an `f32` setting as the shortest decimal that reads back as it (0.99, not the
+/// 0.9900000095367432 of its widening to `f64`), so config files read as they were written.
+fn short_f32<S: serde::Serializer>(x: &f32, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_f64(x.to_string().parse().unwrap_or(*x as f64))
+}
+
 /// PPO hyperparameters; defaults are rsl_rl's and the paper's lineage.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -27,37 +33,47 @@ pub struct PpoConfig {
     /// Minibatches per pass.
     pub minibatches: usize,
     /// Discount.
+    #[serde(serialize_with = "short_f32")]
     pub gamma: f32,
     /// GAE lambda.
+    #[serde(serialize_with = "short_f32")]
     pub lambda: f32,
     /// Surrogate (and value) clip range.
+    #[serde(serialize_with = "short_f32")]
     pub clip: f32,
     /// Value loss coefficient (rsl_rl's `value_loss_coef`). The critic has its own Adam and
     /// its own gradient-norm clip here, and Adam's steps do not depend on a constant scale
     /// of the gradient, so this changes training only through Adam's epsilon and whether
     /// the clip engages; it does not trade the critic against the actor as in one shared
     /// optimiser.
+    #[serde(serialize_with = "short_f32")]
     pub value_coef: f32,
     /// Clip the value loss as rsl_rl does (the value may move by at most `clip` from its
     /// rollout estimate per update; with returns in the thousands that stalls the critic).
     pub clip_value_loss: bool,
     /// Entropy bonus coefficient.
+    #[serde(serialize_with = "short_f32")]
     pub entropy_coef: f32,
     /// Initial learning rate.
+    #[serde(serialize_with = "short_f32")]
     pub learning_rate: f32,
     /// Adapt the learning rate to keep the KL near `desired_kl`.
     pub adaptive_lr: bool,
     /// KL target of the adaptive schedule.
+    #[serde(serialize_with = "short_f32")]
     pub desired_kl: f32,
     /// Gradient-norm clip, applied to the policy and to the critic separately.
+    #[serde(serialize_with = "short_f32")]
     pub max_grad_norm: f32,
     /// Initial action std.
+    #[serde(serialize_with = "short_f32")]
     pub init_std: f32,
     /// Iterations over which the action std decays from `init_std` to `final_std`
     /// (geometrically), set by the schedule instead of learned. 0 (the paper's, and
     /// rsl_rl's) learns the log-std with the policy.
     pub std_decay_iterations: usize,
     /// Action std at the end of the decay (with `std_decay_iterations` > 0).
+    #[serde(serialize_with = "short_f32")]
     pub final_std: f32,
     /// Actor hidden layers.
     pub actor_hidden: Vec<usize>,
@@ -77,6 +93,7 @@ pub struct PpoConfig {
     /// episode, added to the surrogate. 0 (the paper's, and rsl_rl's) turns it off; a policy
     /// whose mean jumps between targets at every step pays for it directly, not only through
     /// the sampled actions' action-rate reward.
+    #[serde(serialize_with = "short_f32")]
     pub smoothness_coef: f32,
     /// Which difference of the mean the smoothness loss prices: 1, CAPS' `mu(s_t) -
     /// mu(s_t+1)`; 2, the second difference `mu(s_t-1) - 2 mu(s_t) + mu(s_t+1)` over three
@@ -1368,6 +1385,20 @@ impl Ppo {
 mod tests {
     use super::*;
     use rand::Rng;
+
+    /// A config file shows the settings as written, and reads back to the same bits.
+    #[test]
+    fn f32_settings_are_written_as_their_shortest_decimal() {
+        let cfg = PpoConfig {
+            learning_rate: 3e-4,
+            ..PpoConfig::default()
+        };
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(text.contains("gamma = 0.99\n"), "{text}");
+        assert!(text.contains("learning_rate = 0.0003\n"), "{text}");
+        let back: PpoConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, cfg);
+    }
 
     /// The gSDE log-std gradient against central differences of the loss it is the gradient
     /// of: `sum_r w_r lp_r - c / rows * sum_rj log(var_rj) / 2`, the surrogate's and the

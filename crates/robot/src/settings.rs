@@ -143,9 +143,9 @@ impl RobotSettings {
     fn parse_fields(text: &str, file: &Path) -> Result<RobotSettings, SettingsError> {
         // A syntax error has no key: it is named by its line.
         if let Err(e) = text.parse::<toml::Table>() {
-            let line = e
-                .span()
-                .map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            let line = e.span().map_or(0, |s| {
+                text[..s.start.min(text.len())].matches('\n').count() + 1
+            });
             return Err(SettingsError {
                 file: file.to_path_buf(),
                 key: format!("line {line}"),

@@ -490,7 +490,10 @@ fn settings_errors_name_the_file_and_key() {
     let e = settings_error(|t| t.replace("[legs]\n", "[legs]\nsaturation_effort = 0.0\n"));
     assert!(e.contains("legs.saturation_effort: must be > 0"), "{e}");
     let e = settings_error(|t| t.replace("[legs]\n", "[legs\n"));
-    assert!(e.contains("broken.toml: line ") && !e.contains("line 0"), "{e}");
+    assert!(
+        e.contains("broken.toml: line ") && !e.contains("line 0"),
+        "{e}"
+    );
     let e = settings_error(|t| t.replace("kp = 25.0", "kp = \"x\""));
     assert!(e.contains("legs.kp: invalid type"), "{e}");
     // Gains on wheel joints alone would do nothing.
