@@ -1172,6 +1172,17 @@ impl RecoveryEnv {
         w.bytes
     }
 
+    /// The number of environments a [`RecoveryEnv::save_state`] snapshot holds (none if it
+    /// is not one), read without building a batch for it.
+    pub fn snapshot_envs(bytes: &[u8]) -> Option<usize> {
+        let mut r = StateReader::new(bytes);
+        match r.raw(SNAPSHOT_MAGIC.len(), "header").ok()? {
+            h if h == b"uprise-env-1" || h == SNAPSHOT_MAGIC => {}
+            _ => return None,
+        }
+        r.u64("environment count").ok().map(|n| n as usize)
+    }
+
     /// Restores a [`RecoveryEnv::save_state`] snapshot into a batch built with the same
     /// robot, configuration and size. Nothing changes unless the whole snapshot reads.
     pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), StateError> {

@@ -966,6 +966,21 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         .into());
     }
+    // A snapshot of another batch size is refused before the fall pool is built (tens of
+    // seconds for thousands of envs).
+    if let (Some(_), Ok((snap_it, bytes))) = (&args.resume, read_env_state(&env_path)) {
+        match RecoveryEnv::snapshot_envs(&bytes) {
+            Some(n) if snap_it == start && n != cfg.envs => {
+                return Err(format!(
+                    "{}: snapshot of {n} environments, this batch has {}; the run trained with --envs {n}",
+                    env_path.display(),
+                    cfg.envs
+                )
+                .into())
+            }
+            _ => {}
+        }
+    }
     let ground = match cfg.terrain.as_str() {
         "flat" => String::new(),
         t => format!(", {t} terrain at difficulty {}", cfg.terrain_difficulty),
@@ -1485,7 +1500,10 @@ mod tests {
         let mut wider = tiny(&whole, 6, true);
         wider.envs = Some(8);
         let e = refused(wider, "a resume with other envs");
-        assert!(e.contains("env_state.bin"), "{e}");
+        assert!(
+            e.contains("env_state.bin") && e.contains("the run trained with --envs 4"),
+            "{e}"
+        );
         let e = run(tiny(&split, 4, true)).unwrap_err().to_string();
         assert!(e.contains("iteration 4 already"), "{e}");
 
