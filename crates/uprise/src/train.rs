@@ -189,6 +189,8 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         );
     }
     let mut file_keys = toml::Table::new();
+    // The config file read on its own, whose errors carry their line.
+    let mut file_alone = None;
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let file: toml::Table = text
@@ -196,6 +198,19 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
             .map_err(|e: toml::de::Error| toml_error(path, &text, &e))?;
         merge(&mut table, file.clone());
         file_keys = file;
+        file_alone = Some((
+            path,
+            serde_path_to_error::deserialize::<_, TrainConfig>(toml::Deserializer::new(&text))
+                .err()
+                .map(|e| {
+                    let key = e.path().to_string();
+                    let e = e.into_inner();
+                    let line = e
+                        .span()
+                        .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+                    (key, e.message().to_string(), line)
+                }),
+        ));
     }
     let mut set_keys = Vec::new();
     for s in &args.set {
@@ -280,6 +295,26 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     for (key, _, given) in flags {
         if given {
             table.remove(key);
+        }
+    }
+    // A bad value the file keeps (no later input replaced it) is named with its line.
+    if let Some((path, Some((key, msg, line)))) = &file_alone {
+        let key = if key == "." {
+            String::new()
+        } else {
+            key.clone()
+        };
+        let source = path.display().to_string();
+        // An unknown key is the file's whatever else is given; a bad value only if no
+        // later input replaced it.
+        let unknown = msg.starts_with("unknown field");
+        if key.is_empty() || unknown || given(&key).as_ref() == Some(&source) {
+            let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+            return Err(if key.is_empty() {
+                format!("{source}: {msg}{at}")
+            } else {
+                format!("{source}: {key}: {msg}{at}")
+            });
         }
     }
     let mut cfg: TrainConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
@@ -1819,7 +1854,8 @@ mod tests {
         a.config = Some(file.clone());
         let e = resolve(&a, None).unwrap_err();
         assert!(
-            e.starts_with(&format!("{}: ppo.epochs: invalid type", file.display())),
+            e.starts_with(&format!("{}: ppo.epochs: invalid type", file.display()))
+                && e.ends_with("(line 2)"),
             "{e}"
         );
         let mut a = args(&[]);
@@ -1844,6 +1880,16 @@ mod tests {
         let e = from_file("seed = 3\nenvs = \n");
         assert!(
             e.starts_with(&format!("{}: line 2: ", file.display())),
+            "{e}"
+        );
+        // An unknown key is the file's, with a --set beside it in the same table.
+        std::fs::write(&file, "[ppo]\nlearning_rate = 1e-3\nbogus = 1\n").unwrap();
+        let mut a = args(&["ppo.epochs=3"]);
+        a.config = Some(file.clone());
+        let e = resolve(&a, None).unwrap_err();
+        assert!(
+            e.starts_with(&format!("{}: ppo.bogus: unknown field `bogus`", file.display()))
+                && e.ends_with("(line 3)"),
             "{e}"
         );
         let e = from_file("iterations = 0\n");
