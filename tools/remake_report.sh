@@ -28,14 +28,15 @@ ev() {  # ev FOLDER EVAL-ARGS...
 ev go2w-ed-flat --policy policies/go2w-default --episodes 2048
 ev go2w-baseline-flat --policy policies/go2w-baseline-1000 --episodes 2048
 for p in go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3 \
-  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3; do
+  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 go2w-seed2-20min go2w-seed3-s41 \
+  go2w-fixed-s23-seed2; do
   ev "$p-flat" --policy "policies/$p" --episodes 2048
 done
 ev go2w-ed-mixed --policy policies/go2w-default --episodes 500 --terrain mixed
 ev go2w-baseline-mixed --policy policies/go2w-baseline-1000 --episodes 500 --terrain mixed
 ev go2w-ed-pushes --policy policies/go2w-default --episodes 256 --pushes 3 --push-speed 1.0 --push-interval 2
 kyon=(kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 kyon-ed-std05-seed3-smooth2)
-for p in "${kyon[@]}" kyon-baseline kyon-baseline-fixed-s23; do
+for p in "${kyon[@]}" kyon-ed-seed2 kyon-ed-std05-seed3 kyon-baseline kyon-baseline-fixed-s23; do
   ev "$p-flat" --policy "policies/$p" --episodes 2048
 done
 for p in "${kyon[@]}" kyon-baseline; do
@@ -50,8 +51,9 @@ ev kyon-dc-mixed --policy policies/kyon-dc --episodes 500 --terrain mixed
 
 runs=(
   go2w-default go2w-fixed-s22 go2w-baseline-fixed-s24 go2w-driven-s24-seed3 go2w-fixed-s24-seed3
-  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 kyon-ed-default kyon-ed-std05
-  kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2 kyon-ed-std05-seed3-smooth2 kyon-baseline
+  go2w-baseline-driven-s24-seed3 go2w-baseline-fixed-s24-seed3 go2w-seed2-20min go2w-seed3-s41
+  go2w-fixed-s23-seed2 kyon-ed-default kyon-ed-std05 kyon-ed-seed2-smooth2 kyon-ed-std05-smooth2
+  kyon-ed-std05-seed3-smooth2 kyon-ed-seed2 kyon-ed-std05-seed3 kyon-baseline
   kyon-baseline-fixed-s23 kyon-dc
 )
 scratch=$(mktemp -d)

@@ -309,6 +309,8 @@ impl TaskConfig {
             ("randomization.kp", d.kp),
             ("randomization.kd", d.kd),
             ("randomization.action_noise", d.action_noise),
+            // A negative power would make ed infinite at the episode's start.
+            ("reward.ed_k", r.ed_k),
         ];
         let finite = [
             ("observation.scale_ang_vel", o.scale_ang_vel),
@@ -325,7 +327,6 @@ impl TaskConfig {
             ("reward.torques", r.torques),
             ("reward.joint_acc", r.joint_acc),
             ("reward.wheel_vel", r.wheel_vel),
-            ("reward.ed_k", r.ed_k),
             ("randomization.friction", d.friction[1]),
         ];
         let key = |k: &str| format!("task.{k}");
@@ -339,11 +340,13 @@ impl TaskConfig {
         for (k, v) in finite {
             require(v.is_finite(), &key(k), "finite", v)?;
         }
+        // Whole control periods: a rounded length would not be the one asked for (ED's
+        // `T`, the time the success test is read at).
         let steps = e.episode_s / e.control_dt;
         require(
-            (1.0..=MAX_STEPS).contains(&steps.round()),
+            (1.0..=MAX_STEPS).contains(&steps.round()) && (steps - steps.round()).abs() < 1e-6,
             "task.episode.episode_s",
-            "1 to 1e6 control periods (task.episode.control_dt)",
+            "a whole number of control periods (task.episode.control_dt), 1 to 1e6 of them",
             e.episode_s,
         )?;
         require(

@@ -399,6 +399,9 @@ fn config_defaults_are_the_papers_and_unknown_keys_fail() {
             "[observation]\nhistory_spacing_s = 0.007\n",
             "task.observation.history_spacing_s",
         ),
+        ("[episode]\nepisode_s = 0.03\n", "task.episode.episode_s"),
+        ("[episode]\nepisode_s = 0.01\n", "task.episode.episode_s"),
+        ("[reward]\ned_k = -3.0\n", "task.reward.ed_k"),
     ] {
         let err = TaskConfig::parse(text, "t.toml").unwrap_err().to_string();
         assert!(err.contains("t.toml") && err.contains(key), "{text}: {err}");
@@ -407,6 +410,8 @@ fn config_defaults_are_the_papers_and_unknown_keys_fail() {
         "[episode]\ncontrol_dt = 0.01\nsubsteps = 2\n",
         "[observation]\nhistory_spacing_s = 0.02\n",
         "[observation]\nhistory_spacing_s = 0.005\n",
+        "[episode]\nepisode_s = 0.3\n",
+        "[reward]\ned_k = 0.0\n",
     ] {
         TaskConfig::parse(text, "t.toml").unwrap();
     }

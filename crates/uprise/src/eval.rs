@@ -102,8 +102,9 @@ pub struct EvalArgs {
     /// Push: base angular velocity change (rad/s), random axis.
     #[arg(long, default_value_t = 0.0)]
     pub push_spin: f64,
-    /// Seconds from one push to the next (the time it has to recover).
-    #[arg(long, default_value_t = 3.0)]
+    /// Seconds from one push to the next (the time it has to recover; 2, as `report --eval`
+    /// and every documented push evaluation use).
+    #[arg(long, default_value_t = 2.0)]
     pub push_interval: f64,
 }
 
@@ -126,7 +127,7 @@ impl EvalArgs {
             pushes: 0,
             push_speed: 1.0,
             push_spin: 0.0,
-            push_interval: 3.0,
+            push_interval: 2.0,
         }
     }
 }
@@ -1137,13 +1138,26 @@ pub struct RunInfo {
     pub label: String,
 }
 
-/// The seed the policy in `policy` was trained with: `seed` in the run's `config.toml`
-/// beside it (`train` writes one into every run folder). None when there is no such file or
-/// it gives no seed; a policy file carries its task settings but not its seed.
+/// The seed the policy in `policy` descends from: `seed` in the run's `config.toml` beside
+/// it (`train` writes one into every run folder), or for a fine-tune (`init` there) the seed
+/// of the run it started from, so that a fine-tune pairs with its own lineage's baseline.
+/// None when there is no such file, it gives no seed, or a fine-tune's start is not here; a
+/// policy file carries its task settings but not its seed.
 pub fn training_seed(policy: &Path) -> Option<u64> {
-    let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
-    let config: toml::Table = text.parse().ok()?;
-    config.get("seed")?.as_integer()?.try_into().ok()
+    let mut policy = policy.to_path_buf();
+    // Fine-tunes of fine-tunes, up to a depth no real lineage reaches (and no loop).
+    for _ in 0..16 {
+        let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
+        let config: toml::Table = text.parse().ok()?;
+        match config.get("init") {
+            Some(init) => policy = PathBuf::from(init.as_str()?),
+            None => return config.get("seed")?.as_integer()?.try_into().ok(),
+        }
+        if !policy.is_file() {
+            return None;
+        }
+    }
+    None
 }
 
 /// Summarises `ev`.
@@ -1970,7 +1984,7 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
 
     // --- the evaluation ---------------------------------------------------------------------
     eprintln!(
-        "uprise eval: {} ({}) on {} ({} wheels, {} terrain), {} of {:.1} s{}, batches of {}",
+        "uprise eval: {} ({}) on {} ({} wheels, {} terrain), {} of {} s{}, batches of {}",
         policy_path.display(),
         label,
         robot.name,
@@ -2005,10 +2019,11 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     write_results(&out, &metrics, &ev, &run_txt)?;
     let ci = metrics.success_ci95;
     println!(
-        "{} on {} ({}): success {:.1}% ({} of {}, 95% CI {:.1}..{:.1}%), mean |torque| {:.3} N m, {:.1} s -> {}",
+        "{} on {} ({} criterion, {} wheels): success {:.1}% ({} of {}, 95% CI {:.1}..{:.1}%), mean |torque| {:.3} N m, {:.1} s -> {}",
         label,
         args.terrain,
         metrics.criterion,
+        metrics.wheels,
         100.0 * metrics.success_rate,
         metrics.successes,
         metrics.episodes,
@@ -2046,6 +2061,29 @@ pub(crate) mod tests {
     use uprise_learn::mlp::Activation;
     use uprise_learn::mlp::Mlp;
     use uprise_learn::policy::PolicyMeta;
+
+    /// A fine-tune's training seed is the seed of the run it started from.
+    #[test]
+    fn a_fine_tune_descends_from_the_seed_of_its_start() {
+        let dir = std::env::temp_dir().join(format!("uprise-lineage-{}", std::process::id()));
+        let run = |name: &str, config: &str| {
+            let d = dir.join(name);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("config.toml"), config).unwrap();
+            std::fs::write(d.join("policy.safetensors"), b"x").unwrap();
+            d.join("policy.safetensors")
+        };
+        let base = run("base", "seed = 7\n");
+        let init = |p: &Path| format!("seed = 1\ninit = \"{}\"\n", p.display());
+        let tune = run("tune", &init(&base));
+        let tune2 = run("tune2", &init(&tune));
+        let lost = run("lost", &init(&dir.join("gone/policy.safetensors")));
+        assert_eq!(training_seed(&base), Some(7));
+        assert_eq!(training_seed(&tune), Some(7));
+        assert_eq!(training_seed(&tune2), Some(7));
+        assert_eq!(training_seed(&lost), None, "a start that is not here");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     /// A fixed tiny policy for `robot` (random weights from `seed`), saved to `path`, with a
     /// short fall so that tests stay fast.

@@ -991,8 +991,15 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         let mut traj = record_episode(&robot, &world, &spec, &cfg, &mut ctrl, args.seed, ep)?;
         traj.header.robot_source = robot_name.clone();
+        // The episode's number within its seed (what reproduces it), and its file's where
+        // the two differ.
+        let file_no = if first > 0 {
+            format!(" (episode-{:03})", first + ep)
+        } else {
+            String::new()
+        };
         println!(
-            "episode {ep}: {} (return {:.1}), drop {:.2} s, simulated in {:.1} s",
+            "episode {ep}{file_no}: {} (return {:.1}), drop {:.2} s, simulated in {:.1} s",
             if traj.header.success {
                 "recovered"
             } else {

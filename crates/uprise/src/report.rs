@@ -326,7 +326,7 @@ const PAPER_VEL_LIMIT: [(&str, f64); 2] = [("kyon", 7.6), ("go2w", 20.3)];
 // Plotting
 // ------------------------------------------------------------------------------------------
 
-const COLORS: [RGBColor; 8] = [
+const COLORS: [RGBColor; 12] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -335,6 +335,10 @@ const COLORS: [RGBColor; 8] = [
     RGBColor(140, 86, 75),
     RGBColor(227, 119, 194),
     RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 64, 0),
 ];
 
 fn color(i: usize) -> RGBColor {
@@ -408,6 +412,16 @@ type BandSeries = (String, Vec<f64>, Vec<f64>, Vec<f64>);
 /// One series of a scatter plot: name, colour, points.
 type ScatterSeries = (String, RGBColor, Vec<(f64, f64)>);
 
+/// An axis tick: whole numbers without a decimal point ("1000", not "1000.0").
+fn tick(x: f64) -> String {
+    if (x - x.round()).abs() < 1e-9 {
+        format!("{}", x.round() as i64)
+    } else {
+        let t = format!("{x:.3}");
+        t.trim_end_matches('0').to_string()
+    }
+}
+
 /// Whether a y axis shows percentages.
 fn y_desc_is_percent(desc: &str) -> bool {
     desc.contains("(%)")
@@ -419,22 +433,57 @@ fn degenerate(lo: f64, hi: f64) -> bool {
 }
 
 /// A grouped bar chart: one group per category, one bar per series (value, optional error
-/// bar), optional per-category limit marks.
+/// bar), optional per-category marks across a group (a limit), each with its label.
 struct Bars {
     title: String,
     y_desc: String,
     categories: Vec<String>,
     series: Vec<BarSeries>,
-    limits: Option<(String, Vec<Option<f64>>)>,
-    /// Horizontal reference lines (label, value).
-    hlines: Vec<(String, f64)>,
+    marks: Vec<(String, Vec<Option<f64>>)>,
+}
+
+/// Colours of the marks across bar groups.
+const MARK_COLORS: [RGBColor; 3] = [RGBColor(200, 0, 0), BLACK, RGBColor(110, 110, 110)];
+
+/// A legend drawn beside the plot (at `x`, from `y` down), so it never covers a bar: each
+/// entry a filled box (a series) or a line (a mark).
+fn side_legend(root: &Area, x: i32, y: i32, entries: &[(String, RGBColor, bool)]) -> DrawResult {
+    let style = TextStyle::from((FONT, 14)).pos(Pos::new(HPos::Left, VPos::Center));
+    for (k, (label, c, line)) in entries.iter().enumerate() {
+        let yk = y + 22 * k as i32;
+        if *line {
+            root.draw(&PathElement::new(
+                vec![(x, yk), (x + 16, yk)],
+                c.stroke_width(3),
+            ))?;
+        } else {
+            root.draw(&Rectangle::new([(x, yk - 7), (x + 16, yk + 7)], c.filled()))?;
+        }
+        root.draw(&Text::new(label.clone(), (x + 24, yk), style.clone()))?;
+    }
+    Ok(())
+}
+
+/// About how wide `text` is at 14 px (DejaVu Sans averages about 7 px a character).
+fn legend_width(entries: &[(String, RGBColor, bool)]) -> u32 {
+    let longest = entries
+        .iter()
+        .map(|e| e.0.chars().count())
+        .max()
+        .unwrap_or(0);
+    if entries.is_empty() {
+        0
+    } else {
+        40 + 7 * longest as u32
+    }
 }
 
 fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
     let n = b.categories.len();
     let g = b.series.len().max(1);
+    // A gap slot after each group but the last.
     let slots = (g + 1) as i32;
-    let segs = n as i32 * slots;
+    let segs = (n as i32 * slots - 1).max(1);
     let mut ymax: f64 = 0.0;
     for (_, v, e) in &b.series {
         for (i, x) in v.iter().enumerate() {
@@ -444,13 +493,10 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
             }
         }
     }
-    if let Some((_, l)) = &b.limits {
+    for (_, l) in &b.marks {
         for x in l.iter().flatten() {
             ymax = ymax.max(*x);
         }
-    }
-    for (_, y) in &b.hlines {
-        ymax = ymax.max(*y);
     }
     let ymax = if y_desc_is_percent(&b.y_desc) {
         // Rates: always the whole 0..100 scale, so that a low rate reads as low.
@@ -460,7 +506,21 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
     } else {
         1.0
     };
-    let width = (160 + n as u32 * (g as u32 + 1) * 22).clamp(800, 1600);
+    let entries: Vec<(String, RGBColor, bool)> = b
+        .series
+        .iter()
+        .enumerate()
+        .map(|(s, (name, ..))| (name.clone(), color(s), false))
+        .chain(
+            b.marks
+                .iter()
+                .enumerate()
+                .map(|(k, (name, _))| (name.clone(), MARK_COLORS[k % MARK_COLORS.len()], true)),
+        )
+        .collect();
+    let side = legend_width(&entries);
+    let plot_width = (160 + n as u32 * (g as u32 + 1) * 22).clamp(800, 1600);
+    let width = plot_width + side;
     // Labels wider than their category's slot are set vertically, below the axis.
     let longest = b
         .categories
@@ -468,12 +528,14 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
         .map(|c| c.chars().count())
         .max()
         .unwrap_or(0) as u32;
-    let vertical = longest * 7 > (width - 100) / n.max(1) as u32;
+    let vertical = longest * 7 > (plot_width - 100) / n.max(1) as u32;
     let label_area = if vertical { 16 + longest * 7 } else { 40 };
-    render(path, width, 520 + label_area, |root| {
+    let height = (520 + label_area).max(80 + 22 * entries.len() as u32);
+    render(path, width, height, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(&b.title, (FONT, 22))
             .margin(12)
+            .margin_right(12 + side)
             .x_label_area_size(label_area)
             .y_label_area_size(70)
             .build_cartesian_2d((0..segs).into_segmented(), 0f64..ymax)?;
@@ -482,6 +544,7 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
         chart
             .configure_mesh()
             .disable_x_mesh()
+            .y_label_formatter(&|y| tick(*y))
             .x_labels(segs as usize + 1)
             .x_label_formatter(&move |v| match v {
                 SegmentValue::CenterOf(i) if i.rem_euclid(slots) == mid && !vertical => {
@@ -504,25 +567,22 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
                 root.draw(&Text::new(c.clone(), (x + 7, y + 8), style.clone()))?;
             }
         }
-        for (s, (name, vals, errs)) in b.series.iter().enumerate() {
+        for (s, (_, vals, errs)) in b.series.iter().enumerate() {
             let c = color(s);
-            chart
-                .draw_series(vals.iter().enumerate().filter(|(_, v)| v.is_finite()).map(
-                    |(i, &v)| {
-                        let seg = i as i32 * slots + s as i32;
-                        let mut r = Rectangle::new(
-                            [
-                                (SegmentValue::Exact(seg), 0.0),
-                                (SegmentValue::Exact(seg + 1), v),
-                            ],
-                            c.filled(),
-                        );
-                        r.set_margin(0, 0, 1, 1);
-                        r
-                    },
-                ))?
-                .label(name.as_str())
-                .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled()));
+            chart.draw_series(vals.iter().enumerate().filter(|(_, v)| v.is_finite()).map(
+                |(i, &v)| {
+                    let seg = i as i32 * slots + s as i32;
+                    let mut r = Rectangle::new(
+                        [
+                            (SegmentValue::Exact(seg), 0.0),
+                            (SegmentValue::Exact(seg + 1), v),
+                        ],
+                        c.filled(),
+                    );
+                    r.set_margin(0, 0, 1, 1);
+                    r
+                },
+            ))?;
             if let Some(errs) = errs {
                 chart.draw_series(
                     vals.iter()
@@ -542,39 +602,22 @@ fn bar_chart(path: &Path, b: &Bars) -> Result<(), String> {
                 )?;
             }
         }
-        if let Some((label, lims)) = &b.limits {
-            chart
-                .draw_series(lims.iter().enumerate().filter_map(|(i, l)| {
-                    l.map(|l| {
-                        let s0 = i as i32 * slots;
-                        PathElement::new(
-                            vec![
-                                (SegmentValue::Exact(s0), l),
-                                (SegmentValue::Exact(s0 + g as i32), l),
-                            ],
-                            RED.stroke_width(3),
-                        )
-                    })
-                }))?
-                .label(label.as_str())
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], RED.stroke_width(3)));
+        for (k, (_, marks)) in b.marks.iter().enumerate() {
+            let c = MARK_COLORS[k % MARK_COLORS.len()];
+            chart.draw_series(marks.iter().enumerate().filter_map(|(i, l)| {
+                l.map(|l| {
+                    let s0 = i as i32 * slots;
+                    PathElement::new(
+                        vec![
+                            (SegmentValue::Exact(s0), l),
+                            (SegmentValue::Exact(s0 + g as i32), l),
+                        ],
+                        c.stroke_width(3),
+                    )
+                })
+            }))?;
         }
-        for (k, (label, y)) in b.hlines.iter().enumerate() {
-            let c = color(k + 5);
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![
-                        (SegmentValue::Exact(0), *y),
-                        (SegmentValue::Exact(segs), *y),
-                    ],
-                    c.stroke_width(2),
-                )))?
-                .label(label.as_str())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 14, y)], c.stroke_width(2))
-                });
-        }
-        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        side_legend(root, (plot_width + 4) as i32, 60, &entries)?;
         Ok(())
     })
 }
@@ -621,11 +664,15 @@ fn band_chart(path: &Path, b: &Bands) -> Result<(), String> {
         let mut chart = ChartBuilder::on(root)
             .caption(&b.title, (FONT, 22))
             .margin(12)
+            // Room for the last x label, which is centred on the axis's end.
+            .margin_right(36)
             .x_label_area_size(45)
             .y_label_area_size(70)
             .build_cartesian_2d(x0..x1, y0..y1)?;
         chart
             .configure_mesh()
+            .x_label_formatter(&|x| tick(*x))
+            .y_label_formatter(&|y| tick(*y))
             .x_desc(b.x_desc.as_str())
             .y_desc(b.y_desc.as_str())
             .label_style((FONT, 13))
@@ -775,6 +822,7 @@ fn sanitize(s: &str) -> String {
 
 fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String> {
     let mut inputs: Vec<Input> = Vec::new();
+    let mut folders = Vec::new();
     let mut runs = Vec::new();
     for p in paths {
         if !p.is_dir() {
@@ -799,32 +847,20 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
             if res.metrics.motors == "dc" {
                 res.metrics.robot.push_str("-dc");
             }
-            // Results made before metrics.json recorded the seed: the policy's folder, if
-            // the path it names (relative to where `eval` ran) is still there.
-            let seed = res
-                .metrics
-                .training_seed
-                .or_else(|| crate::eval::training_seed(Path::new(&res.metrics.policy)));
+            // The seed read again from the policy's folder where the path metrics.json names
+            // (relative to where `eval` ran) is still there: folders made before eval followed
+            // a fine-tune's `init` hold the fine-tune's own seed, older ones none.
+            let seed = crate::eval::training_seed(Path::new(&res.metrics.policy))
+                .or(res.metrics.training_seed);
             let m = &res.metrics;
             let mut desc = format!("{} {} {}", m.robot, m.label, m.wheels);
             if m.terrain != "flat" {
                 desc.push_str(&format!(" {}", m.terrain));
             }
-            // Two of one kind: told apart by seed when theirs differ (two runs), else by
-            // folder (one policy's other evaluation, as with pushes).
-            let taken = |d: &str| inputs.iter().any(|i| i.desc == d);
-            if taken(&desc) {
-                let other_seeds = inputs
-                    .iter()
-                    .filter(|i| i.desc == desc)
-                    .all(|i| i.seed != seed);
-                desc = match seed {
-                    Some(s) if other_seeds && !taken(&format!("{desc} seed {s}")) => {
-                        format!("{desc} seed {s}")
-                    }
-                    _ => format!("{desc} ({name})"),
-                };
+            if pushed(m) {
+                desc.push_str(" pushed");
             }
+            folders.push(name);
             inputs.push(Input {
                 tag,
                 desc,
@@ -847,6 +883,24 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
                 p.display()
             ));
         }
+    }
+    // Several of one kind are told apart by seed where theirs is their own (runs of other
+    // seeds), else by folder (one policy evaluated twice, or runs of one seed). All of them,
+    // the first too, so that no name depends on the order the folders were given in.
+    let kinds: Vec<String> = inputs.iter().map(|i| i.desc.clone()).collect();
+    for k in 0..inputs.len() {
+        let same: Vec<usize> = (0..inputs.len())
+            .filter(|&j| kinds[j] == kinds[k])
+            .collect();
+        if same.len() == 1 {
+            continue;
+        }
+        let seed = inputs[k].seed;
+        let own_seed = same.iter().filter(|&&j| inputs[j].seed == seed).count() == 1;
+        inputs[k].desc = match seed {
+            Some(s) if own_seed => format!("{} seed {s}", kinds[k]),
+            _ => format!("{} ({})", kinds[k], folders[k]),
+        };
     }
     Ok((inputs, runs))
 }
@@ -932,11 +986,6 @@ fn pair_names(pair: &[Option<&Input>]) -> String {
 /// A training seed for a table cell.
 fn seed_cell(seed: Option<u64>) -> String {
     seed.map_or("-".into(), |s| s.to_string())
-}
-
-/// A training seed in prose.
-fn seed_name(seed: Option<u64>) -> String {
-    seed.map_or("seed unknown".into(), |s| format!("seed {s}"))
 }
 
 // ------------------------------------------------------------------------------------------
@@ -1137,9 +1186,22 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     }
     for r in &robots {
         let of = |label: &str| of_kind(&flat, r, label, "active");
-        let pairs: Vec<(&Input, &Input)> = pair_by_seed(&of("ED"), &of("baseline"))
-            .into_iter()
-            .filter_map(|(ed, base)| ed.zip(base))
+        // Every ED result against the baseline of its seed (one baseline may serve several,
+        // such as fine-tunes that kept their run's seed), so no pair depends on the order
+        // the folders came in; one of each with no seed in common still pair.
+        let (eds, bases) = (of("ED"), of("baseline"));
+        let pairs: Vec<(&Input, &Input)> = eds
+            .iter()
+            .filter_map(|ed| {
+                let same = bases
+                    .iter()
+                    .find(|b| ed.seed.is_some() && b.seed == ed.seed);
+                let only = match (&eds[..], &bases[..]) {
+                    ([_], [b]) => Some(b),
+                    _ => None,
+                };
+                same.or(only).map(|b| (*ed, *b))
+            })
             .collect();
         if pairs.is_empty() {
             continue;
@@ -1153,13 +1215,16 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             .iter()
             .map(|(ed, base)| 100.0 * (ed.res.metrics.success_rate - base.res.metrics.success_rate))
             .collect();
-        let ours = if let [d] = diffs[..] {
-            format!("{d:+.1} percentage points")
+        let ours = if let ([d], [(ed, base)]) = (&diffs[..], &pairs[..]) {
+            format!(
+                "{d:+.1} percentage points ({} against {})",
+                ed.desc, base.desc
+            )
         } else {
             let each: Vec<String> = pairs
                 .iter()
                 .zip(&diffs)
-                .map(|((ed, _), d)| format!("{d:+.1} ({})", seed_name(ed.seed)))
+                .map(|((ed, base), d)| format!("{d:+.1} ({} against {})", ed.desc, base.desc))
                 .collect();
             let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
             format!("{} percentage points, mean {mean:+.1}", each.join(", "))
@@ -1207,8 +1272,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 y_desc: "success (%)".into(),
                 categories: cats,
                 series,
-                limits: None,
-                hlines: vec![],
+                marks: vec![],
             },
         )?;
         w.figure(
@@ -1216,7 +1280,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
             "Success rate per results folder, with the paper's where it gives one",
         );
     } else {
-        let _ = writeln!(w.md, "(no flat-ground results given)");
+        let _ = writeln!(w.md, "\n(no flat-ground results given)");
     }
 
     // --- 2. torque, wheels active vs fixed ---------------------------------------------------
@@ -1339,8 +1403,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 y_desc: "mean |torque| (N m)".into(),
                 categories: joints,
                 series,
-                limits: None,
-                hlines: vec![],
+                marks: vec![],
             },
         )?;
         w.figure(
@@ -1509,11 +1572,10 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                     y_desc: format!("peak |{what}| ({unit})"),
                     categories: joints.clone(),
                     series,
-                    limits: Some((
+                    marks: vec![(
                         format!("{limit} limit (URDF)"),
                         js.iter().map(lim).collect(),
-                    )),
-                    hlines: vec![],
+                    )],
                 },
             )?;
             w.figure(
@@ -1700,10 +1762,12 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 paper
             );
         }
-        let series = terr
+        // Each terrain, then all of a folder's episodes, where the paper's figures (KYON's,
+        // over the five together) stand beside ours as bars of their own.
+        let mut series: Vec<BarSeries> = terr
             .iter()
             .map(|i| {
-                let v: Vec<f64> = kinds
+                let mut v: Vec<f64> = kinds
                     .iter()
                     .map(|k| {
                         i.res
@@ -1715,22 +1779,34 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                             .unwrap_or(f64::NAN)
                     })
                     .collect();
+                v.push(100.0 * i.res.metrics.success_rate);
                 (i.desc.clone(), v, None)
             })
             .collect();
+        let kyon_mixed = |label: &str| {
+            terr.iter().any(|i| {
+                let m = &i.res.metrics;
+                m.label == label
+                    && paper_robot(&m.robot) == Some("kyon")
+                    && m.wheels == "active"
+                    && m.terrain == "mixed"
+            })
+        };
+        for (label, v) in PAPER_TERRAIN.iter().filter(|(l, _)| kyon_mixed(l)) {
+            let mut vals = vec![f64::NAN; kinds.len()];
+            vals.push(*v);
+            series.push((format!("paper, KYON {label}"), vals, None));
+        }
+        let mut categories = kinds;
+        categories.push("all".into());
         bar_chart(
             &w.path("terrain.png"),
             &Bars {
                 title: "Success per terrain (terrain criterion)".into(),
                 y_desc: "success (%)".into(),
-                categories: kinds,
+                categories,
                 series,
-                limits: None,
-                hlines: PAPER_TERRAIN
-                    .iter()
-                    .filter(|(label, _)| terr.iter().any(|i| i.res.metrics.label == *label))
-                    .map(|(label, v)| (format!("paper, KYON {label}, all five: {v}%"), *v))
-                    .collect(),
+                marks: vec![],
             },
         )?;
         w.figure("terrain.png", "Success rate on each terrain kind");
@@ -1746,7 +1822,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     if pushed.is_empty() {
         let _ = writeln!(
             w.md,
-            "(no push results given: `uprise eval --pushes 3 --push-speed 1.0`)"
+            "(no push results given: `uprise eval --pushes 3 --push-speed 1.0 --push-interval 2`)"
         );
     }
     if !pushed.is_empty() {
@@ -2311,7 +2387,7 @@ mod tests {
         // pairs, as before seeds were read).
         let ed_row = md
             .lines()
-            .find(|l| l.starts_with("| Go2-W | ED | go2w ED active (ed-flat) / go2w ED fixed | "))
+            .find(|l| l.starts_with("| Go2-W | ED | go2w ED active / go2w ED fixed | "))
             .expect("Go2-W's ED torque row");
         assert!(!ed_row.contains("needs both"), "{ed_row}");
         // The PCA: without the pushed folder, the fixed-wheel one named as left out, and no
@@ -2324,13 +2400,12 @@ mod tests {
         );
         let rows: Vec<&str> = pca.lines().filter(|l| l.starts_with("| go2w")).collect();
         assert!(
-            rows.iter()
-                .any(|l| l.starts_with("| go2w ED active (ed-flat) |")),
+            rows.iter().any(|l| l.starts_with("| go2w ED active |")),
             "{pca}"
         );
         for l in &rows {
             assert!(
-                !l.starts_with("| go2w ED active (ed) |"),
+                !l.starts_with("| go2w ED active pushed |"),
                 "a pushed folder: {l}"
             );
             assert!(l.ends_with("| - | - |"), "a paper figure beside Go2-W: {l}");
@@ -2402,13 +2477,13 @@ mod tests {
         let out = dir.join("report");
         run_report(&folders, &out);
         let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-        // The second of a kind is told apart by its seed.
+        // Several of a kind are told apart by their seeds, the first given too.
         let descs: std::collections::HashMap<&str, &str> = [
-            ("ed-s1", "go2w ED active"),
+            ("ed-s1", "go2w ED active seed 1"),
             ("ed-s3", "go2w ED active seed 3"),
-            ("ed-fixed-s3", "go2w ED fixed"),
+            ("ed-fixed-s3", "go2w ED fixed seed 3"),
             ("ed-fixed-s1", "go2w ED fixed seed 1"),
-            ("base-s3", "go2w baseline active"),
+            ("base-s3", "go2w baseline active seed 3"),
             ("base-s1", "go2w baseline active seed 1"),
         ]
         .into();
@@ -2417,9 +2492,10 @@ mod tests {
             let (a, f) = (metrics[a].mean_abs_torque, metrics[f].mean_abs_torque);
             100.0 * (f - a) / f
         };
-        for (seed, a, f) in [(1, "ed-s1", "ed-fixed-s1"), (3, "ed-s3", "ed-fixed-s3")] {
+        for (a, f) in [("ed-s1", "ed-fixed-s1"), ("ed-s3", "ed-fixed-s3")] {
+            // Names that tell their seed are not told it again.
             let row = format!(
-                "| Go2-W | ED | {} / {} (seed {seed}) | {} | {} | {} |",
+                "| Go2-W | ED | {} / {} | {} | {} | {} |",
                 descs[a],
                 descs[f],
                 t(a),
@@ -2442,9 +2518,8 @@ mod tests {
         );
         assert!(md.contains(&row), "{row} not in\n{md}");
         // Baselines with driven wheels only: listed per seed, nothing to pair with.
-        // (A name that tells its seed is not told it again.)
         for (name, named) in [
-            ("base-s3", "go2w baseline active (seed 3)"),
+            ("base-s3", "go2w baseline active seed 3"),
             ("base-s1", "go2w baseline active seed 1"),
         ] {
             let row = format!("| Go2-W | baseline | {named} | {} | - |", t(name));
@@ -2456,10 +2531,29 @@ mod tests {
             |ed: &str, base: &str| 100.0 * (metrics[ed].success_rate - metrics[base].success_rate);
         let (d1, d3) = (diff("ed-s1", "base-s1"), diff("ed-s3", "base-s3"));
         let line = format!(
-            "Go2-W: ED minus baseline, ours {d1:+.1} (seed 1), {d3:+.1} (seed 3) percentage points, mean {:+.1}",
+            "Go2-W: ED minus baseline, ours {d1:+.1} ({} against {}), {d3:+.1} ({} against {}) percentage points, mean {:+.1}",
+            descs["ed-s1"],
+            descs["base-s1"],
+            descs["ed-s3"],
+            descs["base-s3"],
             (d1 + d3) / 2.0
         );
         assert!(md.contains(&line), "{line} not in\n{md}");
+        // The folders in reverse order: the same names and the same pairs.
+        let mut reversed = folders.clone();
+        reversed.reverse();
+        run_report(&reversed, &out);
+        let md_rev = std::fs::read_to_string(out.join("report.md")).unwrap();
+        for (d, ed, base) in [(d1, "ed-s1", "base-s1"), (d3, "ed-s3", "base-s3")] {
+            let pair = format!("{d:+.1} ({} against {})", descs[ed], descs[base]);
+            assert!(md_rev.contains(&pair), "{pair} not in\n{md_rev}");
+        }
+        for d in descs.values() {
+            assert!(
+                md_rev.contains(&format!("| {d} | ")),
+                "{d} not in\n{md_rev}"
+            );
+        }
         // One policy's second evaluation is told apart by its folder.
         let mut a = EvalArgs::for_policy(&dir.join("runs/ed-s1/policy.safetensors"));
         a.episodes = 6;

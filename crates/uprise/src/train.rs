@@ -40,8 +40,8 @@ pub struct TrainConfig {
     /// Checkpoint every this many iterations (and at the end).
     pub checkpoint_every: usize,
     /// Every this many iterations, the deterministic policy's success rate on fresh falls
-    /// (the paper's measure: the sampled actions of training never hold the joints still
-    /// enough for its criterion). 0: never.
+    /// (the paper's measure: with the training's sampled actions and observation noise the
+    /// joints are never still enough for its criterion). 0: never.
     pub eval_every: usize,
     /// Falls per such evaluation (always the same ones).
     pub eval_episodes: usize,
@@ -321,7 +321,14 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         .map_err(|e| {
             let key = e.path().to_string();
             let key = if key == "." { String::new() } else { key };
-            say(&key, e.inner().message())
+            say(
+                &key,
+                &format!(
+                    "{}{}",
+                    e.inner().message(),
+                    nested_hint(e.inner().message())
+                ),
+            )
         })?;
     if let Some(r) = &args.robot {
         cfg.robot = r.clone();
@@ -436,6 +443,25 @@ fn settings_path(robot: &str, config: Option<&Path>) -> String {
         Ok(p) => p.display().to_string(),
         // Not there: kept as written, for the error that names it.
         Err(_) => robot.to_string(),
+    }
+}
+
+/// For an unknown top-level key that is a key of the task's or the learner's config, where
+/// it belongs (`reward.episode_factor` is `task.reward.episode_factor`).
+fn nested_hint(message: &str) -> String {
+    let Some(name) = message
+        .strip_prefix("unknown field `")
+        .and_then(|m| m.split('`').next())
+    else {
+        return String::new();
+    };
+    let has = |t: Result<toml::Table, toml::ser::Error>| t.is_ok_and(|t| t.contains_key(name));
+    if has(toml::Table::try_from(TaskConfig::default())) {
+        format!(" (task settings go under task.: task.{name}...)")
+    } else if has(toml::Table::try_from(PpoConfig::default())) {
+        format!(" (learner settings go under ppo.: ppo.{name})")
+    } else {
+        String::new()
     }
 }
 
@@ -1267,12 +1293,17 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         let done_its = it + 1 - start;
         let eta = since_start / done_its as f64 * (cfg.iterations - it - 1) as f64;
         println!(
-            "it {:>5}/{} | {:>7.0} samples/s | reward/step {:>9.3} | success {:>5.1}% of {:>4} | std {:.3} | lr {:.1e} | {} elapsed, ETA {}",
+            "it {:>5}/{} | {:>7.0} samples/s | reward/step {:>9.3} | success {:>5}% of {:>4} | std {:.3} | lr {:.1e} | {} elapsed, ETA {}",
             it + 1,
             cfg.iterations,
             sps,
             mean_reward,
-            success * 100.0,
+            // No episode ended yet in the run's first iterations.
+            if episodes > 0 {
+                format!("{:.1}", success * 100.0)
+            } else {
+                "-".into()
+            },
             episodes,
             stats.action_std,
             stats.lr,
@@ -1888,8 +1919,10 @@ mod tests {
         a.config = Some(file.clone());
         let e = resolve(&a, None).unwrap_err();
         assert!(
-            e.starts_with(&format!("{}: ppo.bogus: unknown field `bogus`", file.display()))
-                && e.ends_with("(line 3)"),
+            e.starts_with(&format!(
+                "{}: ppo.bogus: unknown field `bogus`",
+                file.display()
+            )) && e.ends_with("(line 3)"),
             "{e}"
         );
         let e = from_file("iterations = 0\n");
@@ -2041,6 +2074,11 @@ mod tests {
         assert_eq!(cfg.envs, 64);
         let e = resolve(&args(&["task.reward.episode_factr=false"]), None).unwrap_err();
         assert!(e.contains("episode_factr"), "{e}");
+        // A task or learner key without its table says where it belongs.
+        let e = resolve(&args(&["reward.episode_factor=false"]), None).unwrap_err();
+        assert!(e.contains("task.reward"), "{e}");
+        let e = resolve(&args(&["learning_rate=1e-3"]), None).unwrap_err();
+        assert!(e.contains("ppo.learning_rate"), "{e}");
         let e = resolve(&args(&["envs=7", "ppo.minibatches=5"]), None).unwrap_err();
         assert!(e.contains("multiple"), "{e}");
     }
