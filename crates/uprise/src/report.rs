@@ -1421,6 +1421,9 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         "\n## 3. Base height over the episode (Fig. \"height\")\n"
     );
     let _ = writeln!(w.md, "Paper (KYON, 2048 episodes): both modes reach the 0.42 m target within 0.7 s; the fixed-wheel (pure legged) group fluctuates more, variance 0.102 at t = 1 s; the wheel-leg group has lower variance in both phases.\n");
+    if flat.is_empty() {
+        let _ = writeln!(w.md, "(no flat-ground results given)");
+    }
     for r in &robots {
         let group: Vec<&&Input> = flat.iter().filter(|i| &i.res.metrics.robot == r).collect();
         // A header per robot: a figure between two tables ends the first.
@@ -1484,8 +1487,12 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     // --- 4. joint speed and torque against the limits ----------------------------------------------
     let _ = writeln!(w.md, "\n## 4. Per-joint peak speed and torque against the limits (Figs. \"maxvel\", \"meantorque\")\n");
     let _ = writeln!(w.md, "Per episode and leg joint, the peak |speed| and peak |torque| over the recovery phase (sampled at the control rate); mean +- std over episodes. Limits from the URDF; torques are clamped at the effort limit, so \"saturated\" counts episodes that reached it. Paper: commands stay within the URDFs' velocity limits (KYON 7.6 rad/s, Go2-W 20.3 rad/s); Go2-W joints peak at 23.7 N m, its calf (KFE) at 35.55 N m; KYON's joints at 185 N m; all within the joint ranges.\n");
-    let _ = writeln!(w.md, "| results | fastest joint: peak speed mean +- std (rad/s) | its limit | speed violations (episode x joint) | strongest joint: peak torque mean +- std (N m) | its limit | saturated (episode x joint) | paper: velocity limit checked |");
-    let _ = writeln!(w.md, "|---|---|---:|---:|---|---:|---:|---:|");
+    if flat.is_empty() {
+        let _ = writeln!(w.md, "(no flat-ground results given)");
+    } else {
+        let _ = writeln!(w.md, "| results | fastest joint: peak speed mean +- std (rad/s) | its limit | speed violations (episode x joint) | strongest joint: peak torque mean +- std (N m) | its limit | saturated (episode x joint) | paper: velocity limit checked |");
+        let _ = writeln!(w.md, "|---|---|---:|---:|---|---:|---:|---:|");
+    }
     for i in &flat {
         let m = &i.res.metrics;
         let fastest = m
@@ -1591,6 +1598,9 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     // --- 5. PCA -------------------------------------------------------------------------------------
     let _ = writeln!(w.md, "\n## 5. PCA of the action sequences (Fig. \"pca\")\n");
     let _ = writeln!(w.md, "Each episode's mean actions over the recovery phase, flattened (steps x actions), one sample per episode; PCA by subspace iteration (the leading two eigenpairs), variances normalised by n - 1. \"own\": PCA of that folder alone (the paper's per-policy figures); \"joint\": the variance of its projections on the PCs fitted to all folders of the robot together (the scatter). Paper (KYON, 2048 episodes): ED PC1 20.91, PC2 9.72; baseline PC1 17.33, PC2 5.22.\n");
+    if flat.is_empty() {
+        let _ = writeln!(w.md, "(no flat-ground results given)");
+    }
     for r in &robots {
         // Pushed folders repeat their flat twin's falls and add pushes: not the recovery's
         // actions alone.
@@ -1925,6 +1935,9 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         "\n## 8. Failure gallery: how the failed episodes started\n"
     );
     let _ = writeln!(w.md, "Initial state of each episode after the fall: the base orientation as a tilt map (centre: upright, rim: upside down at 180 deg; +x: nose down, +y: left side down, from the projected gravity) and each leg's joint deviation from the default pose. Paper (Sec. IV-B, Fig. \"compare\"): the baseline's failures mostly started with the front legs' joints little randomised (near their default).\n");
+    if inputs.is_empty() {
+        let _ = writeln!(w.md, "(no results folders given)");
+    }
     for i in inputs {
         let m = &i.res.metrics;
         let e = &i.res.episodes;
@@ -2181,11 +2194,11 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     staging.write("report.md", report.markdown.as_bytes())?;
     staging.commit_replacing(&out)?;
     println!(
-        "report of {} and {}: {}/report.md and {} figures ({:.1} s)",
+        "report of {} and {}: {}/report.md and {} ({:.1} s)",
         crate::count_of(inputs.len(), "results folder"),
         crate::count_of(runs.len(), "run"),
         out.display(),
-        report.figures.len(),
+        crate::count_of(report.figures.len(), "figure"),
         t0.elapsed().as_secs_f64()
     );
     Ok(out)
