@@ -941,6 +941,18 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
             // action sizes are checked against the robot before the first step.
             let name = args.robot.clone().unwrap_or_else(|| p.meta.robot.clone());
             let robot = crate::eval::policy_robot(p, file, args.robot.as_deref(), p.meta.wheels)?;
+            // The action count now, before anything is printed (the observation's at the
+            // first step).
+            let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
+            if p.num_actions() != want {
+                return Err(format!(
+                    "{}: {} actions, robot '{}' has {want} actuated joints",
+                    file.display(),
+                    p.num_actions(),
+                    robot.name
+                )
+                .into());
+            }
             (robot, name, p.meta.wheels, p.meta.task.clone())
         }
         None => {
