@@ -3,7 +3,7 @@
 //! The recovery task of *Learning to Recover* (Deng et al.), batched: a robot dropped from
 //! 1.1 m in a random pose must stand up within 5 s. [`config`] holds every number (the
 //! paper's defaults), [`reward`] Table I with the episode factor and curriculum weight,
-//! [`success`] the recovery criterion, [`env`] the batched environment.
+//! [`success`] the recovery criterion, [`env`](mod@env) the batched environment.
 //!
 //! The environment's loop, as a learner drives it (here with zero actions: legs held at the
 //! default pose, wheels still):
