@@ -1160,6 +1160,15 @@ pub fn training_seed(policy: &Path) -> Option<u64> {
     None
 }
 
+/// Whether the policy in `policy` comes from a fine-tune (`init` in the run's config.toml).
+pub fn is_fine_tune(policy: &Path) -> bool {
+    let read = || -> Option<bool> {
+        let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
+        Some(text.parse::<toml::Table>().ok()?.contains_key("init"))
+    };
+    read().unwrap_or(false)
+}
+
 /// Summarises `ev`.
 pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
     let robot = &*spec.robot;
@@ -2082,6 +2091,7 @@ pub(crate) mod tests {
         assert_eq!(training_seed(&tune), Some(7));
         assert_eq!(training_seed(&tune2), Some(7));
         assert_eq!(training_seed(&lost), None, "a start that is not here");
+        assert!(is_fine_tune(&lost) && is_fine_tune(&tune) && !is_fine_tune(&base));
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -220,9 +220,10 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
     // The samples first: a samples path that cannot be written leaves no model behind.
     if let Some(path) = &args.samples {
-        crate::write_atomic(path, samples_json(&mut policy, robot).as_bytes())?;
+        crate::write_atomic(path, samples_json(&mut policy, robot).as_bytes())
+            .map_err(|e| format!("--samples {e}"))?;
     }
-    crate::write_atomic(&args.out, &bytes)?;
+    crate::write_atomic(&args.out, &bytes).map_err(|e| format!("--out {e}"))?;
     println!(
         "{} -> {} ({} bytes, opset 17): obs [batch, {}] -> actions [batch, {}]",
         file.display(),

@@ -823,6 +823,7 @@ fn sanitize(s: &str) -> String {
 fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String> {
     let mut inputs: Vec<Input> = Vec::new();
     let mut folders = Vec::new();
+    let mut given = Vec::new();
     let mut runs = Vec::new();
     for p in paths {
         if !p.is_dir() {
@@ -850,8 +851,13 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
             // The seed read again from the policy's folder where the path metrics.json names
             // (relative to where `eval` ran) is still there: folders made before eval followed
             // a fine-tune's `init` hold the fine-tune's own seed, older ones none.
-            let seed = crate::eval::training_seed(Path::new(&res.metrics.policy))
-                .or(res.metrics.training_seed);
+            let policy = Path::new(&res.metrics.policy);
+            let seed = match crate::eval::training_seed(policy) {
+                Some(s) => Some(s),
+                // A fine-tune whose start is gone: its recorded seed may be its own.
+                None if crate::eval::is_fine_tune(policy) => None,
+                None => res.metrics.training_seed,
+            };
             let m = &res.metrics;
             let mut desc = format!("{} {} {}", m.robot, m.label, m.wheels);
             if m.terrain != "flat" {
@@ -861,6 +867,7 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
                 desc.push_str(" pushed");
             }
             folders.push(name);
+            given.push(p.display().to_string());
             inputs.push(Input {
                 tag,
                 desc,
@@ -901,6 +908,13 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
             Some(s) if own_seed => format!("{} seed {s}", kinds[k]),
             _ => format!("{} ({})", kinds[k], folders[k]),
         };
+    }
+    // Folders of one name in different places (runs/a/eval, runs/b/eval): their paths.
+    let names: Vec<String> = inputs.iter().map(|i| i.desc.clone()).collect();
+    for k in 0..inputs.len() {
+        if names.iter().filter(|n| **n == names[k]).count() > 1 {
+            inputs[k].desc = format!("{} ({})", kinds[k], given[k]);
+        }
     }
     Ok((inputs, runs))
 }
@@ -1186,23 +1200,22 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     }
     for r in &robots {
         let of = |label: &str| of_kind(&flat, r, label, "active");
-        // Every ED result against the baseline of its seed (one baseline may serve several,
-        // such as fine-tunes that kept their run's seed), so no pair depends on the order
-        // the folders came in; one of each with no seed in common still pair.
+        // Every ED result against every baseline of its seed (one baseline may serve several
+        // ED results, one ED result several baselines), so no pair depends on the order the
+        // folders came in; one of each with no seed in common still pair.
         let (eds, bases) = (of("ED"), of("baseline"));
-        let pairs: Vec<(&Input, &Input)> = eds
-            .iter()
-            .filter_map(|ed| {
-                let same = bases
-                    .iter()
-                    .find(|b| ed.seed.is_some() && b.seed == ed.seed);
-                let only = match (&eds[..], &bases[..]) {
-                    ([_], [b]) => Some(b),
-                    _ => None,
-                };
-                same.or(only).map(|b| (*ed, *b))
-            })
-            .collect();
+        let pairs: Vec<(&Input, &Input)> = match (&eds[..], &bases[..]) {
+            ([ed], [b]) => vec![(*ed, *b)],
+            _ => eds
+                .iter()
+                .flat_map(|ed| {
+                    bases
+                        .iter()
+                        .filter(|b| ed.seed.is_some() && b.seed == ed.seed)
+                        .map(|b| (*ed, *b))
+                })
+                .collect(),
+        };
         if pairs.is_empty() {
             continue;
         }
@@ -2576,6 +2589,36 @@ mod tests {
         run_report(&folders, &out);
         let md = std::fs::read_to_string(out.join("report.md")).unwrap();
         assert!(md.contains("| go2w ED active (ed-s1-again) | "), "{md}");
+        // Two folders of one name in different places are named by their paths, and a second
+        // seed-1 baseline gives the seed-1 ED results a pair each with it too.
+        let mut again = |policy: &str, out: PathBuf| {
+            let mut a =
+                EvalArgs::for_policy(&dir.join(format!("runs/{policy}/policy.safetensors")));
+            a.episodes = 6;
+            a.batch = 6;
+            a.out = Some(out);
+            folders.push(crate::eval::run(a).unwrap());
+        };
+        again("ed-s1", dir.join("other").join("ed-s1-again"));
+        again("base-s1", dir.join("base-s1-again"));
+        run_report(&folders, &out);
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        for path in [
+            dir.join("ed-s1-again"),
+            dir.join("other").join("ed-s1-again"),
+        ] {
+            let name = format!("| go2w ED active ({}) | ", path.display());
+            assert!(md.contains(&name), "{name} not in\n{md}");
+        }
+        let line = md
+            .lines()
+            .find(|l| l.starts_with("Go2-W: ED minus baseline"))
+            .unwrap();
+        assert!(
+            line.contains("against go2w baseline active (base-s1-again))")
+                && line.contains("against go2w baseline active (base-s1))"),
+            "{line}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -308,12 +308,15 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
         // An unknown key is the file's whatever else is given; a bad value only if no
         // later input replaced it.
         let unknown = msg.starts_with("unknown field");
-        if key.is_empty() || unknown || given(&key).as_ref() == Some(&source) {
+        // A --set of a table above the key replaces it too.
+        let replaced_above = set_keys.iter().any(|k| key.starts_with(&format!("{k}.")));
+        if key.is_empty() || unknown || (!replaced_above && given(&key).as_ref() == Some(&source)) {
             let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+            let hint = nested_hint(msg);
             return Err(if key.is_empty() {
-                format!("{source}: {msg}{at}")
+                format!("{source}: {msg}{hint}{at}")
             } else {
-                format!("{source}: {key}: {msg}{at}")
+                format!("{source}: {key}: {msg}{hint}{at}")
             });
         }
     }
@@ -401,8 +404,12 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
     if let Err(e @ (RobotError::Unknown(..) | RobotError::Missing(..))) = Robot::find(&cfg.robot) {
         return Err(match (&robot_source, &args.resume) {
             (None, Some(dir)) => format!(
-                "{}: robot: {e}; a path saved relative to the folder the run was started from needs that folder, or --robot with the file",
-                dir.join("config.toml").display()
+                "{}: robot: {e}{}",
+                dir.join("config.toml").display(),
+                match e {
+                    RobotError::Missing(..) => "; a path saved relative to the folder the run was started from needs that folder, or --robot with the file",
+                    _ => "",
+                }
             ),
             _ => say("robot", &e.to_string()),
         });
@@ -436,13 +443,13 @@ fn settings_path(robot: &str, config: Option<&Path>) -> String {
         .filter(|_| path.is_relative())
         .map(|c| c.parent().unwrap_or(Path::new("")).join(path))
         .filter(|p| p.is_file());
-    match beside_config
-        .unwrap_or_else(|| path.to_path_buf())
-        .canonicalize()
-    {
-        Ok(p) => p.display().to_string(),
+    // Absolute, with links kept: the robot is named after, and its URDF found beside, the
+    // file as the user named it.
+    let path = beside_config.unwrap_or_else(|| path.to_path_buf());
+    match std::path::absolute(&path) {
+        Ok(p) if p.is_file() => p.display().to_string(),
         // Not there: kept as written, for the error that names it.
-        Err(_) => robot.to_string(),
+        _ => robot.to_string(),
     }
 }
 
@@ -845,6 +852,7 @@ fn resumed_log(path: &Path, start: usize) -> Result<(String, f64), String> {
     let rows: Vec<&str> = lines.collect();
     let torn = |k: usize| k + 1 == rows.len() && !text.ends_with('\n');
     let mut kept = vec![header.as_str()];
+    let mut last: Option<usize> = None;
     let mut wall = 0.0;
     for (k, row) in rows.iter().enumerate() {
         let parts: Vec<&str> = row.split(',').collect();
@@ -867,25 +875,25 @@ fn resumed_log(path: &Path, start: usize) -> Result<(String, f64), String> {
             ));
         }
         if let Some(it) = iteration.filter(|&it| it <= start) {
-            // One row per iteration from the first: the trainer writes each before the
-            // checkpoint that follows it.
-            if it != kept.len() {
+            // One row per iteration from the log's first (1, or the iteration after a resume
+            // that found no log): the trainer writes each before the checkpoint after it.
+            if last.is_some_and(|l| it != l + 1) {
                 return Err(format!(
                     "{}: line {} is iteration {it} where iteration {} belongs; mend or move the file aside to resume",
                     path.display(),
                     k + 2,
-                    kept.len()
+                    last.unwrap_or(0) + 1
                 ));
             }
+            last = Some(it);
             kept.push(row);
             wall = parts[2].parse().unwrap_or(0.0);
         }
     }
-    if kept.len() <= start {
+    if let Some(l) = last.filter(|&l| l != start) {
         return Err(format!(
-            "{}: ends at iteration {} but the checkpoint is at {start}; mend or move the file aside to resume",
-            path.display(),
-            kept.len() - 1
+            "{}: ends at iteration {l} but the checkpoint is at {start}; mend or move the file aside to resume",
+            path.display()
         ));
     }
     Ok((kept.join("\n") + "\n", wall))
@@ -1913,6 +1921,17 @@ mod tests {
             e.starts_with(&format!("{}: line 2: ", file.display())),
             "{e}"
         );
+        // A task key without its table, in a file: where it belongs, and its line.
+        std::fs::write(&file, "[reward]\nepisode_factor = false\n").unwrap();
+        let mut a = args(&[]);
+        a.config = Some(file.clone());
+        let e = resolve(&a, None).unwrap_err();
+        assert!(e.contains("task.reward") && e.ends_with("(line 1)"), "{e}");
+        // A --set of the whole table replaces the file's bad value in it.
+        std::fs::write(&file, "[ppo]\nepochs = \"x\"\n").unwrap();
+        let mut a = args(&["ppo={epochs=3}"]);
+        a.config = Some(file.clone());
+        assert_eq!(resolve(&a, None).unwrap().ppo.epochs, 3);
         // An unknown key is the file's, with a --set beside it in the same table.
         std::fs::write(&file, "[ppo]\nlearning_rate = 1e-3\nbogus = 1\n").unwrap();
         let mut a = args(&["ppo.epochs=3"]);
@@ -1965,7 +1984,7 @@ mod tests {
         }
         std::fs::write(&file, "robot = \"kyon.toml\"\n").unwrap();
         let cfg = resolve(&a, None).unwrap();
-        let want = dir.join("kyon.toml").canonicalize().unwrap();
+        let want = std::path::absolute(dir.join("kyon.toml")).unwrap();
         assert_eq!(Path::new(&cfg.robot), want);
         let mut a = args(&[]);
         a.robot = Some(dir.join("kyon.toml").display().to_string());
@@ -2042,7 +2061,6 @@ mod tests {
             format!("{header}\n{}\n1,zz\n{}\n", row(1, 1.5), row(2, 3.0)),
             format!("a,b\n{}\n", row(1, 1.5)),
             format!("{header}\n{}\n{}\n", row(1, 1.5), &row(2, 3.0)[..20]),
-            format!("{header}\n{}\n{}\n", row(2, 3.0), row(3, 4.5)),
             format!("{header}\n{}\n{}\n", row(1, 1.5), row(1, 1.5)),
         ] {
             std::fs::write(&path, &broken).unwrap();
@@ -2055,6 +2073,18 @@ mod tests {
             e.contains("ends at iteration 1 but the checkpoint is at 2"),
             "{e}"
         );
+        // A row missing in the middle is refused; a log begun by a resume that found none
+        // (moved aside, as these errors advise) starts later and is whole.
+        let gap = format!("{header}\n{}\n{}\n", row(1, 1.5), row(3, 4.5));
+        std::fs::write(&path, gap).unwrap();
+        let e = resumed_log(&path, 3).unwrap_err();
+        assert!(
+            e.contains("is iteration 3 where iteration 2 belongs"),
+            "{e}"
+        );
+        let later = format!("{header}\n{}\n{}\n", row(3, 4.5), row(4, 6.0));
+        std::fs::write(&path, &later).unwrap();
+        assert_eq!(resumed_log(&path, 4).unwrap().0, later);
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -103,7 +103,7 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
     let play_cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["--policy", none.to_str().unwrap()], "none.safetensors"),
         (vec!["--policy", cut.to_str().unwrap()], "cut.safetensors"),
-        (vec!["--policy", p, "--robot", "kyon"], "observations"),
+        (vec!["--policy", p, "--robot", "kyon"], "actuated joints"),
         (vec!["--terrain", "lava"], "unknown terrain 'lava'"),
         (vec!["--replay", gone.to_str().unwrap()], "gone.traj"),
     ];
@@ -223,7 +223,9 @@ fn play_takes_another_settings_file_for_the_policys_robot() {
     ]);
     let msg = stderr(&o);
     assert!(
-        !o.status.success() && msg.contains("observations") && msg.contains("policy.safetensors"),
+        !o.status.success()
+            && msg.contains("actuated joints")
+            && msg.contains("policy.safetensors"),
         "{msg}"
     );
     std::fs::remove_dir_all(&dir).ok();
