@@ -223,7 +223,7 @@ impl Robot {
                 return Err(UrdfError {
                     file: urdf_file.to_path_buf(),
                     line,
-                    element: format!("joint '{}' <limit>", free.joint_name[b]),
+                    element: format!("joint '{name}' <limit>"),
                     message: "a driven joint needs finite effort and velocity limits (its controller clamps to them)".into(),
                 }
                 .into());
