@@ -93,6 +93,10 @@ pub struct EvalArgs {
     /// Keep the training's action/observation noise and domain randomisation.
     #[arg(long)]
     pub stochastic: bool,
+    /// Change one of the policy's task settings for this evaluation, e.g. `--set
+    /// task.observation.noise_joint_vel=0` with --stochastic (recorded in metrics.json).
+    #[arg(long = "set", value_name = "task.KEY=VALUE")]
+    pub set: Vec<String>,
     /// Pushes per episode after the recovery phase (0: none), without reset.
     #[arg(long, default_value_t = 0)]
     pub pushes: usize,
@@ -124,6 +128,7 @@ impl EvalArgs {
             batch: 256,
             episode_s: None,
             stochastic: false,
+            set: Vec::new(),
             pushes: 0,
             push_speed: 1.0,
             push_spin: 0.0,
@@ -1006,6 +1011,9 @@ pub struct Metrics {
     pub batch: usize,
     /// Training noise and randomisation on.
     pub stochastic: bool,
+    /// Task settings changed from the policy's (`eval --set`), as given.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub task_set: Vec<String>,
     /// Control period (s).
     pub control_dt: f64,
     /// Control steps of the recovery phase.
@@ -1136,6 +1144,8 @@ pub struct RunInfo {
     pub training_seed: Option<u64>,
     /// `ED` or `baseline`.
     pub label: String,
+    /// Task settings changed for the evaluation (`--set`).
+    pub task_set: Vec<String>,
 }
 
 /// The seed the policy in `policy` descends from: `seed` in the run's `config.toml` beside
@@ -1158,6 +1168,25 @@ pub fn training_seed(policy: &Path) -> Option<u64> {
         }
     }
     None
+}
+
+/// `task` with `task.KEY=VALUE` settings applied, in order (as `train --set` applies them).
+pub fn with_task_set(task: TaskConfig, set: &[String]) -> Result<TaskConfig, String> {
+    if set.is_empty() {
+        return Ok(task);
+    }
+    let mut table = toml::Table::try_from(&task).map_err(|e| e.to_string())?;
+    for s in set {
+        let (key, value) = s
+            .split_once('=')
+            .ok_or_else(|| format!("--set {s}: expected task.KEY=VALUE"))?;
+        let key = key.trim().strip_prefix("task.").ok_or_else(|| {
+            format!("--set {s}: only the policy's task settings can change (task.KEY=VALUE)")
+        })?;
+        crate::train::set_key(&mut table, key, value.trim())?;
+    }
+    serde_path_to_error::deserialize(toml::Value::Table(table))
+        .map_err(|e| format!("--set: task.{}: {}", e.path(), e.inner().message()))
 }
 
 /// Whether the policy in `policy` comes from a fine-tune (`init` in the run's config.toml).
@@ -1309,6 +1338,7 @@ pub fn summarize(spec: &EvalSpec, info: &RunInfo, ev: &Evaluation) -> Metrics {
         episodes: n,
         batch: spec.batch.clamp(1, n.max(1)),
         stochastic: spec.stochastic,
+        task_set: info.task_set.clone(),
         control_dt: spec.task.episode.control_dt,
         recovery_steps: ev.recovery_steps,
         total_steps: ev.total_steps,
@@ -1914,11 +1944,12 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         }
         task.episode.episode_s = s;
     }
+    let task = with_task_set(task, &args.set)?;
     task.validate().map_err(|e| {
-        let what = if args.episode_s.is_some() {
-            "--episode-s, or the policy's task_config"
-        } else {
-            "the policy's task_config"
+        let what = match (args.episode_s.is_some(), args.set.is_empty()) {
+            (false, true) => "the policy's task_config",
+            (true, true) => "--episode-s, or the policy's task_config",
+            _ => "--set, --episode-s or the policy's task_config",
         };
         format!("{}: {what}: {e}", policy_path.display())
     })?;
@@ -2017,6 +2048,7 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         iteration: policy.meta.iteration,
         training_seed: training_seed(&policy_path),
         label: label.into(),
+        task_set: args.set.clone(),
     };
     let metrics = summarize(&spec, &info, &ev);
     let run_txt = format!(
@@ -2070,6 +2102,28 @@ pub(crate) mod tests {
     use uprise_learn::mlp::Activation;
     use uprise_learn::mlp::Mlp;
     use uprise_learn::policy::PolicyMeta;
+
+    /// `eval --set` changes the policy's task settings, and only those.
+    #[test]
+    fn eval_set_changes_task_settings_only() {
+        let set = |s: &[&str]| {
+            let s: Vec<String> = s.iter().map(|x| x.to_string()).collect();
+            with_task_set(TaskConfig::default(), &s)
+        };
+        let t = set(&["task.observation.noise_joint_vel=0", "task.reward.ed_k = 2"]).unwrap();
+        assert_eq!(t.observation.noise_joint_vel, 0.0);
+        assert_eq!(t.reward.ed_k, 2.0);
+        assert_eq!(t.observation.noise_ang_vel, 0.2, "the rest unchanged");
+        let e = set(&["ppo.gamma=0.5"]).unwrap_err();
+        assert!(e.contains("only the policy's task settings"), "{e}");
+        let e = set(&["task.reward.bogus=1"]).unwrap_err();
+        assert!(
+            e.contains("task.reward.bogus") && e.contains("unknown field"),
+            "{e}"
+        );
+        let e = set(&["task.observation.noise_joint_vel"]).unwrap_err();
+        assert!(e.contains("expected task.KEY=VALUE"), "{e}");
+    }
 
     /// A fine-tune's training seed is the seed of the run it started from.
     #[test]

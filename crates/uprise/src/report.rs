@@ -213,6 +213,11 @@ fn same_evaluation(dir: &Path, e: &crate::eval::EvalArgs, now: &Evaluated) -> Re
             m.stochastic.to_string(),
             e.stochastic.to_string(),
         ),
+        (
+            "task settings",
+            format!("{:?}", m.task_set),
+            format!("{:?}", e.set),
+        ),
     ];
     match differs.iter().find(|(_, there, asked)| there != asked) {
         None => Ok(()),

@@ -139,7 +139,7 @@ pub struct TrainArgs {
 }
 
 /// Sets `key` (dotted) to `value` (parsed as TOML, else as a string) in `table`.
-fn set_key(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
+pub(crate) fn set_key(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
     let parsed: toml::Value = format!("v = {value}")
         .parse::<toml::Table>()
         .ok()
