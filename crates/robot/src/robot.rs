@@ -373,9 +373,15 @@ impl Robot {
                 .into());
             }
             let id = model.body_id(b).ok_or_else(|| {
+                // A link fixed to another is merged into it.
+                let fixed = urdf.contains(&format!("<link name=\"{b}\""));
                 err(
                     "collision_bodies",
-                    format!("'{b}' is not a moving link of {}", urdf_file.display()),
+                    if fixed {
+                        format!("'{b}' is fixed to the link it hangs from and merged into it (list that link)")
+                    } else {
+                        format!("'{b}' is not a moving link of {}", urdf_file.display())
+                    },
                 )
             })?;
             collision_bodies.push(id);

@@ -515,6 +515,12 @@ fn settings_errors_name_the_file_and_key() {
         e.contains("collision_bodies: 'FL_thigh' is listed twice"),
         "{e}"
     );
+    // A link fixed to another is merged into it: said so.
+    let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_wheel_housing\","));
+    assert!(
+        e.contains("'FL_wheel_housing' is fixed to the link it hangs from and merged into it"),
+        "{e}"
+    );
     // A wheel's ground contact is not a collision, with wheels driven or fixed.
     let e = settings_error(|t| t.replace("\"FL_calf\",", "\"FL_foot\","));
     assert!(e.contains("collision_bodies: 'FL_foot' is a wheel"), "{e}");
