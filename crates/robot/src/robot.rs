@@ -92,6 +92,16 @@ pub struct Robot {
     pub welded_wheels: Vec<Vec<usize>>,
 }
 
+/// The name a robot loads under: a built-in's own, or its settings file's stem (what a
+/// policy trained from `kyon_dc.toml` calls its robot: `kyon_dc`).
+pub fn robot_name(name_or_path: &str) -> String {
+    Path::new(name_or_path)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("robot")
+        .to_string()
+}
+
 impl Robot {
     /// Checks that `name_or_path` names a built-in robot or a settings file that is there,
     /// without loading it: `Some` with the built-in's index, `None` for a file.
@@ -132,11 +142,7 @@ impl Robot {
             key: "urdf".into(),
             message: format!("cannot read {}: {e}", urdf_path.display()),
         })?;
-        let name = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("robot")
-            .to_string();
+        let name = robot_name(name_or_path);
         Robot::build(&name, settings, path, &urdf, &urdf_path, wheels, opt)
     }
 

@@ -1132,6 +1132,16 @@ pub fn read_rng(r: &mut StateReader, what: &str) -> Result<ChaCha8Rng, StateErro
 /// forces: they read as zero).
 const SNAPSHOT_MAGIC: &[u8] = b"uprise-env-2";
 
+/// A snapshot's version and environment count, its first fields.
+fn read_snapshot_header(r: &mut StateReader) -> Result<(u32, usize), StateError> {
+    let version = match r.raw(SNAPSHOT_MAGIC.len(), "header").ok() {
+        Some(b"uprise-env-1") => 1,
+        Some(h) if h == SNAPSHOT_MAGIC => 2,
+        _ => return Err(StateError("not an uprise environment snapshot".into())),
+    };
+    Ok((version, r.u64("environment count")? as usize))
+}
+
 impl RecoveryEnv {
     /// Everything that carries this batch from one step to the next (simulator states, RNGs,
     /// histories, curriculum counters, the fall pool, the current observations), so that
@@ -1175,25 +1185,16 @@ impl RecoveryEnv {
     /// The number of environments a [`RecoveryEnv::save_state`] snapshot holds (none if it
     /// is not one), read without building a batch for it.
     pub fn snapshot_envs(bytes: &[u8]) -> Option<usize> {
-        let mut r = StateReader::new(bytes);
-        match r.raw(SNAPSHOT_MAGIC.len(), "header").ok()? {
-            h if h == b"uprise-env-1" || h == SNAPSHOT_MAGIC => {}
-            _ => return None,
-        }
-        r.u64("environment count").ok().map(|n| n as usize)
+        read_snapshot_header(&mut StateReader::new(bytes))
+            .ok()
+            .map(|(_, n)| n)
     }
 
     /// Restores a [`RecoveryEnv::save_state`] snapshot into a batch built with the same
     /// robot, configuration and size. Nothing changes unless the whole snapshot reads.
     pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), StateError> {
         let mut r = StateReader::new(bytes);
-        let header = r.raw(SNAPSHOT_MAGIC.len(), "header").ok();
-        let version = match header {
-            Some(b"uprise-env-1") => 1,
-            Some(h) if h == SNAPSHOT_MAGIC => 2,
-            _ => return Err(StateError("not an uprise environment snapshot".into())),
-        };
-        let n = r.u64("environment count")? as usize;
+        let (version, n) = read_snapshot_header(&mut r)?;
         if n != self.envs.len() {
             return Err(StateError(format!(
                 "snapshot of {n} environments, this batch has {}",

@@ -182,7 +182,7 @@ pub fn policy_robot(
     })?;
     // Another robot with the same sizes runs silently otherwise (another motor model of
     // the same robot is a fair use, so this is a note, not an error).
-    let trained = trained_robot_name(&policy.meta.robot);
+    let trained = uprise_robot::robot::robot_name(&policy.meta.robot);
     if given.is_some() && trained != robot.name {
         println!(
             "note: {} was trained on robot '{trained}' ({}); running it as '{}'",
@@ -194,14 +194,19 @@ pub fn policy_robot(
     Ok(robot)
 }
 
-/// The robot name a policy's recorded robot entry loads as: a built-in name, or the
-/// settings file's stem (as `Robot::load` names it).
-pub fn trained_robot_name(entry: &str) -> String {
-    Path::new(entry)
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or(entry)
-        .to_string()
+/// Refuses a policy whose action count is not `robot`'s (leg and wheel joints), before
+/// anything is simulated or printed.
+pub fn check_action_count(policy: &Policy, file: &Path, robot: &Robot) -> Result<(), String> {
+    let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
+    if policy.num_actions() == want {
+        return Ok(());
+    }
+    Err(format!(
+        "{}: {} actions, robot '{}' has {want} actuated joints",
+        file.display(),
+        policy.num_actions(),
+        robot.name
+    ))
 }
 
 // ------------------------------------------------------------------------------------------

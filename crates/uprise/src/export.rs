@@ -86,7 +86,7 @@ fn metadata(policy: &Policy, robot: &Robot) -> Vec<(String, String)> {
         ("robot".into(), robot.name.clone()),
         (
             "trained_on".into(),
-            crate::eval::trained_robot_name(&policy.meta.robot),
+            uprise_robot::robot::robot_name(&policy.meta.robot),
         ),
         ("wheels".into(), wheels.into()),
         ("iteration".into(), policy.meta.iteration.to_string()),
@@ -186,16 +186,7 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut policy = Policy::load(&file)?;
     let robot =
         crate::eval::policy_robot(&policy, &file, args.robot.as_deref(), policy.meta.wheels)?;
-    let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
-    if policy.num_actions() != want {
-        return Err(format!(
-            "{}: {} actions, robot '{}' has {want} actuated joints",
-            file.display(),
-            policy.num_actions(),
-            robot.name
-        )
-        .into());
-    }
+    crate::eval::check_action_count(&policy, &file, &robot)?;
     if args
         .samples
         .as_ref()

@@ -943,16 +943,7 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
             let robot = crate::eval::policy_robot(p, file, args.robot.as_deref(), p.meta.wheels)?;
             // The action count now, before anything is printed (the observation's at the
             // first step).
-            let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
-            if p.num_actions() != want {
-                return Err(format!(
-                    "{}: {} actions, robot '{}' has {want} actuated joints",
-                    file.display(),
-                    p.num_actions(),
-                    robot.name
-                )
-                .into());
-            }
+            crate::eval::check_action_count(p, file, &robot)?;
             (robot, name, p.meta.wheels, p.meta.task.clone())
         }
         None => {

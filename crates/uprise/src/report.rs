@@ -924,6 +924,17 @@ fn load_inputs(paths: &[PathBuf]) -> Result<(Vec<Input>, Vec<RunCurve>), String>
     Ok((inputs, runs))
 }
 
+/// The paper's terrain figure beside a results folder: KYON's, driven wheels, over the five
+/// terrains together, so only beside such a folder of the same strategy.
+fn paper_terrain(m: &crate::eval::Metrics) -> Option<&'static (&'static str, f64)> {
+    PAPER_TERRAIN.iter().find(|p| {
+        p.0 == m.label
+            && paper_robot(&m.robot) == Some("kyon")
+            && m.wheels == "active"
+            && m.terrain == "mixed"
+    })
+}
+
 /// Whether an evaluation pushed its robots (then its falls repeat a flat folder's).
 fn pushed(m: &crate::eval::Metrics) -> bool {
     m.pushes.as_ref().is_some_and(|p| p.spec.count > 0)
@@ -1753,17 +1764,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
         let mut kinds: Vec<String> = Vec::new();
         for i in &terr {
             let m = &i.res.metrics;
-            // The paper's figure is KYON's, driven wheels, over the five terrains together.
-            let paper = PAPER_TERRAIN
-                .iter()
-                .find(|p| {
-                    p.0 == m.label
-                        && paper_robot(&m.robot) == Some("kyon")
-                        && m.wheels == "active"
-                        && m.terrain == "mixed"
-                })
-                .map(|p| num(p.1, 1))
-                .unwrap_or("-".into());
+            let paper = paper_terrain(m).map(|p| num(p.1, 1)).unwrap_or("-".into());
             for t in &m.by_terrain {
                 if !kinds.contains(&t.terrain) {
                     kinds.push(t.terrain.clone());
@@ -1811,16 +1812,11 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
                 (i.desc.clone(), v, None)
             })
             .collect();
-        let kyon_mixed = |label: &str| {
-            terr.iter().any(|i| {
-                let m = &i.res.metrics;
-                m.label == label
-                    && paper_robot(&m.robot) == Some("kyon")
-                    && m.wheels == "active"
-                    && m.terrain == "mixed"
-            })
+        let shown = |p: &(&str, f64)| {
+            terr.iter()
+                .any(|i| paper_terrain(&i.res.metrics) == Some(p))
         };
-        for (label, v) in PAPER_TERRAIN.iter().filter(|(l, _)| kyon_mixed(l)) {
+        for (label, v) in PAPER_TERRAIN.iter().filter(|p| shown(p)) {
             let mut vals = vec![f64::NAN; kinds.len()];
             vals.push(*v);
             series.push((format!("paper, KYON {label}"), vals, None));

@@ -1035,11 +1035,12 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
         .into());
     }
-    // A snapshot of another batch size is refused before the fall pool is built (tens of
-    // seconds for thousands of envs).
-    if let (Some(_), Ok((snap_it, bytes))) = (&args.resume, read_env_state(&env_path)) {
-        match RecoveryEnv::snapshot_envs(&bytes) {
-            Some(n) if snap_it == start && n != cfg.envs => {
+    // The environments' snapshot, read once; one of another batch size is refused before
+    // the fall pool is built (tens of seconds for thousands of envs).
+    let snapshot = args.resume.as_ref().map(|_| read_env_state(&env_path));
+    if let Some(Ok((snap_it, bytes))) = &snapshot {
+        match RecoveryEnv::snapshot_envs(bytes) {
+            Some(n) if *snap_it == start && n != cfg.envs => {
                 return Err(format!(
                     "{}: snapshot of {n} environments, this batch has {}; the run trained with --envs {n}",
                     env_path.display(),
@@ -1069,11 +1070,11 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         cfg.envs,
         t_setup.elapsed().as_secs_f64()
     );
-    if args.resume.is_some() {
+    if let Some(snapshot) = snapshot {
         let it = start;
         // The environments' snapshot is written just before the checkpoint; a kill between
         // the two leaves one from a later iteration, which is refused.
-        match read_env_state(&env_path) {
+        match snapshot {
             Ok((snap_it, bytes)) if snap_it == it => {
                 env.load_state(&bytes)
                     .map_err(|e| format!("{}: {e}", env_path.display()))?;
