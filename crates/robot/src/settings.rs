@@ -157,7 +157,7 @@ impl RobotSettings {
             // `y`", "invalid type") and the line, on one line.
             let path = e.path().to_string();
             let e = e.into_inner();
-            let msg = e.message().to_string();
+            let msg = plain_types(e.message());
             let line = e
                 .span()
                 .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
@@ -253,5 +253,65 @@ impl RobotSettings {
             message: e.to_string(),
         })?;
         Self::parse(&text, path)
+    }
+}
+
+/// A deserialiser's message with Rust's type names in words: "expected usize" reads
+/// "expected a whole number (0 or more)", so a user needs no Rust to read it.
+pub fn plain_types(message: &str) -> String {
+    const WORDS: [(&str, &str); 12] = [
+        ("usize", "a whole number (0 or more)"),
+        ("u64", "a whole number (0 or more)"),
+        ("u32", "a whole number (0 or more)"),
+        ("u16", "a whole number (0 or more)"),
+        ("u8", "a whole number (0 or more)"),
+        ("isize", "a whole number"),
+        ("i64", "a whole number"),
+        ("i32", "a whole number"),
+        ("i16", "a whole number"),
+        ("i8", "a whole number"),
+        ("f64", "a number"),
+        ("f32", "a number"),
+    ];
+    let mut out = message.to_string();
+    for (rust, words) in WORDS {
+        let from = format!("expected {rust}");
+        let mut at = 0;
+        while let Some(i) = out[at..].find(&from).map(|i| i + at) {
+            let end = i + from.len();
+            // Whole words only ("expected u8" is not the start of "expected u8x").
+            if out[end..].starts_with(|c: char| c.is_ascii_alphanumeric() || c == '_') {
+                at = end;
+                continue;
+            }
+            let to = format!("expected {words}");
+            out.replace_range(i..end, &to);
+            at = i + to.len();
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::plain_types;
+
+    #[test]
+    fn rust_type_names_read_as_words() {
+        assert_eq!(
+            plain_types("invalid type: string \"abc\", expected usize"),
+            "invalid type: string \"abc\", expected a whole number (0 or more)"
+        );
+        assert_eq!(
+            plain_types("invalid type: boolean `true`, expected f32 (line 3)"),
+            "invalid type: boolean `true`, expected f32 (line 3)".replace("f32", "a number")
+        );
+        // Only whole words, and every occurrence.
+        assert_eq!(plain_types("expected u8x"), "expected u8x");
+        assert_eq!(
+            plain_types("expected i64 or expected i64"),
+            "expected a whole number or expected a whole number"
+        );
+        assert_eq!(plain_types("expected a boolean"), "expected a boolean");
     }
 }

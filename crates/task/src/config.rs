@@ -442,7 +442,11 @@ impl TaskConfig {
                     .span()
                     .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
                 let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
-                error(format!("{}: {}{at}", e.path(), e.inner().message()))
+                error(format!(
+                    "{}: {}{at}",
+                    e.path(),
+                    uprise_robot::settings::plain_types(e.inner().message())
+                ))
             })?;
         cfg.validate().map_err(error)?;
         Ok(cfg)

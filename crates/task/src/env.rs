@@ -220,6 +220,49 @@ fn uniform_quat(rng: &mut ChaCha8Rng) -> DQuat {
     DQuat::from_xyzw(v[0], v[1], v[2], v[3]).normalize()
 }
 
+/// The sizes of an environment's actor observation, critic observation and action, for a
+/// task and robot, without building one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sizes {
+    /// Actor observation length.
+    pub num_obs: usize,
+    /// Critic (privileged) observation length.
+    pub num_critic_obs: usize,
+    /// Action length: leg targets, then wheel targets.
+    pub num_actions: usize,
+}
+
+impl Sizes {
+    /// What [`RecoveryEnv::new`] gives for `cfg` and `robot`.
+    pub fn of(cfg: &TaskConfig, robot: &Robot) -> Sizes {
+        let nl = robot.leg_dofs.len();
+        let nw = robot.wheel_dofs.len();
+        let lin = if cfg.observation.base_lin_vel { 3 } else { 0 };
+        let reading_len = 3 + lin + 3 + 2 * nl + nw;
+        let num_actions = nl + nw;
+        let hist = cfg.observation.history + 1;
+        let shown_actions = if cfg.observation.previous_action {
+            num_actions
+        } else {
+            0
+        };
+        let nb = robot.collision_bodies.len();
+        Sizes {
+            num_obs: reading_len * hist + shown_actions,
+            // Clean readings (always with linear velocity), contacts, vector-to-go, height,
+            // randomisation, episode phase and curriculum weight.
+            num_critic_obs: (3 + 3 + 3 + 2 * nl + nw) * hist
+                + num_actions
+                + 4 * nb
+                + nl
+                + 1
+                + 5
+                + 2,
+            num_actions,
+        }
+    }
+}
+
 impl RecoveryEnv {
     /// `n` environments of `robot` on `world`, seeded by `seed`.
     pub fn new(
@@ -233,19 +276,12 @@ impl RecoveryEnv {
         let nw = robot.wheel_dofs.len();
         let lin = if cfg.observation.base_lin_vel { 3 } else { 0 };
         let reading_len = 3 + lin + 3 + 2 * nl + nw;
-        let num_actions = nl + nw;
         let hist = cfg.observation.history + 1;
-        let shown_actions = if cfg.observation.previous_action {
-            num_actions
-        } else {
-            0
-        };
-        let num_obs = reading_len * hist + shown_actions;
-        let nb = robot.collision_bodies.len();
-        // Clean readings (always with linear velocity), contacts, vector-to-go, height,
-        // randomisation, episode phase and curriculum weight.
-        let num_critic_obs =
-            (3 + 3 + 3 + 2 * nl + nw) * hist + num_actions + 4 * nb + nl + 1 + 5 + 2;
+        let Sizes {
+            num_obs,
+            num_critic_obs,
+            num_actions,
+        } = Sizes::of(&cfg, &robot);
         let mut root = ChaCha8Rng::seed_from_u64(seed);
         let envs: Vec<EnvState> = (0..n)
             .map(|k| {

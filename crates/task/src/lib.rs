@@ -40,4 +40,4 @@ pub mod reward;
 pub mod success;
 
 pub use config::TaskConfig;
-pub use env::{EpisodeResult, Randomization, RecoveryEnv, World};
+pub use env::{EpisodeResult, Randomization, RecoveryEnv, Sizes, World};

@@ -429,6 +429,37 @@ fn observation_sizes_for_go2w() {
 }
 
 #[test]
+fn sizes_without_an_env_are_the_envs() {
+    // (history, base linear velocity, previous action) => actor size, critic size.
+    for (history, lin, prev, want_obs, want_critic) in [
+        (1, true, true, 90, 146),
+        // Reading 34 without the linear velocity, x 4 + 16.
+        (3, false, true, 152, 220),
+        // 37 x 2, no actions shown to the actor (the critic keeps them).
+        (1, true, false, 74, 146),
+    ] {
+        let mut cfg = TaskConfig::default();
+        cfg.observation.history = history;
+        cfg.observation.base_lin_vel = lin;
+        cfg.observation.previous_action = prev;
+        let sizes = uprise_task::Sizes::of(&cfg, &go2w());
+        assert_eq!(
+            (sizes.num_obs, sizes.num_critic_obs, sizes.num_actions),
+            (want_obs, want_critic, 16),
+            "history {history}, lin {lin}, previous action {prev}"
+        );
+        let mut env = RecoveryEnv::new(cfg, go2w(), flat(), 2, 0);
+        env.reset();
+        env.step(&[0.0; 32]);
+        // The observation writers check their lengths against these (debug builds).
+        assert_eq!(
+            (env.obs.len(), env.critic_obs.len()),
+            (2 * want_obs, 2 * want_critic)
+        );
+    }
+}
+
+#[test]
 fn runs_on_terrain_and_with_fixed_wheels() {
     use uprise_sim::{Terrain, TerrainConfig, TerrainKind};
     let fixed = Arc::new(Robot::load("go2w", WheelMode::Fixed, Options::default()).unwrap());

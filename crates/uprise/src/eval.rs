@@ -194,18 +194,30 @@ pub fn policy_robot(
     Ok(robot)
 }
 
-/// Refuses a policy whose action count is not `robot`'s (leg and wheel joints), before
-/// anything is simulated or printed.
-pub fn check_action_count(policy: &Policy, file: &Path, robot: &Robot) -> Result<(), String> {
-    let want = robot.leg_dofs.len() + robot.wheel_dofs.len();
-    if policy.num_actions() == want {
+/// Refuses a policy whose observation or action size is not what `robot` under `task` gives
+/// (`uprise_task::Sizes`), before anything is simulated or printed.
+pub fn check_sizes(
+    policy: &Policy,
+    file: &Path,
+    robot: &Robot,
+    task: &TaskConfig,
+) -> Result<(), String> {
+    let want = uprise_task::Sizes::of(task, robot);
+    if (policy.num_obs(), policy.num_actions()) == (want.num_obs, want.num_actions) {
         return Ok(());
     }
     Err(format!(
-        "{}: {} actions, robot '{}' has {want} actuated joints",
+        "{}: the policy takes {} observations and gives {} actions, but robot '{}' with {} \
+         wheels and this task have {} and {} (the policy was trained for '{}' with {} wheels)",
         file.display(),
+        policy.num_obs(),
         policy.num_actions(),
-        robot.name
+        robot.name,
+        wheel_name(robot.wheels),
+        want.num_obs,
+        want.num_actions,
+        policy.meta.robot,
+        wheel_name(policy.meta.wheels)
     ))
 }
 
@@ -665,15 +677,15 @@ pub fn evaluate(
     env.training = spec.stochastic;
     if env.num_obs != policy.num_obs() || env.num_actions != policy.num_actions() {
         return Err(format!(
-            "the policy takes {} observations and gives {} actions; {} with {:?} wheels needs {} and {} (the policy was trained for '{}', {:?} wheels)",
+            "the policy takes {} observations and gives {} actions; {} with {} wheels needs {} and {} (the policy was trained for '{}' with {} wheels)",
             policy.num_obs(),
             policy.num_actions(),
             robot.name,
-            robot.wheels,
+            wheel_name(robot.wheels),
             env.num_obs,
             env.num_actions,
             policy.meta.robot,
-            policy.meta.wheels
+            wheel_name(policy.meta.wheels)
         ));
     }
     let legs = Legs::of(robot);
@@ -1190,8 +1202,13 @@ pub fn with_task_set(task: TaskConfig, set: &[String]) -> Result<TaskConfig, Str
         })?;
         crate::train::set_key(&mut table, key, value.trim())?;
     }
-    serde_path_to_error::deserialize(toml::Value::Table(table))
-        .map_err(|e| format!("--set: task.{}: {}", e.path(), e.inner().message()))
+    serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+        format!(
+            "--set: task.{}: {}",
+            e.path(),
+            uprise_robot::settings::plain_types(e.inner().message())
+        )
+    })
 }
 
 /// Whether the policy in `policy` comes from a fine-tune (`init` in the run's config.toml).
@@ -1997,35 +2014,8 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
             interval_s: args.push_interval,
         },
     };
-    // Size check before the (costly) fall pool: the same layout RecoveryEnv computes.
-    let probe = RecoveryEnv::new(
-        {
-            let mut t = spec.task.clone();
-            t.episode.drop_s = 0.0;
-            t.episode.drop_max_s = 0.0;
-            t
-        },
-        robot.clone(),
-        Arc::new(World::Flat(Plane::flat())),
-        1,
-        0,
-    );
-    if probe.num_obs != policy.num_obs() || probe.num_actions != policy.num_actions() {
-        return Err(format!(
-            "{}: the policy takes {} observations and gives {} actions, but {} with {} wheels has {} and {} (the policy was trained for '{}' with {} wheels)",
-            policy_path.display(),
-            policy.num_obs(),
-            policy.num_actions(),
-            robot.name,
-            wheel_name(wheels),
-            probe.num_obs,
-            probe.num_actions,
-            policy.meta.robot,
-            wheel_name(policy.meta.wheels)
-        )
-        .into());
-    }
-    drop(probe);
+    // Size check before the (costly) fall pool.
+    check_sizes(&policy, &policy_path, &robot, &spec.task)?;
 
     // --- the evaluation ---------------------------------------------------------------------
     eprintln!(

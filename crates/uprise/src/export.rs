@@ -186,7 +186,7 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let mut policy = Policy::load(&file)?;
     let robot =
         crate::eval::policy_robot(&policy, &file, args.robot.as_deref(), policy.meta.wheels)?;
-    crate::eval::check_action_count(&policy, &file, &robot)?;
+    crate::eval::check_sizes(&policy, &file, &robot, &policy.meta.task)?;
     if args
         .samples
         .as_ref()

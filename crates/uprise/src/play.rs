@@ -941,9 +941,8 @@ pub fn run(args: PlayArgs) -> Result<(), Box<dyn std::error::Error>> {
             // action sizes are checked against the robot before the first step.
             let name = args.robot.clone().unwrap_or_else(|| p.meta.robot.clone());
             let robot = crate::eval::policy_robot(p, file, args.robot.as_deref(), p.meta.wheels)?;
-            // The action count now, before anything is printed (the observation's at the
-            // first step).
-            crate::eval::check_action_count(p, file, &robot)?;
+            // The sizes now, before anything is printed.
+            crate::eval::check_sizes(p, file, &robot, &p.meta.task)?;
             (robot, name, p.meta.wheels, p.meta.task.clone())
         }
         None => {

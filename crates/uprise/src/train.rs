@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use uprise_learn::checkpoint;
 use uprise_learn::policy::{Policy, PolicyMeta};
 use uprise_learn::ppo::{Ppo, PpoConfig};
+use uprise_robot::settings::plain_types;
 use uprise_robot::{Robot, RobotError, WheelMode};
 use uprise_sim::model::Options;
 use uprise_task::reward::TERM_NAMES;
@@ -208,7 +209,7 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
                     let line = e
                         .span()
                         .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-                    (key, e.message().to_string(), line)
+                    (key, plain_types(e.message()), line)
                 }),
         ));
     }
@@ -328,7 +329,7 @@ fn resolve(args: &TrainArgs, resumed: Option<TrainConfig>) -> Result<TrainConfig
                 &key,
                 &format!(
                     "{}{}",
-                    e.inner().message(),
+                    plain_types(e.inner().message()),
                     nested_hint(e.inner().message())
                 ),
             )
@@ -741,8 +742,13 @@ fn resumed_config(dir: &Path) -> Result<(TrainConfig, TrainConfig), String> {
         .map_err(|e| e.to_string())?
         .get("config")
         .map(|text| {
-            toml::from_str::<toml::Table>(text)
-                .map_err(|e| format!("{}: metadata 'config': {}", ckpt.display(), e.message()))
+            toml::from_str::<toml::Table>(text).map_err(|e| {
+                format!(
+                    "{}: metadata 'config': {}",
+                    ckpt.display(),
+                    plain_types(e.message())
+                )
+            })
         })
         .transpose()?;
     let parse = |t: toml::Table, from: &Path| {
@@ -1858,7 +1864,8 @@ mod tests {
     fn bad_values_name_their_key_and_where_they_came_from() {
         let e = resolve(&args(&["task.reward.joint_pos=abc"]), None).unwrap_err();
         assert!(
-            e.starts_with("--set task.reward.joint_pos: invalid type"),
+            e.starts_with("--set task.reward.joint_pos: invalid type")
+                && e.ends_with("expected a number"),
             "{e}"
         );
         let e = resolve(&args(&["task.reward.bogus=1"]), None).unwrap_err();
@@ -1895,7 +1902,7 @@ mod tests {
         let e = resolve(&a, None).unwrap_err();
         assert!(
             e.starts_with(&format!("{}: ppo.epochs: invalid type", file.display()))
-                && e.ends_with("(line 2)"),
+                && e.ends_with("expected a whole number (0 or more) (line 2)"),
             "{e}"
         );
         let mut a = args(&[]);

@@ -29,6 +29,12 @@ fn scratch(name: &str) -> PathBuf {
 
 /// A small random Go2-W policy with short falls and episodes, saved to `path`.
 fn tiny_policy(path: &Path) {
+    tiny_policy_recording(path, 1);
+}
+
+/// The same, its file recording a task with `history` past readings (so a history other than
+/// 1 makes a file whose network's input is not its task's observation).
+fn tiny_policy_recording(path: &Path, history: usize) {
     let robot = Robot::load("go2w", WheelMode::Active, Options::default()).unwrap();
     let mut task = TaskConfig::default();
     task.episode.drop_s = 0.3;
@@ -48,6 +54,7 @@ fn tiny_policy(path: &Path) {
         0.5,
         &mut rng,
     );
+    task.observation.history = history;
     let meta = PolicyMeta {
         robot: "go2w".into(),
         wheels: WheelMode::Active,
@@ -71,6 +78,9 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
     let cut = dir.join("cut.safetensors");
     let bytes = std::fs::read(&policy).unwrap();
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    // The same action count as its robot, another observation size than its task's.
+    let odd = dir.join("odd.safetensors");
+    tiny_policy_recording(&odd, 2);
     let out = dir.join("results");
     let out_s = out.to_str().unwrap();
     let p = policy.to_str().unwrap();
@@ -87,6 +97,10 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
             "unknown terrain 'lava'",
         ),
         (vec!["--policy", p, "--wheels", "fixed"], "observations"),
+        (
+            vec!["--policy", odd.to_str().unwrap()],
+            "odd.safetensors: the policy takes 90 observations",
+        ),
         (vec!["--run", no_run.to_str().unwrap()], "no-run"),
     ];
     for (args, want) in cases {
@@ -103,7 +117,11 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
     let play_cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["--policy", none.to_str().unwrap()], "none.safetensors"),
         (vec!["--policy", cut.to_str().unwrap()], "cut.safetensors"),
-        (vec!["--policy", p, "--robot", "kyon"], "actuated joints"),
+        (vec!["--policy", p, "--robot", "kyon"], "and gives 16 actions"),
+        (
+            vec!["--policy", odd.to_str().unwrap()],
+            "takes 90 observations and gives 16 actions, but robot 'go2w' with active wheels and this task have 127 and 16",
+        ),
         (vec!["--terrain", "lava"], "unknown terrain 'lava'"),
         (vec!["--replay", gone.to_str().unwrap()], "gone.traj"),
     ];
@@ -113,14 +131,35 @@ fn bad_input_exits_non_zero_with_a_clear_message_and_writes_nothing() {
         let o = uprise(&all);
         let e = stderr(&o);
         assert!(!o.status.success() && e.contains(want), "{all:?}: {e}");
+        // Refused before the banner (a note that the robot is another may come first).
+        let printed = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            !printed.contains("uprise play"),
+            "{all:?} printed {printed:?}"
+        );
         assert!(!out.exists(), "{all:?} left {out_s}");
     }
+    // `export` writes no model for a policy whose sizes are not its robot's.
+    let onnx = dir.join("odd.onnx");
+    let o = uprise(&[
+        "export",
+        "--policy",
+        odd.to_str().unwrap(),
+        "--out",
+        onnx.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("127 and 16"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!onnx.exists());
     let o = uprise(&["report", dir.join("nope").to_str().unwrap(), "--out", out_s]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("nope"), "{}", stderr(&o));
     assert!(!out.exists());
-    // Only the two policy files: no temporary folders either.
-    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
+    // Only the three policy files: no temporary folders either.
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 3);
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -224,7 +263,7 @@ fn play_takes_another_settings_file_for_the_policys_robot() {
     let msg = stderr(&o);
     assert!(
         !o.status.success()
-            && msg.contains("actuated joints")
+            && msg.contains("and gives 16 actions, but robot 'kyon'")
             && msg.contains("policy.safetensors"),
         "{msg}"
     );
