@@ -224,10 +224,29 @@ fn repo_root() -> PathBuf {
     here.canonicalize().unwrap_or(here)
 }
 
-/// MuJoCo's steps/s and mean contacts for the same scene, via `tools/bench_mujoco.py`.
-fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), String> {
+/// The URDF file MuJoCo loads for robot `name`: a built-in robot's in the workspace, a
+/// settings file's beside that file (where `Robot::load` read it).
+fn urdf_file(name: &str, urdf: &str) -> Result<PathBuf, String> {
+    Ok(
+        match Robot::find(name).map_err(|e| format!("--robots: {e}"))? {
+            Some(_) => repo_root().join("assets/robots").join(urdf),
+            None => Path::new(name)
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(urdf),
+        },
+    )
+}
+
+/// MuJoCo's steps/s and mean contacts for the same scene, via `tools/bench_mujoco.py`, on
+/// the robot's own URDF file.
+fn mujoco_scene(
+    robot: &Robot,
+    urdf: &Path,
+    scene: &str,
+    steps: usize,
+) -> Result<(f64, f64), String> {
     let root = repo_root();
-    let urdf = root.join("assets/robots").join(&robot.settings.urdf);
     let settings = std::env::temp_dir().join(format!(
         "uprise-bench-{}-{}.json",
         robot.name,
@@ -238,16 +257,11 @@ fn mujoco_scene(robot: &Robot, scene: &str, steps: usize) -> Result<(f64, f64), 
         .map_err(|e| e.to_string())?;
     let out = Command::new("python3")
         .arg(root.join("tools/bench_mujoco.py"))
-        .args([
-            "--urdf",
-            urdf.to_str().unwrap(),
-            "--scene",
-            scene,
-            "--steps",
-            &steps.to_string(),
-            "--json",
-        ])
-        .args(["--joint-settings", settings.to_str().unwrap()])
+        .arg("--urdf")
+        .arg(urdf)
+        .args(["--scene", scene, "--steps", &steps.to_string(), "--json"])
+        .arg("--joint-settings")
+        .arg(&settings)
         .output()
         .map_err(|e| format!("python3: {e}"))?;
     let _ = std::fs::remove_file(&settings);
@@ -292,8 +306,17 @@ fn bench_sim(
         "{:<8} {:<9} {:>14} {:>9} {:>14} {:>9} {:>8}",
         "robot", "scene", "uprise step/s", "contacts", "MuJoCo step/s", "contacts", "ratio"
     );
-    for name in robots {
-        let robot = Robot::load(name, WheelMode::Active, Options::default())?;
+    // Every robot is loaded before the first is timed: a bad name fails at once.
+    let loaded = robots
+        .iter()
+        .map(|name| {
+            let robot = Robot::load(name, WheelMode::Active, Options::default())
+                .map_err(|e| format!("--robots: {e}"))?;
+            let urdf = urdf_file(name, &robot.settings.urdf)?;
+            Ok((robot, urdf))
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    for (robot, urdf) in &loaded {
         for scene in SCENES.into_iter().filter(|s| scenes.iter().any(|x| x == s)) {
             // Best of three runs each, interleaved: the machine is shared and noisy. Each
             // round's own ratio (ours and MuJoCo's back to back) is printed too: other
@@ -302,12 +325,12 @@ fn bench_sim(
             let mut theirs: Result<(f64, f64), String> = Err("skipped".to_string());
             let mut rounds = Vec::new();
             for _ in 0..3 {
-                let o = time_scene(&robot, scene, steps);
+                let o = time_scene(robot, scene, steps);
                 if o.0 > ours.0 {
                     ours = o;
                 }
                 if !no_mujoco {
-                    let t = mujoco_scene(&robot, scene, steps);
+                    let t = mujoco_scene(robot, urdf, scene, steps);
                     if let Ok(t) = &t {
                         rounds.push(o.0 / t.0);
                     }
@@ -413,4 +436,26 @@ fn bench_env(robot: &str, envs: usize, steps: usize) -> Result<(), Box<dyn std::
     println!("2 threads, a fresh fall for every episode: {base:>9.0} env steps/s; reuse {reuse} gives {:.2}x", two / base);
     println!("scaling {:.2}x", two / one);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mujoco_loads_the_robots_own_urdf() {
+        // A built-in robot's file is the workspace's; a settings file's sits beside it, not
+        // a same-named file among the built-in ones.
+        let go2w = urdf_file("go2w", "go2w.urdf").unwrap();
+        assert!(go2w.ends_with("assets/robots/go2w.urdf") && go2w.exists());
+        let biped = repo_root().join("assets/robots/examples/wheeled_biped.toml");
+        let file = urdf_file(biped.to_str().unwrap(), "wheeled_biped.urdf").unwrap();
+        assert_eq!(
+            file,
+            repo_root().join("assets/robots/examples/wheeled_biped.urdf")
+        );
+        assert!(urdf_file("go3x", "x.urdf")
+            .unwrap_err()
+            .starts_with("--robots: unknown robot 'go3x'"));
+    }
 }

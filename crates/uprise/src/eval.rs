@@ -262,6 +262,57 @@ pub struct EvalSpec {
     pub pushes: PushSpec,
 }
 
+/// The most memory an evaluation's per-step traces may take: they are held until written.
+const MAX_TRACE_BYTES: f64 = 4e9;
+
+impl EvalSpec {
+    /// Control steps of the recovery phase, and of the whole episode with its push windows.
+    pub fn steps(&self) -> (usize, usize) {
+        let recovery = self.task.episode_steps();
+        let window = if self.pushes.count > 0 {
+            ((self.pushes.interval_s / self.task.episode.control_dt).round() as usize).max(1)
+        } else {
+            0
+        };
+        (
+            recovery,
+            recovery.saturating_add(self.pushes.count.saturating_mul(window)),
+        )
+    }
+
+    /// Refuses an evaluation whose traces would not fit in memory, naming what sizes them.
+    pub fn check_size(&self) -> Result<(), String> {
+        let (recovery, total) = self.steps();
+        let na = (self.robot.leg_dofs.len() + self.robot.wheel_dofs.len()) as f64;
+        let n = self.episodes as f64;
+        // f32 base heights over every step, f32 actions over the recovery phase.
+        let bytes = 4.0 * n * (total as f64 + 1.0) + 4.0 * n * recovery as f64 * na;
+        if bytes <= MAX_TRACE_BYTES {
+            return Ok(());
+        }
+        let pushes = if self.pushes.count > 0 {
+            format!(
+                " and {} push{} every {} s (--pushes, --push-interval)",
+                self.pushes.count,
+                if self.pushes.count == 1 { "" } else { "es" },
+                self.pushes.interval_s
+            )
+        } else {
+            String::new()
+        };
+        Err(format!(
+            "{} (--episodes) of {} control steps each (the {} s episode (--episode-s){pushes}) need {:.1} GB \
+             of traces, more than the {:.0} GB an evaluation may hold: evaluate fewer or shorter \
+             episodes",
+            crate::count_of(self.episodes, "episode"),
+            total,
+            self.task.episode.episode_s,
+            bytes / 1e9,
+            MAX_TRACE_BYTES / 1e9
+        ))
+    }
+}
+
 /// Builds the ground for a `--terrain` name: flat ground, or tiles of the named kind (four
 /// tiles) or of the five non-flat kinds (`mixed`, two tiles each); environment `k` falls onto
 /// tile `k % tiles`.
@@ -655,16 +706,16 @@ pub fn evaluate(
 ) -> Result<Evaluation, String> {
     let robot = &*spec.robot;
     let dt = spec.task.episode.control_dt;
-    let recovery_steps = spec.task.episode_steps();
+    let (recovery_steps, total_steps) = spec.steps();
     let window = if spec.pushes.count > 0 {
-        ((spec.pushes.interval_s / dt).round() as usize).max(1)
+        (total_steps - recovery_steps) / spec.pushes.count
     } else {
         0
     };
-    let total_steps = recovery_steps + spec.pushes.count * window;
     if spec.episodes == 0 || recovery_steps == 0 {
         return Err("nothing to evaluate: --episodes and the episode length must be > 0".into());
     }
+    spec.check_size()?;
     // The environment is used as a simulator whose episodes never end on their own: episode
     // boundaries are ours (the recovery phase, then the push windows), so the final state is
     // read before any reset.
@@ -2014,8 +2065,9 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
             interval_s: args.push_interval,
         },
     };
-    // Size check before the (costly) fall pool.
+    // Size checks before the (costly) fall pool.
     check_sizes(&policy, &policy_path, &robot, &spec.task)?;
+    spec.check_size()?;
 
     // --- the evaluation ---------------------------------------------------------------------
     eprintln!(
@@ -2524,6 +2576,21 @@ pub(crate) mod tests {
         assert!(e.contains("observations"), "{e}");
         let e = attempt(&|a| a.robot = Some("kyon".into()));
         assert!(e.contains("observations") && e.contains("go2w"), "{e}");
+        // Traces too large to hold: refused before anything runs, naming the flags.
+        let e = attempt(&|a| {
+            a.episodes = 1;
+            a.pushes = 3;
+            a.push_interval = 1e9;
+        });
+        assert!(
+            e.contains("--push-interval") && e.contains("600.0 GB"),
+            "{e}"
+        );
+        let e = attempt(&|a| {
+            a.episodes = 100_000;
+            a.episode_s = Some(20_000.0);
+        });
+        assert!(e.contains("--episodes") && e.contains("--episode-s"), "{e}");
         assert_eq!(
             dir.read_dir().unwrap().count(),
             2,
