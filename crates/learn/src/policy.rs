@@ -197,7 +197,16 @@ impl Policy {
         let iteration = field("iteration")?
             .parse()
             .map_err(|_| err(path, "metadata 'iteration' is not a number"))?;
-        let normalized = field("normalized")? == "true";
+        let normalized = match field("normalized")? {
+            "true" => true,
+            "false" => false,
+            other => {
+                return Err(err(
+                    path,
+                    format!("metadata 'normalized': '{other}', expected true or false"),
+                ))
+            }
+        };
         let meta = PolicyMeta {
             robot: field("robot")?.to_string(),
             wheels,
@@ -303,6 +312,21 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("nope.safetensors"), "{e}");
+        // A flag that is neither true nor false is an error, not "false" (which would drop
+        // the normalisation and run the network on raw observations).
+        let flag = b"\"normalized\":\"true\"";
+        let at = (0..bytes.len() - flag.len())
+            .find(|&i| bytes[i..].starts_with(flag))
+            .expect("the flag in the header");
+        let mut odd = bytes.clone();
+        odd[at + 14..at + 18].copy_from_slice(b"yes!");
+        let odd_path = dir.join("odd.safetensors");
+        std::fs::write(&odd_path, &odd).unwrap();
+        let e = Policy::load(&odd_path).unwrap_err().to_string();
+        assert!(
+            e.contains("odd.safetensors") && e.contains("'normalized': 'yes!'"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 
