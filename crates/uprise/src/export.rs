@@ -169,10 +169,19 @@ fn samples_json(policy: &mut Policy, robot: Robot) -> String {
     .to_string()
 }
 
-/// An ONNX model's first bytes: a protobuf `ModelProto` opens with its IR version (field 1,
-/// a varint: tag 0x08). A safetensors file, whose ninth byte opens its JSON header, is not one.
+/// The first bytes of an ONNX model this tool exported: a protobuf `ModelProto` opens with
+/// its IR version (field 1, a varint: tag 0x08), then ours name their producer. Another
+/// program's model, or any file that happens to open with 0x08, is not replaced.
 fn is_onnx(head: &[u8]) -> bool {
-    head.first() == Some(&0x08) && head.get(8) != Some(&b'{')
+    // `ir_version` (field 1, a varint), then `producer_name` (field 2) "uprise".
+    let Some(rest) = head.strip_prefix(&[0x08]) else {
+        return false;
+    };
+    let skip = rest
+        .iter()
+        .position(|b| b & 0x80 == 0)
+        .map_or(rest.len(), |i| i + 1);
+    rest[skip..].starts_with(b"\x12\x06uprise")
 }
 
 /// The first bytes of `samples_json`'s output (keys in either order).
@@ -198,7 +207,7 @@ pub fn run(args: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
         )
         .into());
     }
-    crate::check_replaceable(&args.out, "--out", "an ONNX model", is_onnx)?;
+    crate::check_replaceable(&args.out, "--out", "an ONNX model uprise exported", is_onnx)?;
     if let Some(path) = &args.samples {
         crate::check_replaceable(path, "--samples", "an export's samples", is_samples)?;
     }
@@ -307,6 +316,9 @@ mod tests {
         let policy_bytes = std::fs::read(&policy_path).unwrap();
         let config = dir.join("config.toml");
         std::fs::write(&config, "seed = 1\n").unwrap();
+        // A file that opens like a protobuf (0x08) but is no export of ours.
+        let other = dir.join("other.onnx");
+        std::fs::write(&other, b"\x08\x07\x12\x07pytorch...").unwrap();
         let args = |out: &std::path::Path, samples: Option<&std::path::Path>| ExportArgs {
             policy: policy_path.clone(),
             out: out.to_path_buf(),
@@ -321,6 +333,7 @@ mod tests {
         for (o, s, flag) in [
             (policy_path.as_path(), None, "--out"),
             (config.as_path(), None, "--out"),
+            (other.as_path(), None, "not an ONNX model uprise exported"),
             (dir.as_path(), None, "is a folder"),
             (out.as_path(), Some(policy_path.as_path()), "--samples"),
             (out.as_path(), Some(config.as_path()), "--samples"),
@@ -330,6 +343,9 @@ mod tests {
         }
         assert_eq!(std::fs::read(&policy_path).unwrap(), policy_bytes);
         assert_eq!(std::fs::read_to_string(&config).unwrap(), "seed = 1\n");
+        assert!(std::fs::read(&other)
+            .unwrap()
+            .starts_with(b"\x08\x07\x12\x07pytorch"));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -54,9 +54,9 @@ pub fn check_replaceable(
             path.display()
         ));
     }
-    let mut head = Vec::with_capacity(64);
+    let mut head = Vec::with_capacity(256);
     std::fs::File::open(path)
-        .and_then(|f| f.take(64).read_to_end(&mut head))
+        .and_then(|f| f.take(256).read_to_end(&mut head))
         .map_err(|e| format!("{flag} {}: {e}", path.display()))?;
     if head.is_empty() || looks_like(&head) {
         return Ok(());

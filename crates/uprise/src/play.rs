@@ -844,7 +844,13 @@ fn write_outputs(
     std::fs::write(&gif_path, &r.gif).map_err(|e| format!("{}: {e}", gif_path.display()))?;
     let png_path = out.join(format!("{stem}-filmstrip.png"));
     let f = &r.filmstrip;
-    crate::terrain_cmd::write_png(&png_path, f.width as u32, f.height as u32, &f.rgb)?;
+    crate::terrain_cmd::write_png(
+        &png_path,
+        f.width as u32,
+        f.height as u32,
+        &f.rgb,
+        "uprise play",
+    )?;
     let mut written = vec![gif_path, png_path];
     if save_traj {
         let p = out.join(format!("{stem}.traj"));

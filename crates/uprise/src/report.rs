@@ -30,6 +30,9 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use crate::eval::{JointStats, Results, Table};
 use crate::pca::Pca;
 
+/// How `report.md` begins: a folder whose `report.md` does not is not replaced.
+const REPORT_TITLE: &str = "# uprise report";
+
 /// Arguments of `uprise report`.
 #[derive(Args, Clone, Debug)]
 pub struct ReportArgs {
@@ -379,7 +382,7 @@ fn render(
         draw(&root).map_err(|e| format!("{}: {e}", path.display()))?;
         root.present().map_err(|e| e.to_string())?;
     }
-    crate::terrain_cmd::write_png(path, w, h, &buf)
+    crate::terrain_cmd::write_png(path, w, h, &buf, "uprise report")
 }
 
 /// The legend box every chart uses, at `at`.
@@ -1114,7 +1117,7 @@ fn build(dir: &Path, inputs: &[Input], runs: &[RunCurve]) -> Result<Report, Stri
     };
     let _ = writeln!(
         w.md,
-        "# uprise report: the results of *Learning to Recover* (Sec. IV), re-measured\n"
+        "{REPORT_TITLE}: the results of *Learning to Recover* (Sec. IV), re-measured\n"
     );
     let _ = writeln!(
         w.md,
@@ -2174,9 +2177,17 @@ pub fn run(args: ReportArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     }
     if out.exists() {
         // An old report is replaced whole; anything else kept in it would go with it. Its
-        // own files are report.md and the figures it links.
+        // own files are report.md, which says it is one, and the figures it links.
         let old = std::fs::read_to_string(out.join("report.md"))
             .map_err(|e| format!("{}: {e}", out.join("report.md").display()))?;
+        if !old.starts_with(REPORT_TITLE) {
+            return Err(format!(
+                "{}: not a report that uprise wrote, and the report would replace its folder: \
+                 move it, or choose another --out",
+                out.join("report.md").display()
+            )
+            .into());
+        }
         let linked: Vec<&str> = old
             .lines()
             .filter_map(|l| l.strip_prefix("![")?.split("](").nth(1)?.strip_suffix(')'))
@@ -2460,6 +2471,19 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("not a report folder"), "{e}");
+        // A report.md of the user's, alone in its folder: not replaced.
+        let theirs = dir.join("theirs");
+        std::fs::create_dir_all(&theirs).unwrap();
+        std::fs::write(theirs.join("report.md"), "# My report\n").unwrap();
+        let e = super::run(report_args(&folders[..2], &theirs))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a report that uprise wrote"), "{e}");
+        assert_eq!(
+            std::fs::read_to_string(theirs.join("report.md")).unwrap(),
+            "# My report\n"
+        );
+        std::fs::remove_dir_all(&theirs).unwrap();
         assert!(!has_temp_folder(&dir));
         std::fs::remove_dir_all(&dir).ok();
     }

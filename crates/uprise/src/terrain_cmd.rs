@@ -64,8 +64,15 @@ pub fn render_tile(terrain: &Terrain, size: u32) -> Vec<u8> {
     rgb
 }
 
-/// Writes an RGB image as PNG, atomically (a temporary file renamed into place).
-pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), String> {
+/// Writes an RGB image as PNG, atomically (a temporary file renamed into place), naming the
+/// command that made it in a `Software` text chunk (`uprise terrain`: [`is_terrain_png`]).
+pub fn write_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+    software: &str,
+) -> Result<(), String> {
     let tmp = path.with_extension("png.tmp");
     let result = (|| -> Result<(), String> {
         let file = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -75,6 +82,8 @@ pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(),
         // Charts and shaded maps compress several times smaller with per-row filters.
         enc.set_compression(png::Compression::Best);
         enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+        enc.add_text_chunk("Software".into(), software.into())
+            .map_err(|e| e.to_string())?;
         let mut w = enc.write_header().map_err(|e| e.to_string())?;
         w.write_image_data(rgb).map_err(|e| e.to_string())?;
         w.finish().map_err(|e| e.to_string())?;
@@ -86,6 +95,16 @@ pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(),
     result
 }
 
+/// The `Software` text of the images `uprise terrain` writes.
+const TERRAIN_SOFTWARE: &str = "uprise terrain";
+
+/// An image `uprise terrain` wrote: a PNG whose first chunks hold its `Software` text. A
+/// photo, a figure or any other PNG at that path is not replaced.
+fn is_terrain_png(head: &[u8]) -> bool {
+    let tag = [b"tEXtSoftware\0".as_slice(), TERRAIN_SOFTWARE.as_bytes()].concat();
+    crate::is_png(head) && head.windows(tag.len()).any(|w| w == tag)
+}
+
 /// Runs `uprise terrain`.
 pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let names: Vec<&str> = TerrainKind::ALL.iter().map(|k| k.name()).collect();
@@ -94,7 +113,12 @@ pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     if !(0.0..=1.0).contains(&args.difficulty) {
         return Err(format!("--difficulty must be in [0, 1], got {}", args.difficulty).into());
     }
-    crate::check_replaceable(&args.png, "--png", "a PNG image", crate::is_png)?;
+    crate::check_replaceable(
+        &args.png,
+        "--png",
+        "a terrain image uprise wrote",
+        is_terrain_png,
+    )?;
     let terrain = Terrain::generate(
         &[kind],
         args.difficulty,
@@ -104,7 +128,11 @@ pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         &TerrainConfig::default(),
     );
     let rgb = render_tile(&terrain, args.size);
-    write_png(&args.png, args.size, args.size, &rgb)?;
+    if let Some(dir) = args.png.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("--png {}: {e}", dir.display()))?;
+    }
+    write_png(&args.png, args.size, args.size, &rgb, TERRAIN_SOFTWARE)
+        .map_err(|e| format!("--png {e}"))?;
     let (lo, hi) = terrain.field.range();
     println!(
         "{} (difficulty {}, seed {}): 8 m x 8 m, heights {lo:.3} .. {hi:.3} m -> {}",
@@ -141,6 +169,23 @@ mod tests {
         let e = run(args(&notes)).unwrap_err().to_string();
         assert!(e.contains("--png") && e.contains("notes.png"), "{e}");
         assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
+        // Another program's PNG, and a figure of ours that is no terrain: kept.
+        let photo = dir.join("photo.png");
+        let theirs = [b"\x89PNG\r\n\x1a\n".as_slice(), b"\0\0\0\rIHDR..."].concat();
+        std::fs::write(&photo, &theirs).unwrap();
+        let figure = dir.join("figure.png");
+        write_png(&figure, 2, 2, &[0; 12], "uprise report").unwrap();
+        let figure_bytes = std::fs::read(&figure).unwrap();
+        for (path, bytes) in [(&photo, &theirs), (&figure, &figure_bytes)] {
+            let e = run(args(path)).unwrap_err().to_string();
+            assert!(e.contains("not a terrain image uprise wrote"), "{e}");
+            assert_eq!(&std::fs::read(path).unwrap(), bytes);
+        }
+        // A folder that is not there yet is made.
+        run(args(&dir.join("new/t.png"))).unwrap();
+        assert!(is_terrain_png(
+            &std::fs::read(dir.join("new/t.png")).unwrap()
+        ));
         std::fs::remove_dir_all(&dir).ok();
     }
 }
