@@ -368,8 +368,8 @@ fn bench_sim(
         // 1 and 2 threads alternately, best of three each, and each round's own scaling.
         let (mut one, mut two, mut rounds) = (0.0f64, 0.0f64, Vec::new());
         for _ in 0..3 {
-            let a = time_batch(&robot, envs, 1, chunks);
-            let b = time_batch(&robot, envs, 2, chunks);
+            let a = time_batch(robot, envs, 1, chunks);
+            let b = time_batch(robot, envs, 2, chunks);
             (one, two) = (one.max(a), two.max(b));
             rounds.push(b / a);
         }

@@ -707,11 +707,9 @@ pub fn evaluate(
     let robot = &*spec.robot;
     let dt = spec.task.episode.control_dt;
     let (recovery_steps, total_steps) = spec.steps();
-    let window = if spec.pushes.count > 0 {
-        (total_steps - recovery_steps) / spec.pushes.count
-    } else {
-        0
-    };
+    let window = (total_steps - recovery_steps)
+        .checked_div(spec.pushes.count)
+        .unwrap_or(0);
     if spec.episodes == 0 || recovery_steps == 0 {
         return Err("nothing to evaluate: --episodes and the episode length must be > 0".into());
     }
