@@ -90,6 +90,8 @@ pub struct Robot {
     /// their shapes join the link they hang from, yet they are still the robot's wheels, to
     /// the support-state reward and to the body-collision penalty. Empty with driven wheels.
     pub welded_wheels: Vec<Vec<usize>>,
+    /// [`Robot::fingerprint`]: a hash of what the robot was built from.
+    fingerprint: u64,
 }
 
 /// The name a robot loads under: a built-in's own, or its settings file's stem (what a
@@ -404,7 +406,17 @@ impl Robot {
         } else {
             Vec::new()
         };
+        // The URDF's text, the settings as read and the wheel mode: every input of the model.
+        let mut hash = 0xCBF2_9CE4_8422_2325u64;
+        let settings_text = toml::to_string(&settings).unwrap_or_default();
+        let wheel_tag = [wheels as u8];
+        for bytes in [urdf.as_bytes(), settings_text.as_bytes(), &wheel_tag] {
+            for &b in bytes.iter().chain(&[0xFF]) {
+                hash = (hash ^ b as u64).wrapping_mul(0x0100_0000_01B3);
+            }
+        }
         Ok(Robot {
+            fingerprint: hash,
             welded_wheels,
             name: name.to_string(),
             base_body: 0,
@@ -418,6 +430,14 @@ impl Robot {
             leg_action_scale,
             collision_bodies,
         })
+    }
+
+    /// A hash (16 hex digits, FNV-1a) of the URDF text, the settings and the wheel mode the
+    /// robot was built from: two loads of the same files give the same fingerprint, and an
+    /// edited mass, limit or gain gives another. A run's checkpoint records it, so that a
+    /// resume on edited robot files says so.
+    pub fn fingerprint(&self) -> String {
+        format!("{:016x}", self.fingerprint)
     }
 
     /// Configuration standing on flat ground: base upright at the standing height, legs at

@@ -633,3 +633,37 @@ fn saturation_effort_gives_the_joints_a_torque_speed_line() {
     assert!((6..plain.model.nv).all(|d| plain.model.dof[d].saturation.is_infinite()));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_fingerprint_follows_the_robots_files() {
+    let a = Robot::load("go2w", WheelMode::Active, Options::default()).unwrap();
+    let b = Robot::load("go2w", WheelMode::Active, Options::default()).unwrap();
+    assert_eq!(a.fingerprint(), b.fingerprint());
+    assert_eq!(a.fingerprint().len(), 16);
+    let fixed = Robot::load("go2w", WheelMode::Fixed, Options::default()).unwrap();
+    assert_ne!(a.fingerprint(), fixed.fingerprint());
+    // The same files copied elsewhere: the same robot. A base mass edited: another.
+    let dir = std::env::temp_dir().join(format!("uprise-fingerprint-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/robots");
+    let urdf = std::fs::read_to_string(assets.join("go2w.urdf")).unwrap();
+    std::fs::copy(assets.join("go2w.toml"), dir.join("go2w.toml")).unwrap();
+    std::fs::write(dir.join("go2w.urdf"), &urdf).unwrap();
+    let settings = dir.join("go2w.toml");
+    let copy = Robot::load(
+        settings.to_str().unwrap(),
+        WheelMode::Active,
+        Options::default(),
+    );
+    assert_eq!(copy.unwrap().fingerprint(), a.fingerprint());
+    let mass = urdf.find("<mass value=\"").unwrap() + "<mass value=\"".len();
+    let edited = format!("{}9{}", &urdf[..mass], &urdf[mass..]);
+    std::fs::write(dir.join("go2w.urdf"), edited).unwrap();
+    let heavier = Robot::load(
+        settings.to_str().unwrap(),
+        WheelMode::Active,
+        Options::default(),
+    );
+    assert_ne!(heavier.unwrap().fingerprint(), a.fingerprint());
+    std::fs::remove_dir_all(&dir).ok();
+}

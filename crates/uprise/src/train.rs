@@ -838,6 +838,31 @@ fn log_header() -> String {
     header
 }
 
+/// Refuses to resume the run of `ckpt` on another robot than its own, and warns where the
+/// robot's files changed since its checkpoint (the run goes on, but not as it would have).
+fn check_same_robot(ckpt: &Path, robot: &Robot, source: &str) -> Result<(), String> {
+    let meta = checkpoint::metadata(ckpt).map_err(|e| e.to_string())?;
+    if let Some(name) = meta.get("robot").filter(|n| **n != robot.name) {
+        return Err(format!(
+            "{}: the run trains robot '{name}', not '{}' ({source}); resume it without --robot, \
+             or start a new run with --init",
+            ckpt.display(),
+            robot.name
+        ));
+    }
+    match meta.get("robot_fingerprint") {
+        Some(f) if *f != robot.fingerprint() => eprintln!(
+            "warning: {source}: the robot's URDF or settings changed since {} was written \
+             (fingerprint {f}, now {}); the run goes on with the robot as it is now, so it \
+             does not continue as it would have",
+            ckpt.display(),
+            robot.fingerprint()
+        ),
+        _ => {}
+    }
+    Ok(())
+}
+
 /// A resumed run's log cut to the rows of iterations up to its checkpoint's, `start` (the
 /// rest are about to be redone), and the wall clock of the last kept row. A last line cut
 /// short (a kill while it was written) is dropped; any other row that is not a whole row
@@ -1024,6 +1049,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     if args.resume.is_some() {
+        check_same_robot(&ckpt, &robot, &cfg.robot)?;
         let (it, meta) = checkpoint::load(&mut ppo, &ckpt)?;
         start = it;
         let get = |k: &str| meta.get(k).and_then(|v| v.parse().ok());
@@ -1150,6 +1176,8 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let meta = |it: usize, best: Option<(f64, usize)>| -> Vec<(&'static str, String)> {
         let mut m = vec![
             ("robot", robot.name.clone()),
+            // What the robot was built from: a resume on edited robot files says so.
+            ("robot_fingerprint", robot.fingerprint()),
             ("wheels", format!("{:?}", cfg.wheels)),
             ("num_obs", num_obs.to_string()),
             ("num_critic_obs", num_critic_obs.to_string()),
@@ -1522,6 +1550,16 @@ mod tests {
                 "{f} differs between the stopped-and-resumed run and the unstopped one"
             );
         }
+        // A resume on another robot is refused before anything is loaded into the agent.
+        let ckpt_bytes = std::fs::read(split.join("checkpoint.safetensors")).unwrap();
+        let mut other = tiny(&split, 6, true);
+        other.robot = Some("kyon".into());
+        let e = run(other).unwrap_err().to_string();
+        assert!(
+            e.contains("checkpoint.safetensors: the run trains robot 'go2w', not 'kyon'"),
+            "{e}"
+        );
+        assert!(std::fs::read(split.join("checkpoint.safetensors")).unwrap() == ckpt_bytes);
 
         // policy_best is the policy of the iteration with the highest logged deterministic
         // success (ties to the later one).
