@@ -1811,6 +1811,25 @@ impl Results {
                 metrics.episodes
             ));
         }
+        // The summary must be the episodes' own: an edited or mixed-up file is refused, not
+        // reported (a success rate of 7.5 once read as 750%).
+        let successes = episodes
+            .num("success")
+            .iter()
+            .filter(|&&x| x == 1.0)
+            .count();
+        let rate_ok =
+            (metrics.success_rate - successes as f64 / metrics.episodes.max(1) as f64).abs() < 1e-9;
+        if successes != metrics.successes || !rate_ok {
+            return Err(format!(
+                "{}: successes {} and success_rate {}, but {} of its {} episodes succeed",
+                mpath.display(),
+                metrics.successes,
+                metrics.success_rate,
+                successes,
+                epath.display()
+            ));
+        }
         let ppath = dir.join("pushes.csv");
         let pushes = if ppath.exists() {
             let t = Table::parse(&String::from_utf8_lossy(&read("pushes.csv")?), &ppath)?;
@@ -2304,6 +2323,17 @@ pub(crate) mod tests {
         let e = Results::load(&broken).err().unwrap();
         assert!(
             e.ends_with("episodes.csv: line 4: 'success' is 'zz', not a number"),
+            "{e}"
+        );
+        // A summary that is not its episodes' (an edited success rate): refused.
+        std::fs::copy(a.join("episodes.csv"), broken.join("episodes.csv")).unwrap();
+        let json = String::from_utf8(read(&a, "metrics.json")).unwrap();
+        let mut m: serde_json::Value = serde_json::from_str(&json).unwrap();
+        m["success_rate"] = serde_json::json!(7.5);
+        std::fs::write(broken.join("metrics.json"), m.to_string()).unwrap();
+        let e = Results::load(&broken).err().unwrap();
+        assert!(
+            e.contains("metrics.json: successes") && e.contains("success_rate 7.5"),
             "{e}"
         );
         // The trace starts at the initial height of each episode, as episodes.csv says.
