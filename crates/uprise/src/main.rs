@@ -77,6 +77,18 @@ pub fn count_of(n: usize, noun: &str) -> String {
     }
 }
 
+/// A path as a shell word, for the commands the tool suggests: as it is where it has only
+/// safe characters, else in single quotes (spaces, `$`, quotes...), so it pastes whole.
+pub fn shell_word(path: &std::path::Path) -> String {
+    let s = path.to_string_lossy();
+    let safe = |c: char| c.is_ascii_alphanumeric() || "/._-+=:,@%".contains(c);
+    if !s.is_empty() && s.chars().all(safe) {
+        s.into_owned()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
 /// A PNG image's first bytes (its signature).
 pub fn is_png(head: &[u8]) -> bool {
     head.starts_with(b"\x89PNG\r\n\x1a\n")
@@ -148,5 +160,22 @@ fn main() {
     if let Err(e) = result {
         eprintln!("error: {e}");
         std::process::exit(1);
+    }
+}
+
+#[cfg(test)]
+mod shell_word_tests {
+    use super::shell_word;
+    use std::path::Path;
+
+    #[test]
+    fn paths_paste_whole() {
+        assert_eq!(
+            shell_word(Path::new("runs/go2w-1.5/x.safetensors")),
+            "runs/go2w-1.5/x.safetensors"
+        );
+        assert_eq!(shell_word(Path::new("/tmp/spa ce/ü")), "'/tmp/spa ce/ü'");
+        assert_eq!(shell_word(Path::new("it's")), "'it'\\''s'");
+        assert_eq!(shell_word(Path::new("")), "''");
     }
 }

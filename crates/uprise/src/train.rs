@@ -1006,7 +1006,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         ];
         if let Some(f) = held.iter().find(|f| dir.join(f).exists()) {
             let how = if dir.join("checkpoint.safetensors").exists() {
-                format!("continue it with --resume {}", dir.display())
+                format!("continue it with --resume {}", crate::shell_word(&dir))
             } else {
                 "it has no checkpoint to continue from; remove the folder to start over".into()
             };
@@ -1392,13 +1392,19 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             cfg.terrain, cfg.terrain_difficulty
         )
     };
-    let (p, d) = (policy.display(), dir.display());
-    println!("next: uprise play --policy {p}{ground} --episodes 4 --out {d}/play");
-    println!("      uprise eval --policy {p}{ground} --episodes 2048 --out {d}/eval");
-    println!("      uprise report {d}/eval {d} --out {d}/report");
+    let word = |p: &Path| crate::shell_word(p);
+    let (p, d) = (word(&policy), word(&dir));
+    let (play, eval, report) = (
+        word(&dir.join("play")),
+        word(&dir.join("eval")),
+        word(&dir.join("report")),
+    );
+    println!("next: uprise play --policy {p}{ground} --episodes 4 --out {play}");
+    println!("      uprise eval --policy {p}{ground} --episodes 2048 --out {eval}");
+    println!("      uprise report {eval} {d} --out {report}");
     if cfg.terrain == "flat" {
         // The paper's evaluations (flat, the five terrains, pushes) and the report at once.
-        println!("  or: uprise report --eval {p} --out {d}/report");
+        println!("  or: uprise report --eval {p} --out {report}");
     }
     Ok(())
 }
