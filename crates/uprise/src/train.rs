@@ -1924,6 +1924,10 @@ mod tests {
                 "task.randomization.friction=[1.3, 0.7]",
                 "task.randomization.friction",
             ),
+            (
+                "task.randomization.link_mass=1",
+                "task.randomization.link_mass",
+            ),
             ("ppo.actor_hidden=[0]", "ppo.actor_hidden"),
             ("ppo.num_steps=0", "ppo.num_steps"),
             ("ppo.learning_rate=nan", "ppo.learning_rate"),
