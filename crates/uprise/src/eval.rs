@@ -2083,7 +2083,15 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
         },
     };
     // Size checks before the (costly) fall pool.
-    check_sizes(&policy, &policy_path, &robot, &spec.task)?;
+    check_sizes(&policy, &policy_path, &robot, &spec.task).map_err(|e| {
+        match args.set.is_empty() {
+            true => e,
+            false => format!(
+                "{e}; --set {} changes what the policy observes",
+                args.set.join(" --set ")
+            ),
+        }
+    })?;
     spec.check_size()?;
 
     // --- the evaluation ---------------------------------------------------------------------
@@ -2604,6 +2612,12 @@ pub(crate) mod tests {
         assert!(e.contains("observations"), "{e}");
         let e = attempt(&|a| a.robot = Some("kyon".into()));
         assert!(e.contains("observations") && e.contains("go2w"), "{e}");
+        // A --set that changes the observation is named with the size mismatch it makes.
+        let e = attempt(&|a| a.set = vec!["task.observation.history=3".into()]);
+        assert!(
+            e.contains("observations") && e.contains("--set task.observation.history=3"),
+            "{e}"
+        );
         // Traces too large to hold: refused before anything runs, naming the flags.
         let e = attempt(&|a| {
             a.episodes = 1;
