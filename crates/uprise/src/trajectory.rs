@@ -305,6 +305,15 @@ impl Trajectory {
             let nc = r.u16(&what)? as usize;
             let mut c = Vec::with_capacity(6 * nc);
             r.f32s(&mut c, 6 * nc, &what)?;
+            // A frame is drawn from these: a non-finite value, or a clock that runs back or
+            // far off, is a damaged file, not a picture.
+            let last = frames.last().map_or(f64::NEG_INFINITY, |f: &Frame| f.time);
+            if !(time.is_finite() && time.abs() <= 1e9 && time >= last) {
+                return Err(format!("{}: time {time:e} s is not in order", what()));
+            }
+            if let Some(x) = v.iter().chain(&terms).chain(&c).find(|x| !x.is_finite()) {
+                return Err(format!("{}: holds {x}", what()));
+            }
             let contacts = c
                 .chunks_exact(6)
                 .map(|x| ContactRecord {
@@ -500,6 +509,32 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("of 20"), "names the frame: {e}");
+        // Frames whose values cannot be drawn: a NaN time, a time far off, a NaN coordinate. The first frame's time follows the 16 bytes before the JSON, the JSON
+        // and the frame count (u32).
+        let b = t.to_bytes();
+        let first = 16 + u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize + 4;
+        for (offset, value, want) in [
+            (
+                0,
+                f64::NAN.to_le_bytes().to_vec(),
+                "frame 1 of 20: time NaN s",
+            ),
+            (
+                0,
+                1e300f64.to_le_bytes().to_vec(),
+                "frame 1 of 20: time 1e300",
+            ),
+            (
+                8,
+                f32::NAN.to_le_bytes().to_vec(),
+                "frame 1 of 20: holds NaN",
+            ),
+        ] {
+            let mut out = b.clone();
+            out[first + offset..first + offset + value.len()].copy_from_slice(&value);
+            let e = Trajectory::from_bytes(&out, &path).unwrap_err().to_string();
+            assert!(e.contains(want), "{e}");
+        }
         // A header whose numbers the file cannot hold, or that cannot be right, is refused
         // before it sizes anything.
         let edit = |f: &dyn Fn(&mut Header)| {
