@@ -224,6 +224,7 @@ mod tests {
             wheels: uprise_robot::WheelMode::Active,
             task: uprise_task::TaskConfig::default(),
             iteration: 1,
+            robot_fingerprint: None,
         };
         let p = Policy::new(actor, vec![0.5; 5], vec![2.0; 5], meta);
         let bytes = to_onnx(&p, &[("robot".into(), "go2w".into())]);

@@ -32,6 +32,9 @@ pub struct PolicyMeta {
     pub task: TaskConfig,
     /// Training iteration it was saved at.
     pub iteration: usize,
+    /// The fingerprint of the robot it was trained on (`Robot::fingerprint`), where the
+    /// trainer recorded it: `eval`, `play` and `export` note a robot whose files changed.
+    pub robot_fingerprint: Option<String>,
 }
 
 /// A deterministic policy: `action = actor((obs - mean) * inv_std)`.
@@ -138,7 +141,7 @@ impl Policy {
             WheelMode::Active => "active",
             WheelMode::Fixed => "fixed",
         };
-        let meta: HashMap<String, String> = [
+        let mut meta: HashMap<String, String> = [
             ("format", POLICY_FORMAT.to_string()),
             ("robot", self.meta.robot.clone()),
             ("wheels", wheels.to_string()),
@@ -151,6 +154,9 @@ impl Policy {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
+        if let Some(f) = &self.meta.robot_fingerprint {
+            meta.insert("robot_fingerprint".into(), f.clone());
+        }
         write_tensors(&self.tensors(), meta, path)
     }
 
@@ -212,6 +218,7 @@ impl Policy {
             wheels,
             task,
             iteration,
+            robot_fingerprint: meta.get("robot_fingerprint").cloned(),
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let actor = Mlp::new(&sizes, activation, 1.0, &mut rng);
@@ -265,6 +272,7 @@ mod tests {
             wheels: WheelMode::Fixed,
             task: TaskConfig::default(),
             iteration: 7,
+            robot_fingerprint: Some("0123456789abcdef".into()),
         }
     }
 

@@ -343,6 +343,7 @@ fn an_agent_started_from_a_saved_policy_acts_like_it_and_first_trains_only_its_c
         wheels: uprise_robot::WheelMode::Active,
         task: uprise_task::TaskConfig::default(),
         iteration: 20,
+        robot_fingerprint: None,
     };
     let policy = Policy::from_ppo(&trained, meta);
 

@@ -190,6 +190,19 @@ pub fn policy_robot(
             policy.meta.robot,
             robot.name
         );
+    } else if let Some(f) = policy
+        .meta
+        .robot_fingerprint
+        .as_ref()
+        .filter(|f| **f != robot.fingerprint())
+    {
+        println!(
+            "note: the URDF or settings of robot '{}' changed since {} was trained on it \
+             (fingerprint {f}, now {})",
+            robot.name,
+            policy_path.display(),
+            robot.fingerprint()
+        );
     }
     Ok(robot)
 }
@@ -2255,6 +2268,7 @@ pub(crate) mod tests {
             wheels,
             task,
             iteration: 3,
+            robot_fingerprint: None,
         };
         Policy::new(actor, Vec::new(), Vec::new(), meta)
             .save(path)

@@ -252,6 +252,7 @@ mod tests {
             wheels: WheelMode::Active,
             task: uprise_task::TaskConfig::default(),
             iteration: 3,
+            robot_fingerprint: None,
         };
         let policy_path = dir.join("policy.safetensors");
         Policy::zero(90, 16, meta).save(&policy_path).unwrap();

@@ -1198,6 +1198,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         wheels: cfg.wheels,
         task: cfg.task.clone(),
         iteration: it,
+        robot_fingerprint: Some(robot.fingerprint()),
     };
 
     // --- log ----------------------------------------------------------------------------------

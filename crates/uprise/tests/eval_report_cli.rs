@@ -60,6 +60,7 @@ fn tiny_policy_recording(path: &Path, history: usize) {
         wheels: WheelMode::Active,
         task,
         iteration: 1,
+        robot_fingerprint: None,
     };
     Policy::new(actor, Vec::new(), Vec::new(), meta)
         .save(path)
@@ -212,6 +213,28 @@ fn a_tiny_evaluation_and_its_report() {
     ]);
     assert!(!o.status.success() && stderr(&o).contains("already exists"));
     assert_eq!(std::fs::read(results.join("metrics.json")).unwrap(), before);
+    // A policy trained on robot files that have changed since: evaluated, with a note.
+    assert!(!stdout.contains("changed since"), "{stdout}");
+    let mut p = Policy::load(&policy).unwrap();
+    p.meta.robot_fingerprint = Some("0000000000000000".into());
+    let older = dir.join("older.safetensors");
+    p.save(&older).unwrap();
+    let o = uprise(&[
+        "eval",
+        "--policy",
+        older.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--out",
+        dir.join("older").to_str().unwrap(),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success()
+            && out.contains("note: the URDF or settings of robot 'go2w' changed since")
+            && out.contains("fingerprint 0000000000000000"),
+        "{out}"
+    );
     let report = dir.join("report");
     let o = uprise(&[
         "report",
