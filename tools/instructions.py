@@ -69,6 +69,8 @@ def count(binary, robot, scene, steps, out):
         best[name] = max(best.get(name, 0), n)
         if name == "forward::fwd_smooth" and m.group(4):
             calls = max(calls, int(m.group(4).replace(",", "")))
+    if not calls or "forward::step" not in best:
+        sys.exit(f"{binary}: no physics steps found in Callgrind's output {out}")
     total = best["forward::step"]
     stages = {k: best.get(k, 0) for k in STAGES}
     stages["collision and the rest"] = total - sum(stages.values())
@@ -96,7 +98,8 @@ def main():
             print(f"{args.robot} {scene}: instructions per physics step")
             print(f"  {'stage':<30}{args.base:>12}{'working tree':>14}{'ratio':>8}")
             for k in b:
-                print(f"  {k:<30}{b[k]:>12,.0f}{n.get(k, 0):>14,.0f}{n.get(k, 0) / b[k]:>8.3f}")
+                ratio = f"{n.get(k, 0) / b[k]:>8.3f}" if b[k] else f"{'-':>8}"
+                print(f"  {k:<30}{b[k]:>12,.0f}{n.get(k, 0):>14,.0f}{ratio}")
             print(f"  {'step':<30}{bt:>12,.0f}{nt:>14,.0f}{nt / bt:>8.3f}")
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", tree], cwd=ROOT, check=False)

@@ -406,9 +406,10 @@ impl Robot {
         } else {
             Vec::new()
         };
-        // The URDF's text, the settings as read and the wheel mode: every input of the model.
+        // The URDF's text, the settings as read and the wheel mode: what the robot is built
+        // from, besides the engine's options.
         let mut hash = 0xCBF2_9CE4_8422_2325u64;
-        let settings_text = toml::to_string(&settings).unwrap_or_default();
+        let settings_text = toml::to_string(&settings).expect("settings read from TOML write back");
         let wheel_tag = [wheels as u8];
         for bytes in [urdf.as_bytes(), settings_text.as_bytes(), &wheel_tag] {
             for &b in bytes.iter().chain(&[0xFF]) {

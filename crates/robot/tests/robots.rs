@@ -665,5 +665,13 @@ fn a_fingerprint_follows_the_robots_files() {
         Options::default(),
     );
     assert_ne!(heavier.unwrap().fingerprint(), a.fingerprint());
+    // The URDF as it was, a setting edited: another robot too.
+    std::fs::write(dir.join("go2w.urdf"), &urdf).unwrap();
+    let toml = std::fs::read_to_string(&settings).unwrap();
+    let lower = toml.replace("\nsuccess_height = 0.30", "\nsuccess_height = 0.25");
+    assert_ne!(lower, toml);
+    std::fs::write(&settings, lower).unwrap();
+    let edited = Robot::load(settings.to_str().unwrap(), WheelMode::Active, Options::default());
+    assert_ne!(edited.unwrap().fingerprint(), a.fingerprint());
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -362,13 +362,6 @@ impl TaskConfig {
             e.drop_max_s,
         )?;
         require(e.substeps >= 1, "task.episode.substeps", ">= 1", e.substeps)?;
-        // Link masses are scaled by U[1 - x, 1 + x]: from 1 on, a link could lose all its mass.
-        require(
-            d.link_mass < 1.0,
-            "task.randomization.link_mass",
-            "< 1 (a fraction of each link's mass)",
-            d.link_mass,
-        )?;
         // The simulator's step is fixed; the control period must be whole steps of it.
         let dt = uprise_sim::model::Options::default().dt;
         require(

@@ -275,7 +275,9 @@ pub struct EvalSpec {
     pub pushes: PushSpec,
 }
 
-/// The most memory an evaluation's per-step traces may take: they are held until written.
+/// The most memory an evaluation's per-step traces may take. They are held until written,
+/// and writing copies them twice more (their bytes, then the file's), so the peak is about
+/// three times this.
 const MAX_TRACE_BYTES: f64 = 4e9;
 
 impl EvalSpec {
@@ -1826,6 +1828,9 @@ impl Results {
         }
         // The summary must be the episodes' own: an edited or mixed-up file is refused, not
         // reported (a success rate of 7.5 once read as 750%).
+        if episodes.col("success").is_none() {
+            return Err(format!("{}: no column 'success'", epath.display()));
+        }
         let successes = episodes
             .num("success")
             .iter()
@@ -1835,11 +1840,12 @@ impl Results {
             (metrics.success_rate - successes as f64 / metrics.episodes.max(1) as f64).abs() < 1e-9;
         if successes != metrics.successes || !rate_ok {
             return Err(format!(
-                "{}: successes {} and success_rate {}, but {} of its {} episodes succeed",
+                "{}: successes {} and success_rate {}, but {successes} of the {} episodes in {} \
+                 succeed",
                 mpath.display(),
                 metrics.successes,
                 metrics.success_rate,
-                successes,
+                metrics.episodes,
                 epath.display()
             ));
         }
@@ -2097,12 +2103,13 @@ pub fn run(args: EvalArgs) -> Result<PathBuf, Box<dyn std::error::Error>> {
     };
     // Size checks before the (costly) fall pool.
     check_sizes(&policy, &policy_path, &robot, &spec.task).map_err(|e| {
-        match args.set.is_empty() {
-            true => e,
-            false => format!(
+        // Named only where the sizes fit without the --set values.
+        match check_sizes(&policy, &policy_path, &robot, &policy.meta.task) {
+            Ok(()) if !args.set.is_empty() => format!(
                 "{e}; --set {} changes what the policy observes",
                 args.set.join(" --set ")
             ),
+            _ => e,
         }
     })?;
     spec.check_size()?;

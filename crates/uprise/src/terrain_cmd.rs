@@ -116,7 +116,7 @@ pub fn run(args: TerrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     crate::check_replaceable(
         &args.png,
         "--png",
-        "a terrain image uprise wrote",
+        "a terrain image this version of uprise wrote (earlier ones carry no mark: remove it)",
         is_terrain_png,
     )?;
     let terrain = Terrain::generate(
@@ -178,7 +178,10 @@ mod tests {
         let figure_bytes = std::fs::read(&figure).unwrap();
         for (path, bytes) in [(&photo, &theirs), (&figure, &figure_bytes)] {
             let e = run(args(path)).unwrap_err().to_string();
-            assert!(e.contains("not a terrain image uprise wrote"), "{e}");
+            assert!(
+                e.contains("not a terrain image this version of uprise wrote"),
+                "{e}"
+            );
             assert_eq!(&std::fs::read(path).unwrap(), bytes);
         }
         // A folder that is not there yet is made.

@@ -840,21 +840,32 @@ fn log_header() -> String {
 
 /// Refuses to resume the run of `ckpt` on another robot than its own, and warns where the
 /// robot's files changed since its checkpoint (the run goes on, but not as it would have).
-fn check_same_robot(ckpt: &Path, robot: &Robot, source: &str) -> Result<(), String> {
+/// A robot or wheel mode the resume changes on purpose (a fine-tune, printed as a changed
+/// key) gets no warning.
+fn check_same_robot(
+    ckpt: &Path,
+    robot: &Robot,
+    cfg: &TrainConfig,
+    trained: &TrainConfig,
+) -> Result<(), String> {
     let meta = checkpoint::metadata(ckpt).map_err(|e| e.to_string())?;
     if let Some(name) = meta.get("robot").filter(|n| **n != robot.name) {
         return Err(format!(
-            "{}: the run trains robot '{name}', not '{}' ({source}); resume it without --robot, \
-             or start a new run with --init",
+            "{}: the run trains robot '{name}', but this resume names '{}' ({}, from --robot, \
+             --set robot, --config or config.toml); resume it on its own robot, or start a new \
+             run from its policy with --init",
             ckpt.display(),
-            robot.name
+            robot.name,
+            cfg.robot
         ));
     }
+    let unchanged = same_robot(&trained.robot, &cfg.robot) && trained.wheels == cfg.wheels;
     match meta.get("robot_fingerprint") {
-        Some(f) if *f != robot.fingerprint() => eprintln!(
-            "warning: {source}: the robot's URDF or settings changed since {} was written \
+        Some(f) if unchanged && *f != robot.fingerprint() => eprintln!(
+            "warning: {}: the robot's URDF or settings changed since {} was written \
              (fingerprint {f}, now {}); the run goes on with the robot as it is now, so it \
              does not continue as it would have",
+            cfg.robot,
             ckpt.display(),
             robot.fingerprint()
         ),
@@ -1019,6 +1030,10 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     }
 
     // --- environment and agent (a resume reads its checkpoint and snapshot first) -----------
+    if let Some(trained) = &trained_cfg {
+        // Before the fall pool is built: a resume on another robot fails at once.
+        check_same_robot(&ckpt, &robot, &cfg, trained)?;
+    }
     let world = Arc::new(crate::eval::build_world(
         &cfg.terrain,
         cfg.terrain_difficulty,
@@ -1049,7 +1064,6 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     if args.resume.is_some() {
-        check_same_robot(&ckpt, &robot, &cfg.robot)?;
         let (it, meta) = checkpoint::load(&mut ppo, &ckpt)?;
         start = it;
         let get = |k: &str| meta.get(k).and_then(|v| v.parse().ok());
@@ -1563,7 +1577,9 @@ mod tests {
         other.robot = Some("kyon".into());
         let e = run(other).unwrap_err().to_string();
         assert!(
-            e.contains("checkpoint.safetensors: the run trains robot 'go2w', not 'kyon'"),
+            e.contains(
+                "checkpoint.safetensors: the run trains robot 'go2w', but this resume names 'kyon'"
+            ),
             "{e}"
         );
         assert!(std::fs::read(split.join("checkpoint.safetensors")).unwrap() == ckpt_bytes);

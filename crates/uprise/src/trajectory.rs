@@ -308,10 +308,20 @@ impl Trajectory {
             // A frame is drawn from these: a non-finite value, or a clock that runs back or
             // far off, is a damaged file, not a picture.
             let last = frames.last().map_or(f64::NEG_INFINITY, |f: &Frame| f.time);
-            if !(time.is_finite() && time.abs() <= 1e9 && time >= last) {
-                return Err(format!("{}: time {time:e} s is not in order", what()));
+            let bad_time = if !time.is_finite() || time.abs() > 1e9 {
+                Some("not a time of an episode".to_string())
+            } else if time < last {
+                Some(format!("before the previous frame's {last} s"))
+            } else {
+                None
+            };
+            if let Some(why) = bad_time {
+                return Err(format!("{}: time {time:e} s is {why}", what()));
             }
-            if let Some(x) = v.iter().chain(&terms).chain(&c).find(|x| !x.is_finite()) {
+            let bad = { v.iter().chain([&reward]).chain(&terms).chain(&c) }
+                .find(|x| !x.is_finite())
+                .copied();
+            if let Some(x) = bad {
                 return Err(format!("{}: holds {x}", what()));
             }
             let contacts = c
