@@ -671,7 +671,11 @@ fn a_fingerprint_follows_the_robots_files() {
     let lower = toml.replace("\nsuccess_height = 0.30", "\nsuccess_height = 0.25");
     assert_ne!(lower, toml);
     std::fs::write(&settings, lower).unwrap();
-    let edited = Robot::load(settings.to_str().unwrap(), WheelMode::Active, Options::default());
+    let edited = Robot::load(
+        settings.to_str().unwrap(),
+        WheelMode::Active,
+        Options::default(),
+    );
     assert_ne!(edited.unwrap().fingerprint(), a.fingerprint());
     std::fs::remove_dir_all(&dir).ok();
 }

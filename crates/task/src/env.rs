@@ -230,6 +230,8 @@ pub struct Sizes {
     pub num_critic_obs: usize,
     /// Action length: leg targets, then wheel targets.
     pub num_actions: usize,
+    /// One sensor reading's length (the actor observation holds `history + 1` of them).
+    pub reading_len: usize,
 }
 
 impl Sizes {
@@ -259,6 +261,7 @@ impl Sizes {
                 + 5
                 + 2,
             num_actions,
+            reading_len,
         }
     }
 }
@@ -273,14 +276,12 @@ impl RecoveryEnv {
         seed: u64,
     ) -> RecoveryEnv {
         let nl = robot.leg_dofs.len();
-        let nw = robot.wheel_dofs.len();
-        let lin = if cfg.observation.base_lin_vel { 3 } else { 0 };
-        let reading_len = 3 + lin + 3 + 2 * nl + nw;
         let hist = cfg.observation.history + 1;
         let Sizes {
             num_obs,
             num_critic_obs,
             num_actions,
+            reading_len,
         } = Sizes::of(&cfg, &robot);
         let mut root = ChaCha8Rng::seed_from_u64(seed);
         let envs: Vec<EnvState> = (0..n)

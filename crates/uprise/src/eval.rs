@@ -281,8 +281,9 @@ pub struct EvalSpec {
 const MAX_TRACE_BYTES: f64 = 4e9;
 
 impl EvalSpec {
-    /// Control steps of the recovery phase, and of the whole episode with its push windows.
-    pub fn steps(&self) -> (usize, usize) {
+    /// Control steps of the recovery phase, of the whole episode with its push windows, and
+    /// of one push window (0 without pushes).
+    pub fn steps(&self) -> (usize, usize, usize) {
         let recovery = self.task.episode_steps();
         let window = if self.pushes.count > 0 {
             ((self.pushes.interval_s / self.task.episode.control_dt).round() as usize).max(1)
@@ -292,12 +293,13 @@ impl EvalSpec {
         (
             recovery,
             recovery.saturating_add(self.pushes.count.saturating_mul(window)),
+            window,
         )
     }
 
     /// Refuses an evaluation whose traces would not fit in memory, naming what sizes them.
     pub fn check_size(&self) -> Result<(), String> {
-        let (recovery, total) = self.steps();
+        let (recovery, total, _) = self.steps();
         let na = (self.robot.leg_dofs.len() + self.robot.wheel_dofs.len()) as f64;
         let n = self.episodes as f64;
         // f32 base heights over every step, f32 actions over the recovery phase.
@@ -721,10 +723,7 @@ pub fn evaluate(
 ) -> Result<Evaluation, String> {
     let robot = &*spec.robot;
     let dt = spec.task.episode.control_dt;
-    let (recovery_steps, total_steps) = spec.steps();
-    let window = (total_steps - recovery_steps)
-        .checked_div(spec.pushes.count)
-        .unwrap_or(0);
+    let (recovery_steps, total_steps, window) = spec.steps();
     if spec.episodes == 0 || recovery_steps == 0 {
         return Err("nothing to evaluate: --episodes and the episode length must be > 0".into());
     }
