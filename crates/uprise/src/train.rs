@@ -838,8 +838,9 @@ fn log_header() -> String {
     header
 }
 
-/// Refuses to resume the run of `ckpt` on another robot than its own, and warns where the
-/// robot's files changed since its checkpoint (the run goes on, but not as it would have).
+/// Refuses to resume the run of `ckpt` on another robot whose sizes its networks do not fit,
+/// and warns where the robot's files changed since its checkpoint (the run goes on, but not
+/// as it would have).
 /// A robot or wheel mode the resume changes on purpose (a fine-tune, printed as a changed
 /// key) gets no warning.
 fn check_same_robot(
@@ -849,11 +850,22 @@ fn check_same_robot(
     trained: &TrainConfig,
 ) -> Result<(), String> {
     let meta = checkpoint::metadata(ckpt).map_err(|e| e.to_string())?;
-    if let Some(name) = meta.get("robot").filter(|n| **n != robot.name) {
+    // Another robot of the same sizes is a fine-tune (its key is printed as changed); one of
+    // other sizes cannot take the checkpoint's networks.
+    let sizes = uprise_task::Sizes::of(&cfg.task, robot);
+    let fits = [
+        ("num_obs", sizes.num_obs),
+        ("num_critic_obs", sizes.num_critic_obs),
+        ("num_actions", sizes.num_actions),
+    ]
+    .iter()
+    .all(|(k, n)| meta.get(*k).is_none_or(|v| *v == n.to_string()));
+    if let Some(name) = meta.get("robot").filter(|n| **n != robot.name && !fits) {
         return Err(format!(
             "{}: the run trains robot '{name}', but this resume names '{}' ({}, from --robot, \
-             --set robot, --config or config.toml); resume it on its own robot, or start a new \
-             run from its policy with --init",
+             --set robot, --config or config.toml), whose observation and action sizes are not \
+             the run's; resume it on its own robot, or start a new run from its policy with \
+             --init",
             ckpt.display(),
             robot.name,
             cfg.robot
