@@ -215,14 +215,21 @@ pub fn check_sizes(
     robot: &Robot,
     task: &TaskConfig,
 ) -> Result<(), String> {
+    match size_mismatch(policy, robot, task) {
+        Some(m) => Err(format!("{}: {m}", file.display())),
+        None => Ok(()),
+    }
+}
+
+/// What is wrong with `policy`'s sizes for `robot` under `task`, if anything.
+fn size_mismatch(policy: &Policy, robot: &Robot, task: &TaskConfig) -> Option<String> {
     let want = uprise_task::Sizes::of(task, robot);
     if (policy.num_obs(), policy.num_actions()) == (want.num_obs, want.num_actions) {
-        return Ok(());
+        return None;
     }
-    Err(format!(
-        "{}: the policy takes {} observations and gives {} actions, but robot '{}' with {} \
+    Some(format!(
+        "the policy takes {} observations and gives {} actions, but robot '{}' with {} \
          wheels and this task have {} and {} (the policy was trained for '{}' with {} wheels)",
-        file.display(),
         policy.num_obs(),
         policy.num_actions(),
         robot.name,
@@ -728,6 +735,9 @@ pub fn evaluate(
         return Err("nothing to evaluate: --episodes and the episode length must be > 0".into());
     }
     spec.check_size()?;
+    if let Some(m) = size_mismatch(policy, robot, &spec.task) {
+        return Err(m);
+    }
     // The environment is used as a simulator whose episodes never end on their own: episode
     // boundaries are ours (the recovery phase, then the push windows), so the final state is
     // read before any reset.
@@ -738,19 +748,6 @@ pub fn evaluate(
     let b = spec.batch.clamp(1, spec.episodes);
     let mut env = RecoveryEnv::try_new(task, spec.robot.clone(), spec.world.clone(), b, spec.seed)?;
     env.training = spec.stochastic;
-    if env.num_obs != policy.num_obs() || env.num_actions != policy.num_actions() {
-        return Err(format!(
-            "the policy takes {} observations and gives {} actions; {} with {} wheels needs {} and {} (the policy was trained for '{}' with {} wheels)",
-            policy.num_obs(),
-            policy.num_actions(),
-            robot.name,
-            wheel_name(robot.wheels),
-            env.num_obs,
-            env.num_actions,
-            policy.meta.robot,
-            wheel_name(policy.meta.wheels)
-        ));
-    }
     let legs = Legs::of(robot);
     let nj = robot.leg_dofs.len();
     let na = env.num_actions;
@@ -1237,8 +1234,7 @@ pub fn training_seed(policy: &Path) -> Option<u64> {
     let mut policy = policy.to_path_buf();
     // Fine-tunes of fine-tunes, up to a depth no real lineage reaches (and no loop).
     for _ in 0..16 {
-        let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
-        let config: toml::Table = text.parse().ok()?;
+        let config = run_config(&policy)?;
         match config.get("init") {
             Some(init) => policy = PathBuf::from(init.as_str()?),
             None => return config.get("seed")?.as_integer()?.try_into().ok(),
@@ -1276,11 +1272,13 @@ pub fn with_task_set(task: TaskConfig, set: &[String]) -> Result<TaskConfig, Str
 
 /// Whether the policy in `policy` comes from a fine-tune (`init` in the run's config.toml).
 pub fn is_fine_tune(policy: &Path) -> bool {
-    let read = || -> Option<bool> {
-        let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
-        Some(text.parse::<toml::Table>().ok()?.contains_key("init"))
-    };
-    read().unwrap_or(false)
+    run_config(policy).is_some_and(|c| c.contains_key("init"))
+}
+
+/// The `config.toml` of the run folder holding `policy`, if there is a readable one.
+fn run_config(policy: &Path) -> Option<toml::Table> {
+    let text = std::fs::read_to_string(policy.parent()?.join("config.toml")).ok()?;
+    text.parse().ok()
 }
 
 /// Summarises `ev`.

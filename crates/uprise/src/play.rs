@@ -181,6 +181,9 @@ pub fn record_episode(
     seed: u64,
     episode: usize,
 ) -> Result<Trajectory, String> {
+    if let Controller::Policy(p, file) = ctrl {
+        crate::eval::check_sizes(p, Path::new(file.as_str()), robot, cfg)?;
+    }
     let model = &robot.model;
     let dt = model.opt.dt;
     let every = cfg.episode.substeps.max(1);
@@ -232,18 +235,6 @@ pub fn record_episode(
     }
     env.sync_readings(0);
     env.observe();
-    if let Controller::Policy(p, file) = ctrl {
-        if p.num_obs() != env.num_obs || p.num_actions() != env.num_actions {
-            return Err(format!(
-                "{file}: the policy takes {} observations and gives {} actions; this robot \
-                 and task have {} and {}",
-                p.num_obs(),
-                p.num_actions(),
-                env.num_obs,
-                env.num_actions
-            ));
-        }
-    }
     let mut frames: Vec<Frame> = drop.into_iter().map(|(_, f)| f).collect();
     let drop_frames = frames.len();
     // The drop's last state (with its contacts, which the environment's copy has not).

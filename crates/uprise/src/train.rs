@@ -1419,7 +1419,7 @@ pub fn run(args: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
             cfg.terrain, cfg.terrain_difficulty
         )
     };
-    let word = |p: &Path| crate::shell_word(p);
+    let word = crate::shell_word;
     let (p, d) = (word(&policy), word(&dir));
     let (play, eval, report) = (
         word(&dir.join("play")),
